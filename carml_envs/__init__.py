@@ -1,0 +1,1 @@
+"""CARML navigation environments."""

@@ -1,0 +1,1 @@
+"""Second-order MAML-TRPO for Stable-Baselines3."""
