@@ -27,6 +27,7 @@ train: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/env_speed.py
+	$(PY) benchmarks/meta_iteration.py
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
@@ -37,3 +38,28 @@ tensorboard: $(STAMP)
 
 clean:
 	rm -rf $(VENV) build *.egg-info
+
+# The paper's experiments, one command each (rl_zoo3 layout: logs/$(EXP)/<algo>/CarmlNav-v0_<n>/, TensorBoard
+# in runs/$(EXP)/): make reproduce EXP=td3_exp1 (td3_exp1..3, maml_exp1..3; td3, maml: our recommended).
+# TD3 runs on stock rl_zoo3; MAML through sb3_maml.zoo, which registers it. Extra rl_zoo3 flags: ZOO_FLAGS=...
+EXP ?= td3_exp1
+SEED ?= 0
+ZOO_FLAGS ?=
+EXP_ALGO = $(firstword $(subst _, ,$(EXP)))
+ZOO_TRAIN = $(if $(filter td3,$(EXP_ALGO)),-m rl_zoo3.train,-m sb3_maml.zoo train)
+# Every trained model under logs/ unless MODELS=... is given.
+MODELS ?= $(wildcard logs/*/*/CarmlNav-v0_*/CarmlNav-v0.zip)
+
+.PHONY: reproduce evaluate figures
+
+reproduce: $(STAMP)
+	@test -f zoo_hparams/$(EXP).yml || { echo "no zoo_hparams/$(EXP).yml; EXP is one of: $(basename $(notdir $(wildcard zoo_hparams/*.yml)))"; exit 2; }
+	$(PY) $(ZOO_TRAIN) --algo $(EXP_ALGO) --env CarmlNav-v0 --gym-packages carml_envs \
+		--conf-file zoo_hparams/$(EXP).yml -f logs/$(EXP) -tb runs/$(EXP) --seed $(SEED) --num-threads 1 $(ZOO_FLAGS)
+
+evaluate: $(STAMP)
+	@test -n "$(MODELS)" || { echo "no model under logs/; run make reproduce first or pass MODELS=path.zip"; exit 2; }
+	$(PY) -m sb3_maml.evaluate $(MODELS) --out results/evaluation
+
+figures: $(STAMP)
+	$(PY) -m sb3_maml.figures --runs runs --out docs/figures $(if $(MODELS),--model $(MODELS))

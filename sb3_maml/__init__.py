@@ -1,1 +1,8 @@
 """Second-order MAML-TRPO for Stable-Baselines3."""
+
+from sb3_maml.adaptation import AdaptedPolicy
+from sb3_maml.evaluation import evaluate_adaptation
+from sb3_maml.maml import MAML
+from sb3_maml.policies import MAMLPolicy
+
+__all__ = ["MAML", "AdaptedPolicy", "MAMLPolicy", "evaluate_adaptation"]

@@ -1,0 +1,76 @@
+"""Test-time adaptation: the inner loop alone, and the adapted policy it returns."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_maml.meta_objective import inner_step
+from sb3_maml.policies import MAMLPolicy
+from sb3_maml.sampler import Episodes, TaskSampler
+
+if TYPE_CHECKING:
+    from sb3_maml.maml import MAML
+
+
+class AdaptedPolicy:
+    """The meta-policy's network under adapted parameters, with SB3's ``predict`` signature.
+
+    :param policy: the meta-policy (only its architecture is used: later training does not change this)
+    :param params: the adapted flat actor parameters [P]
+    """
+
+    def __init__(self, policy: MAMLPolicy, params: th.Tensor) -> None:
+        self.policy = policy
+        self.params = params.detach().clone()
+        self.observation_space = policy.observation_space
+        self.action_space = policy.action_space
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Actions for one observation or a batch, clipped to the action space; ``state`` is returned
+        unchanged (the policy has no memory)."""
+        obs = np.asarray(observation, dtype=np.float32)
+        single = obs.shape == self.observation_space.shape
+        obs_t = th.as_tensor(obs.reshape(1 if single else len(obs), -1), device=self.policy.device)
+        with th.no_grad():
+            mean, log_std = self.policy.mean_log_std(self.params, obs_t.to(self.params.dtype))
+            actions = mean if deterministic else mean + th.exp(log_std) * th.randn_like(mean)
+        actions = np.clip(actions.cpu().numpy(), self.action_space.low, self.action_space.high)
+        return (actions[0] if single else actions), state
+
+
+def adaptation_path(
+    model: MAML,
+    env: VecEnv,
+    tasks: Sequence[Any],
+    num_steps: int,
+    n_episodes: int | None = None,
+    fast_lr: float | None = None,
+    sample_last: bool = True,
+) -> Iterator[tuple[int, th.Tensor, Episodes | None]]:
+    """Yield (k, theta^k [M, P], episodes sampled with theta^k) for k = 0..num_steps, each step
+    adapting on the episodes of the previous one. No timesteps are counted; the model is not changed.
+    ``sample_last=False`` skips sampling with the final parameters (its episodes are then None)."""
+    if not isinstance(num_steps, (int, np.integer)) or num_steps < 0:
+        raise ValueError(f"num_steps must be an integer >= 0, got {num_steps!r}")
+    n_episodes = model.fast_batch_size if n_episodes is None else n_episodes
+    if fast_lr is None:
+        fast_lr = float(model.lr_schedule(model._current_progress_remaining))
+    sampler = TaskSampler(env, model.policy)
+    params = model.policy.get_flat_actor_params().expand(len(tasks), -1)
+    for k in range(num_steps + 1):
+        episodes = sampler.sample(tasks, params, n_episodes) if (k < num_steps or sample_last) else None
+        yield k, params, episodes
+        if k < num_steps:
+            batch = model.process_episodes(episodes)
+            params = inner_step(model.policy, params, batch, fast_lr, model.inner_loss)[0].detach()

@@ -1,0 +1,359 @@
+"""Held-out evaluation of trained CarmlNav agents: ``python -m sb3_maml.evaluate MODEL.zip [MODEL.zip ...]``.
+
+One command for both algorithms of the paper. A TD3 (or any SB3) model is run with its own policy; a MAML
+model is run before and after adaptation through ``sb3_maml.evaluate_adaptation``. Every model meets the
+same held-out test tasks (``sample_tasks(n, split="test")`` after ``reset(seed=seed)``), so rows compare.
+Reported per row: success, collision and timeout rates with 95 % Wilson score intervals (episodes taken as
+independent Bernoulli draws) and the mean return with a 95 % normal interval over per-task mean returns
+(so several episodes of one task count once). The table is printed and written as markdown and CSV.
+
+Env settings come from the rl_zoo3 run folder next to the model (``<env>/config.yml`` and ``args.yml``,
+as ``rl_zoo3.enjoy`` reads them), overridden by ``--env-kwargs``; the env's defaults otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.save_util import load_from_zip_file
+from stable_baselines3.common.vec_env import VecEnv
+
+ENV_ID = "CarmlNav-v0"
+Z95 = 1.959963984540054  # two-sided 95 % standard normal quantile
+OUTCOMES = ("success", "collision", "timeout")
+Predictor = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One evaluation episode: which task, its return, how it ended and the robot's (x, y) path."""
+
+    task: int
+    ret: float
+    outcome: str
+    length: int
+    path: np.ndarray = field(repr=False)
+
+
+@dataclass(frozen=True)
+class Row:
+    """One line of the evaluation table."""
+
+    model: str
+    algo: str
+    adaptation_steps: str
+    n_tasks: int
+    n_episodes: int
+    rates: dict[str, tuple[float, float, float]]  # outcome -> (rate, ci_low, ci_high)
+    mean_return: tuple[float, float, float]  # (mean, ci_low, ci_high)
+
+
+def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion: sensible at 0 % and 100 %, unlike the normal one."""
+    if n <= 0:
+        raise ValueError(f"wilson_interval needs n >= 1 trials, got {n}")
+    if not 0 <= successes <= n:
+        raise ValueError(f"successes must be in [0, n={n}], got {successes}")
+    p = successes / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def mean_interval(values: Sequence[float], z: float = Z95) -> tuple[float, float, float]:
+    """Mean and its normal-approximation interval (sample standard deviation; zero width for one value)."""
+    x = np.asarray(values, dtype=np.float64)
+    if x.size == 0:
+        raise ValueError("mean_interval needs at least one value")
+    mean = float(x.mean())
+    half = z * float(x.std(ddof=1)) / math.sqrt(x.size) if x.size > 1 else 0.0
+    return mean, mean - half, mean + half
+
+
+def summarize(episodes: Sequence[Episode], model: str, algo: str, adaptation_steps: str) -> Row:
+    """Aggregate episodes into a table row with confidence intervals."""
+    if not episodes:
+        raise ValueError("summarize needs at least one episode")
+    bad = {e.outcome for e in episodes} - set(OUTCOMES)
+    if bad:
+        raise ValueError(f"unknown outcomes {sorted(bad)}; valid: {OUTCOMES}")
+    n = len(episodes)
+    rates = {}
+    for outcome in OUTCOMES:
+        k = sum(e.outcome == outcome for e in episodes)
+        rates[outcome] = (k / n, *wilson_interval(k, n))
+    per_task: dict[int, list[float]] = {}
+    for e in episodes:
+        per_task.setdefault(e.task, []).append(e.ret)
+    task_means = [float(np.mean(v)) for v in per_task.values()]
+    return Row(model, algo, adaptation_steps, len(per_task), n, rates, mean_interval(task_means))
+
+
+def classify(info: dict[str, Any]) -> str:
+    """How an episode ended, from the env's final ``info`` (collision wins, as in the env)."""
+    if info.get("collision", False):
+        return "collision"
+    if info.get("is_success", False):
+        return "success"
+    return "timeout"
+
+
+def rollout(venv: VecEnv, predictors: Sequence[Predictor], task_ids: Sequence[int]) -> list[Episode]:
+    """Run the first episode of every sub-env of ``venv`` to its end, sub-env i acting with predictors[i].
+
+    The tasks must already be set on the sub-envs (``reset_task``). Sub-envs that finish keep stepping
+    (auto-reset) until all are done, but only their first episode is recorded.
+    """
+    n = venv.num_envs
+    if len(predictors) != n or len(task_ids) != n:
+        raise ValueError(f"need one predictor and one task id per sub-env ({n}), got {len(predictors)}, {len(task_ids)}")
+    obs = venv.reset()
+    returns = np.zeros(n)
+    lengths = np.zeros(n, dtype=int)
+    paths: list[list[np.ndarray]] = [[o[129:131].copy()] for o in obs]
+    episodes: dict[int, Episode] = {}
+    same = all(p is predictors[0] for p in predictors)
+    while len(episodes) < n:
+        if same:
+            actions = predictors[0](obs)
+        else:
+            actions = np.stack([predictors[i](obs[i : i + 1])[0] for i in range(n)])
+        obs, rewards, dones, infos = venv.step(actions)
+        for i in range(n):
+            if i in episodes:
+                continue
+            returns[i] += rewards[i]
+            lengths[i] += 1
+            last = infos[i].get("terminal_observation", obs[i]) if dones[i] else obs[i]
+            paths[i].append(np.asarray(last[129:131], dtype=np.float64).copy())
+            if dones[i]:
+                episodes[i] = Episode(task_ids[i], float(returns[i]), classify(infos[i]), int(lengths[i]), np.array(paths[i]))
+    return [episodes[i] for i in range(n)]
+
+
+def make_eval_env(n_envs: int, env_kwargs: dict[str, Any], seed: int) -> VecEnv:
+    """The batched CarmlNav vector env used for evaluation rollouts."""
+    import carml_envs
+
+    venv = carml_envs.CarmlNavVecEnv(n_envs, **env_kwargs)
+    venv.seed(seed)
+    return venv
+
+
+def held_out_tasks(n_tasks: int, env_kwargs: dict[str, Any], seed: int) -> list[Any]:
+    """The held-out test tasks: ``sample_tasks(n, split="test")`` after ``reset(seed=seed)``."""
+    import carml_envs  # noqa: F401  (registers CarmlNav-v0)
+
+    if n_tasks < 1:
+        raise ValueError(f"n_tasks must be >= 1, got {n_tasks}")
+    env = gym.make(ENV_ID, **env_kwargs)
+    env.reset(seed=seed)
+    tasks = env.unwrapped.sample_tasks(n_tasks, split="test")
+    env.close()
+    return list(tasks)
+
+
+def evaluate_policy_on_tasks(
+    model: BaseAlgorithm,
+    tasks: Sequence[Any],
+    env_kwargs: dict[str, Any],
+    episodes_per_task: int = 1,
+    deterministic: bool = True,
+    seed: int = 0,
+) -> list[Episode]:
+    """Episodes of ``model.predict`` on every task, all tasks stepped together in one vector env."""
+    if episodes_per_task < 1:
+        raise ValueError(f"episodes_per_task must be >= 1, got {episodes_per_task}")
+    task_ids = [t for t in range(len(tasks)) for _ in range(episodes_per_task)]
+    venv = make_eval_env(len(task_ids), env_kwargs, seed)
+    for i, t in enumerate(task_ids):
+        venv.env_method("reset_task", tasks[t], indices=[i])
+
+    def predict(obs: np.ndarray) -> np.ndarray:
+        return model.predict(obs, deterministic=deterministic)[0]
+
+    episodes = rollout(venv, [predict] * len(task_ids), task_ids)
+    venv.close()
+    return episodes
+
+
+def evaluate_model(
+    model: BaseAlgorithm, algo: str, name: str, tasks: Sequence[Any], env_kwargs: dict[str, Any], args: argparse.Namespace
+) -> list[Row]:
+    """Table rows of one model: one for a plain policy, one per adaptation step count for MAML."""
+    if algo == "maml":
+        return evaluate_maml(model, name, tasks, env_kwargs, args)
+    episodes = evaluate_policy_on_tasks(
+        model, tasks, env_kwargs, args.episodes_per_task, deterministic=not args.stochastic, seed=args.seed
+    )
+    return [summarize(episodes, name, algo, "-")]
+
+
+def detect_algo(model_path: str | Path) -> str:
+    """``"maml"`` if the zip's policy class is sb3_maml's, ``"td3"`` if it is SB3's TD3 policy."""
+    from stable_baselines3.td3.policies import TD3Policy
+
+    data, _, _ = load_from_zip_file(model_path, load_data=True, device="cpu")
+    policy_class = data.get("policy_class") if data else None
+    if not isinstance(policy_class, type):
+        raise ValueError(f"{model_path}: no policy class in the zip; pass --algo (td3 or maml)")
+    if policy_class.__module__.startswith("sb3_maml"):
+        return "maml"
+    if issubclass(policy_class, TD3Policy):
+        return "td3"
+    raise ValueError(f"{model_path}: cannot tell the algorithm of policy {policy_class.__name__}; pass --algo")
+
+
+def load_model(model_path: str | Path, algo: str) -> BaseAlgorithm:
+    """Load a zip with the algorithm's class (on CPU, without an env)."""
+    if algo == "td3":
+        from stable_baselines3 import TD3
+
+        return TD3.load(model_path, device="cpu")
+    if algo == "maml":
+        from sb3_maml import MAML
+
+        return MAML.load(model_path, device="cpu")
+    raise ValueError(f"unknown algo {algo!r}; valid: td3, maml")
+
+
+def _load_yaml(path: Path) -> dict[str, Any]:
+    """Read an rl_zoo3 config/args file (it writes OrderedDicts) without yaml's unsafe loader."""
+    import yaml
+
+    class _Loader(yaml.SafeLoader):
+        pass
+
+    def ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict[str, Any]:
+        (pairs,) = loader.construct_sequence(node, deep=True)
+        return dict(pairs)
+
+    _Loader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", ordered_dict)
+    with path.open() as f:
+        return yaml.load(f, Loader=_Loader) or {}  # noqa: S506 (SafeLoader subclass)
+
+
+def saved_env_kwargs(model_path: str | Path) -> dict[str, Any]:
+    """The env kwargs an rl_zoo3 run trained with (args.yml's --env-kwargs win over config.yml's)."""
+    folder = Path(model_path).parent / ENV_ID
+    kwargs: dict[str, Any] = {}
+    config, args = folder / "config.yml", folder / "args.yml"
+    if config.is_file():
+        kwargs.update(_load_yaml(config).get("env_kwargs") or {})
+    if args.is_file():
+        kwargs.update(_load_yaml(args).get("env_kwargs") or {})
+    return kwargs
+
+
+def parse_kwargs(items: Sequence[str]) -> dict[str, Any]:
+    """``key:value`` pairs as rl_zoo3's ``--env-kwargs`` takes them (values read as Python literals)."""
+    import ast
+
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition(":")
+        if not sep or not key:
+            raise ValueError(f"--env-kwargs expects key:value pairs, got {item!r}")
+        try:
+            out[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[key] = value
+    return out
+
+
+def format_row(row: Row) -> dict[str, str]:
+    """Table cells as text: percentages with their interval, return with its interval."""
+
+    def pct(outcome: str) -> str:
+        p, lo, hi = row.rates[outcome]
+        return f"{100 * p:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
+
+    mean, lo, hi = row.mean_return
+    return {
+        "model": row.model,
+        "algo": row.algo,
+        "adaptation steps": row.adaptation_steps,
+        "tasks": str(row.n_tasks),
+        "episodes": str(row.n_episodes),
+        "success % [95% CI]": pct("success"),
+        "collision % [95% CI]": pct("collision"),
+        "timeout % [95% CI]": pct("timeout"),
+        "mean return [95% CI]": f"{mean:.1f} [{lo:.1f}, {hi:.1f}]",
+    }
+
+
+def markdown_table(rows: Sequence[Row]) -> str:
+    """The rows as a GitHub markdown table."""
+    cells = [format_row(r) for r in rows]
+    header = list(cells[0])
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(c[h] for h in header) + " |" for c in cells]
+    return "\n".join(lines) + "\n"
+
+
+def write_csv(rows: Sequence[Row], path: Path) -> None:
+    """Machine-readable table: one column per number (rates in [0, 1])."""
+    fields = ["model", "algo", "adaptation_steps", "n_tasks", "n_episodes"]
+    for outcome in OUTCOMES:
+        fields += [f"{outcome}_rate", f"{outcome}_ci_low", f"{outcome}_ci_high"]
+    fields += ["mean_return", "return_ci_low", "return_ci_high"]
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(fields)
+        for r in rows:
+            values: list[Any] = [r.model, r.algo, r.adaptation_steps, r.n_tasks, r.n_episodes]
+            for outcome in OUTCOMES:
+                values += list(r.rates[outcome])
+            writer.writerow(values + list(r.mean_return))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m sb3_maml.evaluate", description=__doc__.split("\n")[0])
+    parser.add_argument("models", nargs="+", help="model zips (rl_zoo3's logs/<algo>/<env>_<n>/<env>.zip)")
+    parser.add_argument("--algo", choices=["auto", "td3", "maml"], default="auto")
+    parser.add_argument("--n-tasks", type=int, default=100, help="held-out test tasks (default 100)")
+    parser.add_argument("--episodes-per-task", type=int, default=1, help="evaluation episodes per task")
+    parser.add_argument("--num-steps", type=int, nargs="+", default=[0, 1], help="MAML adaptation steps")
+    parser.add_argument("--adapt-episodes", type=int, default=None, help="MAML: episodes per adaptation step")
+    parser.add_argument("--stochastic", action="store_true", help="sample actions (default deterministic)")
+    parser.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the test tasks and the rollouts")
+    parser.add_argument("--out", default="results/evaluation", help="writes OUT.md and OUT.csv")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> list[Row]:
+    """Evaluate every model on the same held-out tasks; print and write the table."""
+    args = build_parser().parse_args(argv)
+    rows: list[Row] = []
+    for model_path in args.models:
+        if not Path(model_path).is_file():
+            raise ValueError(f"model file not found: {model_path}")
+        algo = detect_algo(model_path) if args.algo == "auto" else args.algo
+        env_kwargs = {**saved_env_kwargs(model_path), **parse_kwargs(args.env_kwargs)}
+        tasks = held_out_tasks(args.n_tasks, env_kwargs, args.seed)
+        model = load_model(model_path, algo)
+        rows += evaluate_model(model, algo, str(model_path), tasks, env_kwargs, args)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    table = markdown_table(rows)
+    out.with_suffix(".md").write_text(table)
+    write_csv(rows, out.with_suffix(".csv"))
+    sys.stdout.write(table)
+    print(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.csv')}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,59 @@
+"""How well the meta-policy adapts: return, success and collision rates after 0, 1, ... inner steps."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from stable_baselines3.common.type_aliases import GymEnv
+
+from sb3_maml.adaptation import adaptation_path
+
+if TYPE_CHECKING:
+    from sb3_maml.maml import MAML
+
+
+def _rate(flags: np.ndarray) -> float:
+    return float(np.nanmean(flags)) if not np.isnan(flags).all() else float("nan")
+
+
+def evaluate_adaptation(
+    model: MAML,
+    tasks: Sequence[Any],
+    num_steps: Sequence[int] = (0, 1),
+    n_episodes: int | None = None,
+    fast_lr: float | None = None,
+    env: GymEnv | None = None,
+) -> dict[int, dict[str, float]]:
+    """Adapt to every task at once and report, for each number of inner steps k in ``num_steps``, the
+    episodes of the policy adapted with k steps (MAML's test protocol: the episodes sampled with
+    theta^k are also the data of step k + 1).
+
+    :param model: a trained ``MAML`` model
+    :param tasks: tasks to adapt to (e.g. the env's ``sample_tasks(n, split="test")``)
+    :param num_steps: the step counts to report (0 is the meta-policy)
+    :param n_episodes: episodes per task and per step (default ``model.fast_batch_size``)
+    :param fast_lr: inner step size (default the model's current ``fast_lr``)
+    :param env: env to evaluate in (default the model's env); it must offer the task API
+    :return: ``{k: {"mean_return", "std_return", "success_rate", "collision_rate", "n_episodes"}}``;
+        a rate is NaN where the env's info has no ``is_success`` / ``collision``
+    """
+    if len(tasks) == 0:
+        raise ValueError("tasks is empty")
+    steps = sorted({int(k) for k in num_steps})
+    if not steps or steps[0] < 0:
+        raise ValueError(f"num_steps must be non-negative integers, got {num_steps!r}")
+    results: dict[int, dict[str, float]] = {}
+    vec_env = model.evaluation_env(tasks, env)
+    for k, _, episodes in adaptation_path(model, vec_env, list(tasks), steps[-1], n_episodes, fast_lr):
+        if k in steps:
+            returns = episodes.returns
+            results[k] = {
+                "mean_return": float(returns.mean()),
+                "std_return": float(returns.std()),
+                "success_rate": _rate(episodes.success),
+                "collision_rate": _rate(episodes.collision),
+                "n_episodes": int(returns.size),
+            }
+    return results

@@ -1,0 +1,199 @@
+"""The paper's figures from TensorBoard logs, and pictures of trained agents: ``python -m sb3_maml.figures``.
+
+Learning curves (one PNG per TensorBoard run found under ``--runs``): a MAML run (it logs
+``meta/return_before``/``meta/return_after``) gives the average return per meta-iteration before and after
+adaptation, the paper's Figures for MAML-1..3; a TD3 run
+gives every episode's return (``episode/return``, written by ``sb3_maml.zoo.EpisodeReturnLogger``, which the
+TD3 YAMLs enable) with its running mean over the last 100 episodes, the paper's Figures for TD3-1..3; a run
+without it falls back to SB3's ``rollout/ep_rew_mean`` against timesteps.
+
+For each ``--model`` zip: the robot's paths on a few held-out test layouts (obstacles, start, goal, path;
+MAML after one adaptation step) and, unless ``--no-gif``, one episode as a GIF through carml_envs' renderer.
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from sb3_maml import evaluate  # noqa: E402
+
+Scalars = dict[str, tuple[np.ndarray, np.ndarray]]  # tag -> (steps, values)
+MAML_TAGS = ("meta/return_before", "meta/return_after")
+RUNNING_MEAN_EPISODES = 100  # SB3's ep_info_buffer length, so the curve matches rollout/ep_rew_mean
+
+
+def read_scalars(run_dir: str | Path) -> Scalars:
+    """Every scalar series of one TensorBoard run folder, sorted by step."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
+    acc.Reload()
+    out: Scalars = {}
+    for tag in acc.Tags()["scalars"]:
+        events = sorted(acc.Scalars(tag), key=lambda e: e.step)
+        out[tag] = (np.array([e.step for e in events]), np.array([e.value for e in events], dtype=np.float64))
+    return out
+
+
+def find_runs(root: str | Path) -> list[Path]:
+    """Folders under ``root`` that hold TensorBoard event files, in sorted order."""
+    root = Path(root)
+    if not root.is_dir():
+        raise ValueError(f"no TensorBoard folder at {root}")
+    return sorted({p.parent for p in root.rglob("events.out.tfevents.*")})
+
+
+def run_name(run_dir: Path, root: Path) -> str:
+    """A file name for a run: its path under ``root`` without the env id, e.g. ``td3_exp1-TD3_1``."""
+    parts = [p for p in run_dir.relative_to(root).parts if p != evaluate.ENV_ID] or [run_dir.name]
+    return "-".join(parts)
+
+
+def running_mean(values: np.ndarray, window: int) -> np.ndarray:
+    """Mean of the last ``window`` values at every index (fewer at the start), as SB3's ep_rew_mean."""
+    if window < 1:
+        raise ValueError(f"window must be >= 1, got {window}")
+    csum = np.concatenate([[0.0], np.cumsum(values, dtype=np.float64)])
+    idx = np.arange(1, len(values) + 1)
+    start = np.maximum(idx - window, 0)
+    return (csum[idx] - csum[start]) / (idx - start)
+
+
+def plot_learning_curve(scalars: Scalars, title: str, out_png: Path) -> Path:
+    """MAML: return per meta-iteration before/after adaptation; otherwise average return per episode."""
+    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=100)
+    if all(t in scalars for t in MAML_TAGS):
+        for tag, label in zip(MAML_TAGS, ("before adaptation", "after adaptation"), strict=True):
+            values = scalars[tag][1]
+            ax.plot(np.arange(1, values.size + 1), values, marker="o", ms=3, label=label)
+        ax.set_xlabel("meta-iteration")
+        ax.set_ylabel("average return")
+        ax.legend()
+    elif "episode/return" in scalars:
+        episodes, returns = scalars["episode/return"]
+        ax.plot(episodes, returns, lw=0.6, alpha=0.45, label="episode return")
+        ax.plot(episodes, running_mean(returns, RUNNING_MEAN_EPISODES), lw=1.8, label="mean of last 100")
+        ax.set_xlabel("episode")
+        ax.set_ylabel("return")
+        ax.legend()
+    elif "rollout/ep_rew_mean" in scalars:
+        steps, values = scalars["rollout/ep_rew_mean"]
+        ax.plot(steps, values)
+        ax.set_xlabel("timestep")
+        ax.set_ylabel("average return (last 100 episodes)")
+    else:
+        plt.close(fig)
+        raise ValueError(f"{title}: no return scalars; need {MAML_TAGS} (MAML) or rollout/ep_rew_mean (SB3)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png)
+    plt.close(fig)
+    return out_png
+
+
+def learning_curves(runs_root: str | Path, out_dir: str | Path) -> list[Path]:
+    """One learning-curve PNG per TensorBoard run under ``runs_root``."""
+    root, out = Path(runs_root), Path(out_dir)
+    written = []
+    for run in find_runs(root):
+        name = run_name(run, root)
+        scalars = read_scalars(run)
+        kind = "MAML" if all(t in scalars for t in MAML_TAGS) else "TD3"
+        per = "meta-iteration" if kind == "MAML" else "episode"
+        written.append(plot_learning_curve(scalars, f"{name}: average return per {per}", out / f"{name}.png"))
+    return written
+
+
+def draw_episode(ax: Any, task: Any, episode: evaluate.Episode, arena_size: float, goal_radius: float) -> None:
+    """Obstacles grey, start green with its heading, goal red (its radius), path blue; title says the end."""
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    ax.add_patch(Rectangle((0, 0), arena_size, arena_size, fill=False, lw=1.5, color="k"))
+    for obstacle in task.obstacles:
+        ax.add_patch(Polygon(np.asarray(obstacle.exterior.coords), closed=True, color="0.55"))
+    sx, sy, sth = task.start
+    ax.add_patch(Circle(task.goal[:2], goal_radius, color="tab:red", alpha=0.6))
+    ax.plot(episode.path[:, 0], episode.path[:, 1], color="tab:blue", lw=1.5)
+    ax.plot(sx, sy, "o", color="tab:green")
+    ax.arrow(sx, sy, 0.8 * np.cos(sth), 0.8 * np.sin(sth), color="tab:green", width=0.05)
+    ax.set_xlim(0, arena_size)
+    ax.set_ylim(0, arena_size)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    ax.set_title(f"{episode.outcome}, {episode.length} steps, return {episode.ret:.0f}", fontsize=8)
+
+
+def model_episodes(model_path: str | Path, n_layouts: int, seed: int) -> tuple[list[Any], list[evaluate.Episode], Any]:
+    """Held-out tasks and one deterministic episode of the model on each (MAML: after one step)."""
+    algo = evaluate.detect_algo(model_path)
+    env_kwargs = evaluate.saved_env_kwargs(model_path)
+    tasks = evaluate.held_out_tasks(n_layouts, env_kwargs, seed)
+    model = evaluate.load_model(model_path, algo)
+    if algo == "maml":
+        episodes = evaluate.adapted_episodes(model, tasks, env_kwargs, num_steps=1, seed=seed)
+    else:
+        episodes = evaluate.evaluate_policy_on_tasks(model, tasks, env_kwargs, seed=seed)
+    return tasks, episodes, model
+
+
+def plot_trajectories(model_path: str | Path, out_png: Path, n_layouts: int = 4, seed: int = 0) -> Path:
+    """Paths of a trained model on ``n_layouts`` held-out test layouts, one panel each."""
+    import carml_envs
+
+    tasks, episodes, _ = model_episodes(model_path, n_layouts, seed)
+    config = carml_envs.CarmlNavEnv(**evaluate.saved_env_kwargs(model_path)).config
+    cols = min(n_layouts, 4)
+    rows = -(-n_layouts // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.8 * rows), dpi=100, squeeze=False)
+    for ax, task, episode in zip(axes.flat, tasks, episodes, strict=False):
+        draw_episode(ax, task, episode, config.arena_size, config.goal_radius)
+    for ax in list(axes.flat)[len(tasks) :]:
+        ax.axis("off")
+    fig.suptitle(f"{Path(model_path).parent.name}: held-out layouts", fontsize=9)
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png)
+    plt.close(fig)
+    return out_png
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m sb3_maml.figures", description=__doc__.split("\n")[0])
+    parser.add_argument("--runs", default="runs", help="TensorBoard root (rl_zoo3's -tb folder)")
+    parser.add_argument("--out", default="docs/figures", help="where the PNGs (and GIFs) go")
+    parser.add_argument("--model", nargs="*", default=[], help="model zips to draw on held-out layouts")
+    parser.add_argument("--n-layouts", type=int, default=4)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-gif", action="store_true", help="skip the episode GIF")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> list[Path]:
+    """Write every figure and print where."""
+    args = build_parser().parse_args(argv)
+    out = Path(args.out)
+    written = learning_curves(args.runs, out) if Path(args.runs).is_dir() or not args.model else []
+    for model_path in args.model:
+        stem = Path(model_path).parent.parent.parent.name + "-" + Path(model_path).parent.name
+        written.append(plot_trajectories(model_path, out / f"{stem}-trajectories.png", args.n_layouts, args.seed))
+        if not args.no_gif:
+            written.append(save_episode_gif(model_path, out / f"{stem}-episode.gif", args.seed))
+    for path in written:
+        print(f"wrote {path}")
+    return written
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,409 @@
+"""MAML-TRPO: model-agnostic meta-learning with a policy-gradient inner loop and a TRPO outer loop."""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from collections.abc import Sequence
+from typing import Any, ClassVar, TypeVar
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_maml.adaptation import AdaptedPolicy, adaptation_path
+from sb3_maml.meta_objective import MetaObjective
+from sb3_maml.objectives import INNER_LOSSES
+from sb3_maml.policies import MAMLPolicy
+from sb3_maml.returns import Batch, process_episodes
+from sb3_maml.sampler import Episodes, TaskSampler
+from sb3_maml.trpo import trpo_step
+
+SelfMAML = TypeVar("SelfMAML", bound="MAML")
+
+_SET_TASK_NAMES = ("reset_task", "set_task")
+
+
+def _vec_has(env: VecEnv, name: str) -> bool:
+    """Whether a VecEnv's sub-envs (or the VecEnv itself, for batched envs) offer ``name``."""
+    try:
+        if env.has_attr(name):
+            return True
+    except Exception:  # some VecEnvs cannot look attributes up; fall back to the object itself
+        pass
+    return hasattr(env.unwrapped, name)
+
+
+def check_meta_env(env: gym.Env | VecEnv) -> None:
+    """Raise TypeError/ValueError unless ``env`` has a Box action space and the task API."""
+    if not isinstance(env, (gym.Env, VecEnv)):
+        raise TypeError(f"env must be an env id, a gymnasium Env or an SB3 VecEnv, got {type(env).__name__}")
+    if not isinstance(env.action_space, spaces.Box):
+        raise TypeError(f"MAML needs a continuous (Box) action space, got {env.action_space}")
+    if isinstance(env, VecEnv):
+        has = lambda name: _vec_has(env, name)  # noqa: E731
+    else:
+        has = lambda name: hasattr(env.unwrapped, name)  # noqa: E731
+    missing = [] if has("sample_tasks") else ["sample_tasks(n)"]
+    if not any(has(name) for name in _SET_TASK_NAMES):
+        missing.append("reset_task(task) (or set_task(task))")
+    if missing:
+        raise ValueError(f"MAML needs an env whose unwrapped env offers the task API; missing: {', '.join(missing)}")
+
+
+def make_meta_vec_env(env_id: str, n_envs: int) -> VecEnv:
+    """A VecEnv for an env id: ``CarmlNavVecEnv`` for CarmlNav ids, otherwise SB3's ``make_vec_env``."""
+    if env_id.split(":")[-1].startswith("CarmlNav"):
+        import carml_envs
+
+        kwargs = gym.spec(env_id).kwargs or {}
+        return carml_envs.CarmlNavVecEnv(n_envs, **kwargs)
+    return make_vec_env(env_id, n_envs=n_envs)
+
+
+class MAML(BaseAlgorithm):
+    """
+    Model-Agnostic Meta-Learning for reinforcement learning, second order, with a policy-gradient inner
+    loop and a TRPO outer loop.
+
+    Paper: Finn, Abbeel, Levine (2017), "Model-Agnostic Meta-Learning for Fast Adaptation of Deep
+    Networks", https://arxiv.org/abs/1703.03400; the default inner loss is the low variance curvature
+    (LVC) objective of Rothfuss et al. (2019), "ProMP: Proximal Meta-Policy Search",
+    https://arxiv.org/abs/1810.06784. Reference code: pytorch-maml-rl (Deleu), ProMP.
+
+    Each meta-iteration samples ``meta_batch_size`` tasks from the env (``sample_tasks``), collects
+    ``fast_batch_size`` episodes per task, adapts per task with ``num_inner_steps`` policy-gradient
+    steps (linear feature baseline, GAE), collects validation episodes with the adapted policies and
+    takes a TRPO step on the mean surrogate loss of the adapted policies, differentiated through the
+    adaptation.
+
+    :param policy: the policy model to use (``"MlpPolicy"`` or a ``MAMLPolicy`` subclass)
+    :param env: an env id, env or VecEnv whose unwrapped env offers ``sample_tasks(n)`` and
+        ``reset_task(task)`` (or ``set_task``), with a Box action space. An id becomes a
+        ``CarmlNavVecEnv(meta_batch_size * fast_batch_size)`` for CarmlNav ids, otherwise
+        ``make_vec_env(id, fast_batch_size)``
+    :param fast_lr: inner-loop step size alpha; a float or a schedule of the remaining progress
+    :param num_inner_steps: number of inner policy-gradient steps (each on freshly sampled episodes)
+    :param meta_batch_size: number of tasks per meta-iteration
+    :param fast_batch_size: number of episodes per task and per step (inner and validation)
+    :param gamma: discount factor
+    :param gae_lambda: GAE lambda (1.0: Monte-Carlo returns minus the baseline, as in MAML)
+    :param max_kl: TRPO trust-region size, the bound on the mean KL(pi_old || pi_new)
+    :param cg_iters: conjugate-gradient iterations for the natural-gradient direction
+    :param cg_damping: damping added to the KL Hessian
+    :param ls_max_steps: maximum number of backtracking line-search steps
+    :param ls_backtrack_ratio: step-size shrink factor of the line search
+    :param first_order: drop the second-order terms of the meta-gradient (first-order MAML)
+    :param inner_loss: ``"lvc"`` (ProMP's low variance curvature objective) or ``"reinforce"``
+        (the log-likelihood objective of the MAML paper)
+    :param normalize_advantages: normalize the advantages per task
+    :param policy_kwargs: additional arguments passed to the policy on creation
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param verbose: verbosity level: 0 no output, 1 info messages, 2 debug messages
+    :param seed: seed for the pseudo random generators
+    :param device: device (cpu, cuda, ...) on which the code should be run
+    :param _init_setup_model: whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {"MlpPolicy": MAMLPolicy}
+    policy: MAMLPolicy
+
+    def __init__(
+        self,
+        policy: str | type[MAMLPolicy],
+        env: GymEnv | str | None,
+        fast_lr: float | Schedule = 0.1,
+        num_inner_steps: int = 1,
+        meta_batch_size: int = 20,
+        fast_batch_size: int = 20,
+        gamma: float = 0.99,
+        gae_lambda: float = 1.0,
+        max_kl: float = 0.01,
+        cg_iters: int = 10,
+        cg_damping: float = 1e-5,
+        ls_max_steps: int = 15,
+        ls_backtrack_ratio: float = 0.8,
+        first_order: bool = False,
+        inner_loss: str = "lvc",
+        normalize_advantages: bool = True,
+        policy_kwargs: dict[str, Any] | None = None,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        _check_hyperparameters(locals())
+        if isinstance(env, str):
+            n_envs = meta_batch_size * fast_batch_size if "CarmlNav" in env else fast_batch_size
+            env = make_meta_vec_env(env, n_envs)
+        if env is not None:
+            check_meta_env(env)
+        super().__init__(
+            policy,
+            env,
+            learning_rate=fast_lr,
+            policy_kwargs=policy_kwargs,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            support_multi_env=True,
+            seed=seed,
+            supported_action_spaces=(spaces.Box,),
+        )
+        self.fast_lr = fast_lr
+        self.num_inner_steps = num_inner_steps
+        self.meta_batch_size = meta_batch_size
+        self.fast_batch_size = fast_batch_size
+        self.gamma = gamma
+        self.gae_lambda = gae_lambda
+        self.max_kl = max_kl
+        self.cg_iters = cg_iters
+        self.cg_damping = cg_damping
+        self.ls_max_steps = ls_max_steps
+        self.ls_backtrack_ratio = ls_backtrack_ratio
+        self.first_order = first_order
+        self.inner_loss = inner_loss
+        self.normalize_advantages = normalize_advantages
+        self._sampler: TaskSampler | None = None
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(  # type: ignore[assignment]
+            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
+        )
+        if not isinstance(self.policy, MAMLPolicy):
+            raise TypeError(f"MAML needs a MAMLPolicy (or subclass), got {type(self.policy).__name__}")
+        self.policy = self.policy.to(self.device)
+        self._sampler = None
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_sampler"]
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        check_meta_env(env)
+        super().set_env(env, force_reset)
+        self._sampler = None
+
+    # --- pieces of a meta-iteration --------------------------------------------------------------
+    def _get_sampler(self) -> TaskSampler:
+        if self.env is None:
+            raise ValueError("this MAML model has no env: pass one to MAML.load(..., env=) or set_env()")
+        if self._sampler is None or self._sampler.env is not self.env:
+            self._sampler = TaskSampler(self.env, self.policy)
+        return self._sampler
+
+    def sample_tasks(self, n: int) -> list[Any]:
+        """``n`` training tasks from the env's task distribution (drawn by its first sub-env)."""
+        return list(self._get_sampler().env.env_method("sample_tasks", n, indices=[0])[0])
+
+    def process_episodes(self, episodes: Episodes) -> Batch:
+        """Baseline, GAE advantages and packing with this model's settings."""
+        dtype = next(self.policy.parameters()).dtype
+        return process_episodes(
+            episodes, self.gamma, self.gae_lambda, self.normalize_advantages, dtype=dtype, device=self.device
+        )
+
+    def _step_hook(self, callback: BaseCallback):
+        n_envs = self._get_sampler().env.num_envs
+
+        def on_step(locals_: dict[str, Any]) -> bool:
+            self.num_timesteps += n_envs
+            callback.update_locals(locals_)
+            return callback.on_step()
+
+        return on_step
+
+    def train(self) -> None:
+        """One TRPO step on the meta-objective prepared by the current meta-iteration."""
+        objective = self._objective
+        theta = objective.theta_old.detach()
+        loss_before = objective.loss_old
+        gradient = objective.gradient()
+        result = trpo_step(
+            theta,
+            loss_before,
+            gradient,
+            objective.kl_hvp,
+            objective.loss_and_kl,
+            max_kl=self.max_kl,
+            cg_iters=self.cg_iters,
+            cg_damping=self.cg_damping,
+            ls_max_steps=self.ls_max_steps,
+            ls_backtrack_ratio=self.ls_backtrack_ratio,
+        )
+        if result.accepted:
+            self.policy.set_flat_actor_params(result.params)
+        elif "non-finite" in result.reason:
+            warnings.warn(f"MAML: TRPO step rejected ({result.reason}); parameters restored", stacklevel=2)
+        self._n_updates += 1
+        self.logger.record("train/kl", result.kl)
+        self.logger.record("train/surrogate_before", loss_before)
+        self.logger.record("train/surrogate_after", result.loss_after if result.accepted else loss_before)
+        self.logger.record("train/line_search_steps", result.line_search_steps)
+        self.logger.record("train/step_accepted", int(result.accepted))
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if not result.accepted:
+            self.logger.record("train/rejected_because", result.reason, exclude="tensorboard")
+        self._objective = None
+
+    def _meta_iteration(self, callback: BaseCallback) -> bool:
+        """Sample, adapt, sample again, TRPO; False if a callback stopped training."""
+        sampler, on_step = self._get_sampler(), self._step_hook(callback)
+        callback.on_rollout_start()
+        tasks = self.sample_tasks(self.meta_batch_size)
+        fast_lr = float(self.lr_schedule(self._current_progress_remaining))
+        theta = self.policy.get_flat_actor_params()
+        objective = MetaObjective(self.policy, theta, fast_lr, self.inner_loss, self.first_order)
+        timings = {"sample": 0.0, "inner": 0.0, "outer": 0.0}
+        first_episodes = None
+        for _ in range(self.num_inner_steps):
+            start = time.perf_counter()
+            episodes = sampler.sample(tasks, objective.adapted_params, self.fast_batch_size, on_step)
+            if episodes is None:
+                return False
+            batch = self.process_episodes(episodes)
+            first_episodes = episodes if first_episodes is None else first_episodes
+            timings["sample"] += time.perf_counter() - start
+            start = time.perf_counter()
+            objective.add_inner_batch(batch)
+            timings["inner"] += time.perf_counter() - start
+        start = time.perf_counter()
+        valid_episodes = sampler.sample(tasks, objective.adapted_params, self.fast_batch_size, on_step)
+        if valid_episodes is None:
+            return False
+        valid_batch = self.process_episodes(valid_episodes)
+        timings["sample"] += time.perf_counter() - start
+        callback.on_rollout_end()
+        start = time.perf_counter()
+        objective.set_valid_batch(valid_batch)
+        self._objective = objective
+        self.train()
+        timings["outer"] += time.perf_counter() - start
+        self._record_iteration(first_episodes, valid_episodes, timings)
+        return True
+
+    def _record_iteration(self, before: Episodes, after: Episodes, timings: dict[str, float]) -> None:
+        return_after = float(after.returns.mean())
+        self.logger.record("rollout/ep_rew_mean", return_after)
+        self.logger.record("rollout/ep_len_mean", float(after.lengths.mean()))
+        self.logger.record("meta/return_before", float(before.returns.mean()))
+        self.logger.record("meta/return_after", return_after)
+        for name, episodes in (("before", before), ("after", after)):
+            if not np.isnan(episodes.success).all():
+                self.logger.record(f"meta/success_{name}", float(np.nanmean(episodes.success)))
+            if not np.isnan(episodes.collision).all():
+                self.logger.record(f"meta/collision_{name}", float(np.nanmean(episodes.collision)))
+        for name, seconds in timings.items():
+            self.logger.record(f"time/{name}_s", seconds)
+        elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        self.logger.record("time/fps", int((self.num_timesteps - self._num_timesteps_at_start) / elapsed))
+        self.logger.record("time/iterations", self._n_updates, exclude="tensorboard")
+        self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+
+    # --- public API ------------------------------------------------------------------------------
+    def learn(
+        self: SelfMAML,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "MAML",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfMAML:
+        """Meta-train until ``total_timesteps`` env transitions (inner and validation sampling alike)
+        have been stepped; a meta-iteration that has started is finished.
+
+        :param total_timesteps: number of env transitions to train on
+        :param callback: callback(s) called at every vectorized env step
+        :param log_interval: dump the logs every ``log_interval`` meta-iterations
+        :param tb_log_name: the name of the run for TensorBoard logging
+        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
+        :param progress_bar: display a progress bar using tqdm and rich
+        """
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        while self.num_timesteps < total_timesteps:
+            if not self._meta_iteration(callback):
+                break
+            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+            if log_interval is not None and self._n_updates % log_interval == 0:
+                self.logger.dump(step=self.num_timesteps)
+        callback.on_training_end()
+        return self
+
+    def adapt(
+        self,
+        task_or_env: Any,
+        num_steps: int | None = None,
+        n_episodes: int | None = None,
+        fast_lr: float | None = None,
+    ) -> AdaptedPolicy:
+        """Adapt the meta-policy to one task: sample ``n_episodes`` fresh episodes, take an inner step,
+        ``num_steps`` times. A task object is set on this model's env; an env is used as it is.
+        Counts no timesteps and leaves the model's parameters unchanged.
+
+        :param task_or_env: a task (as returned by ``sample_tasks``) or a gymnasium Env / VecEnv
+        :param num_steps: number of inner steps (default ``num_inner_steps``; 0 gives the meta-policy)
+        :param n_episodes: episodes per step (default ``fast_batch_size``)
+        :param fast_lr: inner step size (default: the current value of the ``fast_lr`` schedule)
+        """
+        env, tasks = self._adaptation_env(task_or_env)
+        num_steps = self.num_inner_steps if num_steps is None else num_steps
+        params = None
+        for _, params, _ in adaptation_path(
+            self, env, tasks, num_steps, n_episodes, fast_lr, sample_last=False
+        ):
+            pass
+        return AdaptedPolicy(self.policy, params[0])
+
+    def _adaptation_env(self, task_or_env: Any) -> tuple[VecEnv, list[Any]]:
+        if isinstance(task_or_env, (gym.Env, VecEnv)):
+            return self._wrap_env(task_or_env, self.verbose), [None]
+        return self._get_sampler().env, [task_or_env]
+
+    def evaluation_env(self, tasks: Sequence[Any], env: GymEnv | None) -> VecEnv:
+        """The VecEnv used to evaluate ``tasks``: ``env`` wrapped if given, else the model's env."""
+        if env is not None:
+            check_meta_env(env)
+            return self._wrap_env(env, self.verbose)
+        return self._get_sampler().env
+
+
+def _check_hyperparameters(args: dict[str, Any]) -> None:
+    """ValueError/TypeError naming the first invalid constructor argument."""
+    fast_lr = args["fast_lr"]
+    if not callable(fast_lr) and not (isinstance(fast_lr, (int, float)) and fast_lr > 0):
+        raise ValueError(f"fast_lr must be a positive float or a schedule, got {fast_lr!r}")
+    for name in ("num_inner_steps", "meta_batch_size", "fast_batch_size", "cg_iters", "ls_max_steps"):
+        value = args[name]
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    checks = {
+        "gamma": lambda v: 0 < v <= 1,
+        "gae_lambda": lambda v: 0 <= v <= 1,
+        "max_kl": lambda v: v > 0,
+        "cg_damping": lambda v: v >= 0,
+        "ls_backtrack_ratio": lambda v: 0 < v < 1,
+    }
+    for name, ok in checks.items():
+        value = args[name]
+        if not isinstance(value, (int, float)) or not ok(value):
+            raise ValueError(f"{name} has an invalid value {value!r}")
+    if args["inner_loss"] not in INNER_LOSSES:
+        raise ValueError(f"inner_loss must be one of {INNER_LOSSES}, got {args['inner_loss']!r}")

@@ -1,0 +1,131 @@
+"""The meta-policy: an SB3 ``ActorCriticPolicy`` with the paper's defaults that can act under given
+(adapted) parameters.
+
+MAML needs the action distribution as a function of the parameters, theta -> pi_theta(a | s), so that
+the inner step theta' = theta - alpha * grad L(theta) can be differentiated. ``MAMLPolicy`` keeps its
+actor parameters (policy MLP, action head, state-independent log-std) as one flat vector layout and
+evaluates the Gaussian's mean under any flat vector with ``torch.func.functional_call``; a leading
+task dimension is handled by ``torch.func.vmap``, so all tasks of a meta-batch run in one call.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+from torch.func import functional_call, vmap
+
+# The modules (and log_std) that define the action distribution; the value net is not adapted.
+_ACTOR_MODULES = ("mlp_extractor.policy_net.", "action_net.", "log_std")
+
+
+class MAMLPolicy(ActorCriticPolicy):
+    """Gaussian MLP policy of the CARML paper: 2x100 ReLU, tanh on the action mean, state-independent
+    log-std (the value head is unused: MAML fits a linear baseline per task).
+
+    :param observation_space: observation space
+    :param action_space: a ``Box`` action space
+    :param lr_schedule: learning-rate schedule (SB3 builds an optimizer with it; MAML does not use it)
+    :param net_arch: SB3 ``net_arch``; default ``dict(pi=[100, 100], vf=[])``
+    :param activation_fn: hidden activation; default ``nn.ReLU``
+    :param log_std_init: initial log standard deviation (0: std 1, as in pytorch-maml-rl)
+    :param kwargs: passed to ``ActorCriticPolicy``
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        log_std_init: float = 0.0,
+        **kwargs: Any,
+    ) -> None:
+        if not isinstance(action_space, spaces.Box):
+            raise TypeError(f"MAMLPolicy needs a Box action space, got {action_space}")
+        if net_arch is None:
+            net_arch = dict(pi=[100, 100], vf=[])
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch=net_arch,
+            activation_fn=activation_fn,
+            log_std_init=log_std_init,
+            **kwargs,
+        )
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        # tanh on the action mean (the paper's output layer); the Linear keeps its parameters.
+        self.action_net = nn.Sequential(self.action_net, nn.Tanh())
+        named = dict(self.named_parameters())
+        self.actor_names = [n for n in named if n.startswith(_ACTOR_MODULES)]
+        self.actor_shapes = [named[n].shape for n in self.actor_names]
+        self.actor_sizes = [named[n].numel() for n in self.actor_names]
+
+    # --- flat actor parameters -------------------------------------------------------------------
+    @property
+    def num_actor_params(self) -> int:
+        return sum(self.actor_sizes)
+
+    def get_flat_actor_params(self) -> th.Tensor:
+        """A detached copy of the actor parameters as one vector (the theta of MAML)."""
+        named = dict(self.named_parameters())
+        return th.cat([named[n].detach().reshape(-1) for n in self.actor_names]).clone()
+
+    @th.no_grad()
+    def set_flat_actor_params(self, flat: th.Tensor) -> None:
+        named = dict(self.named_parameters())
+        for name, part in zip(self.actor_names, flat.split(self.actor_sizes)):
+            named[name].copy_(part.view_as(named[name]))
+
+    def unflatten(self, flat: th.Tensor) -> dict[str, th.Tensor]:
+        """Views of a flat vector [P] as the named actor parameters."""
+        parts = flat.split(self.actor_sizes)
+        return {n: p.view(s) for n, p, s in zip(self.actor_names, parts, self.actor_shapes)}
+
+    # --- the action distribution under given parameters ------------------------------------------
+    def _mean_log_std(self, flat: th.Tensor, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        params = self.unflatten(flat)
+        features = self.pi_features_extractor(obs)
+        pi_net = {k[len("mlp_extractor.policy_net.") :]: v for k, v in params.items() if k.startswith("mlp_")}
+        head = {k[len("action_net.") :]: v for k, v in params.items() if k.startswith("action_net.")}
+        latent = functional_call(self.mlp_extractor.policy_net, pi_net, (features,))
+        return functional_call(self.action_net, head, (latent,)), params["log_std"]
+
+    def mean_log_std(self, flat: th.Tensor, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Mean [..., N, A] and log-std [..., A] under flat parameters [..., P] for observations
+        [..., N, obs_dim]; a leading task dimension on both is mapped with ``vmap``."""
+        if flat.dim() == 1:
+            return self._mean_log_std(flat, obs)
+        if flat.dim() == 2:
+            return vmap(self._mean_log_std)(flat, obs)
+        raise ValueError(f"flat parameters must be [P] or [tasks, P], got shape {tuple(flat.shape)}")
+
+
+def gaussian_log_prob(mean: th.Tensor, log_std: th.Tensor, actions: th.Tensor) -> th.Tensor:
+    """log N(actions; mean, diag(exp(log_std))^2), summed over the action dimension."""
+    if log_std.dim() < mean.dim():
+        log_std = log_std.unsqueeze(-2)
+    z = (actions - mean) * th.exp(-log_std)
+    return (-0.5 * z.pow(2) - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+
+
+def gaussian_kl(
+    mean_old: th.Tensor, log_std_old: th.Tensor, mean_new: th.Tensor, log_std_new: th.Tensor
+) -> th.Tensor:
+    """KL(N_old || N_new) of diagonal Gaussians, summed over the action dimension."""
+    if log_std_old.dim() < mean_old.dim():
+        log_std_old = log_std_old.unsqueeze(-2)
+    if log_std_new.dim() < mean_new.dim():
+        log_std_new = log_std_new.unsqueeze(-2)
+    var_ratio = th.exp(2 * (log_std_old - log_std_new))
+    mean_term = (mean_old - mean_new).pow(2) * th.exp(-2 * log_std_new)
+    return (log_std_new - log_std_old + 0.5 * (var_ratio + mean_term) - 0.5).sum(-1)

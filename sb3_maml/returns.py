@@ -1,0 +1,102 @@
+"""From episodes to the policy-gradient batch: discounted returns, baseline, GAE, packing.
+
+Every quantity is computed on the padded [task, t, episode] layout, where the recursions over t are
+plain; the result is then packed per task to its valid steps only ([task, N] with N the largest
+number of valid steps of any task), so the networks never run on padding.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch as th
+
+from sb3_maml.baseline import baseline_features, fit_linear_baseline
+from sb3_maml.sampler import Episodes
+
+
+@dataclass
+class Batch:
+    """Policy-gradient data of a meta-batch, packed per task: [M, N, ...] with a 0/1 ``mask``."""
+
+    obs: th.Tensor
+    actions: th.Tensor
+    advantages: th.Tensor
+    mask: th.Tensor
+
+
+def discounted_returns(rewards: th.Tensor, mask: th.Tensor, gamma: float) -> th.Tensor:
+    """R_t = sum_k gamma^k r_{t+k} within each episode; rewards and mask are [M, T, B]."""
+    returns = th.zeros_like(rewards)
+    running = th.zeros_like(rewards[:, 0])
+    for t in range(rewards.shape[1] - 1, -1, -1):
+        running = (rewards[:, t] + gamma * running) * mask[:, t]
+        returns[:, t] = running
+    return returns
+
+
+def gae_advantages(
+    rewards: th.Tensor, values: th.Tensor, mask: th.Tensor, gamma: float, gae_lambda: float
+) -> th.Tensor:
+    """Generalized advantage estimation (Schulman et al. 2016); the value after an episode's last
+    step is 0 (as in MAML and pytorch-maml-rl)."""
+    values = values * mask
+    next_values = th.cat([values[:, 1:], th.zeros_like(values[:, :1])], dim=1)
+    deltas = (rewards + gamma * next_values - values) * mask
+    advantages = th.zeros_like(rewards)
+    running = th.zeros_like(rewards[:, 0])
+    for t in range(rewards.shape[1] - 1, -1, -1):
+        running = (deltas[:, t] + gamma * gae_lambda * running) * mask[:, t]
+        advantages[:, t] = running
+    return advantages
+
+
+def _pack(mask: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+    """Indices [M, N] into the flattened (t, episode) axis putting each task's valid steps first,
+    and the packed mask [M, N]."""
+    order = th.argsort(mask == 0, dim=1, stable=True)
+    counts = mask.sum(1).long()
+    n = int(counts.max())
+    return order[:, :n], (th.arange(n).unsqueeze(0) < counts.unsqueeze(1)).to(mask.dtype)
+
+
+def _gather(x: th.Tensor, index: th.Tensor) -> th.Tensor:
+    """x [M, L, ...] gathered at index [M, N] along dim 1."""
+    expanded = index.view(*index.shape, *([1] * (x.dim() - 2))).expand(*index.shape, *x.shape[2:])
+    return th.gather(x, 1, expanded)
+
+
+def process_episodes(
+    episodes: Episodes,
+    gamma: float,
+    gae_lambda: float,
+    normalize_advantages: bool,
+    dtype: th.dtype = th.float32,
+    device: th.device | str = "cpu",
+) -> Batch:
+    """Fit the linear baseline per task on discounted returns, compute GAE advantages (normalized per
+    task if asked) and pack the valid steps."""
+    to = dict(dtype=dtype, device=device)
+    n_tasks, horizon, n_eps = episodes.rewards.shape
+    rewards = th.as_tensor(episodes.rewards).to(**to)
+    mask = th.as_tensor(episodes.mask).to(**to)
+    obs = th.as_tensor(episodes.obs).to(**to).reshape(n_tasks, horizon * n_eps, -1)
+    actions = th.as_tensor(episodes.actions).to(**to).reshape(n_tasks, horizon * n_eps, -1)
+    steps = th.arange(horizon, **to).view(1, horizon, 1).expand(n_tasks, horizon, n_eps)
+
+    index, packed_mask = _pack(mask.reshape(n_tasks, -1))
+    packed_obs = _gather(obs, index)
+    features = baseline_features(packed_obs, _gather(steps.reshape(n_tasks, -1), index))
+    returns = discounted_returns(rewards, mask, gamma)
+    weights = fit_linear_baseline(features, _gather(returns.reshape(n_tasks, -1), index), packed_mask)
+    packed_values = (features @ weights.unsqueeze(-1)).squeeze(-1) * packed_mask
+    values = th.zeros(n_tasks, horizon * n_eps, **to).scatter_(1, index, packed_values)
+
+    advantages = gae_advantages(rewards, values.view_as(rewards), mask, gamma, gae_lambda)
+    advantages = _gather(advantages.reshape(n_tasks, -1), index) * packed_mask
+    if normalize_advantages:
+        count = packed_mask.sum(1, keepdim=True).clamp(min=1)
+        mean = advantages.sum(1, keepdim=True) / count
+        var = ((advantages - mean).pow(2) * packed_mask).sum(1, keepdim=True) / count
+        advantages = (advantages - mean) / (var.sqrt() + 1e-8) * packed_mask
+    return Batch(packed_obs, _gather(actions, index), advantages, packed_mask)

@@ -1,0 +1,181 @@
+"""Collect exactly ``n_episodes`` complete episodes per task from a VecEnv, into padded [T, B] arrays.
+
+Episodes are "jobs" (task, episode index) dealt to the VecEnv's slots in rounds: each round sets the
+task of every slot, resets the VecEnv and steps all slots until each has finished one episode. A slot
+whose episode is over keeps being stepped (a VecEnv steps all its envs, and SB3 auto-resets it) but
+its later transitions are discarded, so no batch mixes in a second episode. With as many slots as jobs
+(``CarmlNavVecEnv(meta_batch_size * fast_batch_size)``) one round collects the whole meta-batch, all
+tasks in one batched policy call per step. No subprocesses: nothing to hang.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_maml.policies import MAMLPolicy
+
+# Called once per vectorized step with that step's locals; returning False stops sampling.
+StepHook = Callable[[dict[str, Any]], bool]
+
+
+@dataclass
+class Episodes:
+    """``n_episodes`` episodes for each of ``n_tasks`` tasks, padded to the longest (T) episode.
+
+    Arrays are indexed [task, t, episode]; ``mask[m, t, b]`` is 1 where step t belongs to episode b.
+    ``success`` and ``collision`` are NaN where the env's info has no ``is_success`` / ``collision``.
+    """
+
+    obs: np.ndarray  # [M, T, B, obs_dim] float32
+    actions: np.ndarray  # [M, T, B, act_dim] float32 (unclipped samples of the Gaussian)
+    rewards: np.ndarray  # [M, T, B] float32
+    mask: np.ndarray  # [M, T, B] float32
+    success: np.ndarray  # [M, B] float64
+    collision: np.ndarray  # [M, B] float64
+
+    @property
+    def returns(self) -> np.ndarray:
+        """Undiscounted return of each episode, [M, B]."""
+        return (self.rewards * self.mask).sum(axis=1)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return self.mask.sum(axis=1).astype(np.int64)
+
+
+def _flag(info: dict[str, Any], key: str) -> float:
+    return float(info[key]) if key in info else np.nan
+
+
+class TaskSampler:
+    """Samples episodes of given tasks with given (per-task) actor parameters of a ``MAMLPolicy``.
+
+    :param env: the VecEnv; its (unwrapped) envs offer ``reset_task`` (or ``set_task``)
+    :param policy: the policy whose ``mean_log_std`` gives the action distribution
+    """
+
+    def __init__(self, env: VecEnv, policy: MAMLPolicy) -> None:
+        if not isinstance(env.action_space, spaces.Box):
+            raise TypeError(f"MAML needs a Box action space, got {env.action_space}")
+        self.env = env
+        self.policy = policy
+        self._low = env.action_space.low
+        self._high = env.action_space.high
+        self._set_task = "reset_task" if env.has_attr("reset_task") else "set_task"
+
+    def sample(
+        self,
+        tasks: Sequence[Any],
+        params: th.Tensor,
+        n_episodes: int,
+        on_step: StepHook | None = None,
+    ) -> Episodes | None:
+        """Collect ``n_episodes`` episodes per task; ``params`` is [P] (shared) or [len(tasks), P].
+
+        A task of ``None`` leaves the env's current task alone. Returns None if ``on_step`` asked to
+        stop (the meta-iteration is then abandoned).
+        """
+        if n_episodes < 1:
+            raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
+        n_envs = self.env.num_envs
+        job_task = np.repeat(np.arange(len(tasks)), n_episodes)
+        job_episode = np.tile(np.arange(n_episodes), len(tasks))
+        rounds = []
+        for start in range(0, len(job_task), n_envs):
+            jobs = slice(start, min(start + n_envs, len(job_task)))
+            result = self._run_round(tasks, job_task[jobs], params, on_step)
+            if result is None:
+                return None
+            rounds.append((job_task[jobs], job_episode[jobs], *result))
+        return self._assemble(rounds, len(tasks), n_episodes)
+
+    def _run_round(
+        self, tasks: Sequence[Any], slot_task: np.ndarray, params: th.Tensor, on_step: StepHook | None
+    ) -> tuple[np.ndarray, ...] | None:
+        n_envs, n_jobs = self.env.num_envs, len(slot_task)
+        # Idle slots (last round) repeat the last job's task; their transitions are discarded.
+        slot_task = np.concatenate([slot_task, np.full(n_envs - n_jobs, slot_task[-1])])
+        for i, m in enumerate(slot_task):
+            if tasks[m] is not None:
+                self.env.env_method(self._set_task, tasks[m], indices=[i])
+        obs = self.env.reset()
+        act_fn = self._actor(params, slot_task)
+        active = np.arange(n_envs) < n_jobs
+        lengths = np.zeros(n_envs, dtype=np.int64)
+        success = np.full(n_envs, np.nan)
+        collision = np.full(n_envs, np.nan)
+        obs_t, act_t, rew_t = [], [], []
+        while active.any():
+            actions = act_fn(obs)
+            new_obs, rewards, dones, infos = self.env.step(np.clip(actions, self._low, self._high))
+            obs_t.append(obs.reshape(n_envs, -1))
+            act_t.append(actions)
+            rew_t.append(rewards)
+            lengths += active
+            for i in np.flatnonzero(dones & active):
+                success[i] = _flag(infos[i], "is_success")
+                collision[i] = _flag(infos[i], "collision")
+            active &= ~dones
+            if on_step is not None and on_step(locals()) is False:
+                return None
+            obs = new_obs
+        return np.stack(obs_t), np.stack(act_t), np.stack(rew_t), lengths, success, collision
+
+    def _actor(self, params: th.Tensor, slot_task: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+        """Sampling function obs [n_envs, d] -> actions, under each slot's task parameters."""
+        policy = self.policy
+        dtype = next(policy.parameters()).dtype
+        params = params.detach().to(dtype)
+        if params.dim() == 2:
+            # Group slots by task (contiguous, equal runs in the usual layout) to batch with vmap.
+            counts = np.bincount(slot_task)
+            runs = counts[counts > 0]
+            if np.all(np.diff(slot_task) >= 0) and np.all(runs == runs[0]):
+                group_params = params[np.unique(slot_task)]
+                group_size = int(runs[0])
+            else:
+                group_params, group_size = params[slot_task], 1
+        else:
+            group_params, group_size = params, None
+
+        @th.no_grad()
+        def act(obs: np.ndarray) -> np.ndarray:
+            obs_t = th.as_tensor(obs, device=policy.device).to(dtype).reshape(len(obs), -1)
+            if group_size is not None:
+                obs_t = obs_t.view(-1, group_size, obs_t.shape[-1])
+            mean, log_std = policy.mean_log_std(group_params, obs_t)
+            if group_size is not None:
+                mean, log_std = mean.reshape(len(obs), -1), log_std.repeat_interleave(group_size, 0)
+            actions = mean + th.exp(log_std) * th.randn_like(mean)
+            return actions.cpu().numpy().astype(np.float32)
+
+        return act
+
+    @staticmethod
+    def _assemble(rounds: list[tuple[np.ndarray, ...]], n_tasks: int, n_episodes: int) -> Episodes:
+        horizon = max(r[2].shape[0] for r in rounds)
+        obs_dim, act_dim = rounds[0][2].shape[2:], rounds[0][3].shape[2:]
+        obs = np.zeros((n_tasks, horizon, n_episodes, *obs_dim), dtype=np.float32)
+        actions = np.zeros((n_tasks, horizon, n_episodes, *act_dim), dtype=np.float32)
+        rewards = np.zeros((n_tasks, horizon, n_episodes), dtype=np.float32)
+        mask = np.zeros((n_tasks, horizon, n_episodes), dtype=np.float32)
+        success = np.full((n_tasks, n_episodes), np.nan)
+        collision = np.full((n_tasks, n_episodes), np.nan)
+        for task, episode, r_obs, r_act, r_rew, lengths, r_succ, r_coll in rounds:
+            n, t_round = len(task), r_obs.shape[0]
+            lengths = lengths[:n]
+            valid = (np.arange(t_round)[:, None] < lengths[None, :]).astype(np.float32)  # [t, n]
+            obs[task, :t_round, episode] = np.swapaxes(r_obs[:, :n] * valid[..., None], 0, 1)
+            actions[task, :t_round, episode] = np.swapaxes(r_act[:, :n] * valid[..., None], 0, 1)
+            rewards[task, :t_round, episode] = (r_rew[:, :n] * valid).T
+            mask[task, :t_round, episode] = valid.T
+            success[task, episode] = r_succ[:n]
+            collision[task, episode] = r_coll[:n]
+        return Episodes(obs, actions, rewards, mask, success, collision)

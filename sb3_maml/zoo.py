@@ -1,0 +1,129 @@
+"""rl_zoo3 launcher for MAML: ``python -m sb3_maml.zoo train|enjoy [rl_zoo3 flags]``.
+
+rl_zoo3 runs any algorithm found in its ``rl_zoo3.utils.ALGOS`` table, so an external algorithm only has
+to be added to that table before rl_zoo3's own ``train``/``enjoy`` parse the command line (the pattern
+rl_zoo3 documents for external algorithms). Everything after the script name is rl_zoo3's: same flags,
+same ``logs/<algo>/<env>_<n>/`` folders, same ``<env>.zip`` checkpoints, same TensorBoard layout.
+
+One thing is added for training ``--algo maml`` on CarmlNav: rl_zoo3 builds a ``DummyVecEnv`` of
+Monitor-wrapped single envs, a Python loop per step. Through rl_zoo3's own hook for special vector envs
+(``ExperimentManager.default_vec_env_cls``) the same envs become one batched ``CarmlNavVecEnv`` (same
+transitions, same env kwargs and seed, episodes still written to rl_zoo3's monitor file), which is what
+MAML's sampler is built for. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's default.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gymnasium as gym
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import TensorBoardOutputFormat
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor
+
+SCRIPTS = ("train", "enjoy")
+ALGO_NAME = "maml"
+
+
+def register_maml() -> None:
+    """Add MAML to rl_zoo3's algorithm table (idempotent) and register CarmlNav-v0."""
+    import carml_envs  # noqa: F401  (registers CarmlNav-v0, so --gym-packages is optional)
+    from rl_zoo3.utils import ALGOS
+
+    from sb3_maml import MAML
+
+    ALGOS[ALGO_NAME] = MAML
+
+
+class EpisodeReturnLogger(BaseCallback):
+    """Write every finished episode's return and length to TensorBoard, indexed by episode number.
+
+    SB3 logs only ``rollout/ep_rew_mean`` (a running mean, against timesteps) and keeps the episode count
+    out of TensorBoard; the paper plots TD3's return per episode. The zoo YAMLs add this callback
+    (``callback: sb3_maml.zoo.EpisodeReturnLogger``); it reads the ``episode`` info that Monitor and
+    VecMonitor add, so it works with any SB3 algorithm.
+    """
+
+    def __init__(self, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        self.n_episodes = 0
+
+    def _on_step(self) -> bool:
+        writers = [f.writer for f in self.logger.output_formats if isinstance(f, TensorBoardOutputFormat)]
+        for info in self.locals.get("infos", []):
+            episode = info.get("episode")
+            if episode is None:
+                continue
+            self.n_episodes += 1
+            for writer in writers:
+                writer.add_scalar("episode/return", float(episode["r"]), self.n_episodes)
+                writer.add_scalar("episode/length", float(episode["l"]), self.n_episodes)
+        return True
+
+    def _on_training_end(self) -> None:
+        for f in self.logger.output_formats:
+            if isinstance(f, TensorBoardOutputFormat):
+                f.writer.flush()
+
+
+def _is_carml_env(env: gym.Env) -> bool:
+    import carml_envs
+
+    return isinstance(env.unwrapped, carml_envs.CarmlNavEnv)
+
+
+def carml_vec_env(env_fns: Sequence[Callable[[], gym.Env]], **vec_env_kwargs: Any) -> VecEnv:
+    """Replace rl_zoo3's list of single CarmlNav envs by one batched ``CarmlNavVecEnv``.
+
+    rl_zoo3 hands over the env factories that ``make_vec_env`` built (``gym.make`` with the YAML's
+    ``env_kwargs``, then ``Monitor``); one is called to read the env's kwargs and monitor file, then
+    closed. Envs that are not CarmlNav, or carry an extra ``env_wrapper``, go to ``DummyVecEnv`` as usual.
+    """
+    import carml_envs
+
+    if not env_fns:
+        raise ValueError("carml_vec_env needs at least one env factory")
+    probe = env_fns[0]()
+    if not isinstance(probe, Monitor) or not _is_carml_env(probe) or probe.unwrapped.spec is None:
+        return DummyVecEnv([lambda: probe, *env_fns[1:]], **vec_env_kwargs)
+    kwargs = dict(probe.unwrapped.spec.kwargs)
+    kwargs.pop("render_mode", None)  # make_vec_env asks for rgb_array; training never renders
+    writer = probe.results_writer
+    filename = writer.file_handler.name if writer is not None else None
+    info_keywords = probe.info_keywords
+    probe.close()
+    venv = carml_envs.CarmlNavVecEnv(len(env_fns), **kwargs)
+    return VecMonitor(venv, filename=filename, info_keywords=info_keywords)
+
+
+def _requested_algo(argv: Sequence[str]) -> str | None:
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--algo", default=None)
+    known, _ = parser.parse_known_args(list(argv))
+    return known.algo
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Register MAML, then run rl_zoo3's ``train`` or ``enjoy`` on the remaining arguments."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] not in SCRIPTS:
+        got = args[0] if args else "nothing"
+        raise ValueError(f"usage: python -m sb3_maml.zoo {{{'|'.join(SCRIPTS)}}} [rl_zoo3 flags]; got {got!r}")
+    script, zoo_args = args[0], args[1:]
+    register_maml()
+    from rl_zoo3.enjoy import enjoy
+    from rl_zoo3.exp_manager import ExperimentManager
+    from rl_zoo3.train import train
+
+    if script == "train" and _requested_algo(zoo_args) == ALGO_NAME:
+        ExperimentManager.default_vec_env_cls = carml_vec_env  # type: ignore[assignment]
+    sys.argv = [f"sb3_maml.zoo {script}", *zoo_args]
+    {"train": train, "enjoy": enjoy}[script]()
+
+
+if __name__ == "__main__":
+    main()

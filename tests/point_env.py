@@ -1,0 +1,147 @@
+"""The MAML paper's 2-D point navigation with the task API, for tests and benchmarks.
+
+A point starts at the origin and moves by ``0.1 * action`` per step; each task is a goal drawn
+uniformly from [-0.5, 0.5]^2, the reward is minus the distance to the goal, and an episode ends when
+the point is within 0.01 of the goal in both coordinates or after 100 steps (as in Finn et al. 2017 and
+pytorch-maml-rl's ``2DNavigation-v0``, whose action box is [-0.1, 0.1]; here the unit box is scaled).
+``PointNavVecEnv`` steps many such points in one numpy call, with the same transitions.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv
+
+HORIZON = 100
+STEP_SIZE = 0.1
+GOAL_TOLERANCE = 0.01
+
+
+def _sample_goals(rng: np.random.Generator, n: int) -> list[dict[str, np.ndarray]]:
+    return [{"goal": g} for g in rng.uniform(-0.5, 0.5, size=(n, 2))]
+
+
+class PointNavEnv(gym.Env):
+    """2-D point navigation: observation = position, action = unit-box velocity, reward = -distance."""
+
+    def __init__(self) -> None:
+        self.observation_space = spaces.Box(-np.inf, np.inf, (2,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self._task: dict[str, np.ndarray] | None = None
+        self._goal = np.zeros(2)
+        self._state = np.zeros(2)
+        self._t = 0
+
+    def sample_tasks(self, n: int) -> list[dict[str, np.ndarray]]:
+        return _sample_goals(self.np_random, n)
+
+    def reset_task(self, task: dict[str, np.ndarray] | None) -> None:
+        self._task = task
+
+    set_task = reset_task
+
+    def get_task(self) -> dict[str, np.ndarray] | None:
+        return self._task
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        task = self._task if self._task is not None else self.sample_tasks(1)[0]
+        self._goal = np.asarray(task["goal"], dtype=np.float64)
+        self._state = np.zeros(2)
+        self._t = 0
+        return self._state.astype(np.float32), {}
+
+    def step(self, action):
+        self._state = self._state + STEP_SIZE * np.clip(action, -1.0, 1.0)
+        self._t += 1
+        delta = self._state - self._goal
+        reached = bool(np.all(np.abs(delta) < GOAL_TOLERANCE))
+        reward = -float(np.linalg.norm(delta))
+        return self._state.astype(np.float32), reward, reached, self._t >= HORIZON, {"is_success": reached}
+
+
+class PointNavVecEnv(VecEnv):
+    """``n_envs`` point navigators stepped in one numpy call; SB3 auto-reset semantics."""
+
+    def __init__(self, n_envs: int) -> None:
+        env = PointNavEnv()
+        super().__init__(n_envs, env.observation_space, env.action_space)
+        self.render_mode = None
+        self._rngs = [np.random.default_rng() for _ in range(n_envs)]
+        self._tasks: list[dict[str, np.ndarray] | None] = [None] * n_envs
+        self._goals = np.zeros((n_envs, 2))
+        self._states = np.zeros((n_envs, 2))
+        self._t = np.zeros(n_envs, dtype=np.int64)
+        self._actions = np.zeros((n_envs, 2))
+
+    def _reset_one(self, i: int) -> None:
+        task = self._tasks[i] if self._tasks[i] is not None else _sample_goals(self._rngs[i], 1)[0]
+        self._goals[i] = task["goal"]
+        self._states[i] = 0.0
+        self._t[i] = 0
+
+    def reset(self) -> np.ndarray:
+        for i in range(self.num_envs):
+            if self._seeds[i] is not None:
+                self._rngs[i] = np.random.default_rng(self._seeds[i])
+            self._reset_one(i)
+        self._reset_seeds()
+        return self._states.astype(np.float32)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.clip(np.asarray(actions, dtype=np.float64), -1.0, 1.0)
+
+    def step_wait(self):
+        self._states = self._states + STEP_SIZE * self._actions
+        self._t += 1
+        delta = self._states - self._goals
+        rewards = -np.linalg.norm(delta, axis=1)
+        reached = np.all(np.abs(delta) < GOAL_TOLERANCE, axis=1)
+        truncated = (self._t >= HORIZON) & ~reached
+        dones = reached | truncated
+        obs = self._states.astype(np.float32)
+        infos: list[dict[str, Any]] = [{"is_success": bool(r)} for r in reached]
+        for i in np.flatnonzero(dones):
+            infos[i]["terminal_observation"] = obs[i].copy()
+            infos[i]["TimeLimit.truncated"] = bool(truncated[i])
+            self._reset_one(i)
+        return self._states.astype(np.float32), rewards.astype(np.float32), dones, infos
+
+    def sample_tasks(self, n: int) -> list[dict[str, np.ndarray]]:
+        return _sample_goals(self._rngs[0], n)
+
+    def close(self) -> None:
+        pass
+
+    def _indices(self, indices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        return [indices] if isinstance(indices, int) else list(indices)
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        if attr_name in ("sample_tasks", "reset_task", "set_task", "get_task"):
+            return [partial(self.env_method, attr_name, indices=[i]) for i in self._indices(indices)]
+        raise AttributeError(attr_name)
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        raise AttributeError(attr_name)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        idx = self._indices(indices)
+        if method_name in ("reset_task", "set_task"):
+            for i in idx:
+                self._tasks[i] = method_args[0]
+            return [None] * len(idx)
+        if method_name == "get_task":
+            return [self._tasks[i] for i in idx]
+        if method_name == "sample_tasks":
+            return [_sample_goals(self._rngs[i], *method_args) for i in idx]
+        raise AttributeError(method_name)
+
+    def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
+        return [False] * len(self._indices(indices))

@@ -1,0 +1,116 @@
+"""The evaluation table's statistics against independent references, and its output formats."""
+
+import csv
+import math
+
+import numpy as np
+import pytest
+
+from sb3_maml.evaluate import (
+    Episode,
+    markdown_table,
+    mean_interval,
+    parse_kwargs,
+    summarize,
+    wilson_interval,
+    write_csv,
+)
+
+
+def wilson_by_bisection(k: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
+    """The Wilson interval as its definition: the p whose score |k/n - p| / sqrt(p(1-p)/n) equals z."""
+
+    def score(p: float) -> float:
+        return abs(k / n - p) / math.sqrt(p * (1 - p) / n) - z
+
+    def root(lo: float, hi: float) -> float:
+        for _ in range(200):
+            mid = 0.5 * (lo + hi)
+            if (score(lo) > 0) == (score(mid) > 0):
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    phat, eps = k / n, 1e-15
+    low = 0.0 if k == 0 else root(eps, min(phat, 1 - eps))
+    high = 1.0 if k == n else root(max(phat, eps), 1 - eps)
+    return low, high
+
+
+@pytest.mark.parametrize(("k", "n"), [(0, 100), (1, 100), (37, 100), (50, 100), (99, 100), (100, 100), (3, 7)])
+def test_wilson_interval_matches_its_definition(k, n):
+    np.testing.assert_allclose(wilson_interval(k, n), wilson_by_bisection(k, n), atol=1e-9)
+
+
+def test_wilson_interval_known_value():
+    # 0 successes in 100 trials: the upper bound is z^2 / (n + z^2), the textbook "rule of 3.8".
+    z = 1.959963984540054
+    assert wilson_interval(0, 100)[1] == pytest.approx(z * z / (100 + z * z), rel=1e-12)
+
+
+@pytest.mark.parametrize(("k", "n"), [(1, 0), (-1, 10), (11, 10)])
+def test_wilson_interval_rejects_bad_counts(k, n):
+    with pytest.raises(ValueError, match="n|successes"):
+        wilson_interval(k, n)
+
+
+def test_mean_interval_is_mean_plus_minus_z_standard_error():
+    rng = np.random.default_rng(0)
+    x = rng.normal(3.0, 2.0, size=200)
+    mean, lo, hi = mean_interval(x)
+    se = np.sqrt(np.sum((x - x.mean()) ** 2) / (x.size - 1)) / np.sqrt(x.size)
+    assert mean == pytest.approx(x.mean())
+    assert hi - mean == pytest.approx(1.959963984540054 * se)
+    assert mean - lo == pytest.approx(hi - mean)
+    with pytest.raises(ValueError, match="at least one"):
+        mean_interval([])
+
+
+def _episode(task: int, ret: float, outcome: str) -> Episode:
+    return Episode(task=task, ret=ret, outcome=outcome, length=1, path=np.zeros((2, 2)))
+
+
+def test_summarize_counts_outcomes_and_averages_returns_per_task():
+    episodes = [
+        _episode(0, 10.0, "success"),
+        _episode(0, 20.0, "collision"),  # task 0's mean return is 15
+        _episode(1, -5.0, "timeout"),
+        _episode(2, 0.0, "collision"),
+    ]
+    row = summarize(episodes, "m.zip", "td3", "-")
+    assert (row.n_tasks, row.n_episodes) == (3, 4)
+    assert row.rates["success"][0] == 0.25
+    assert row.rates["collision"][0] == 0.5
+    assert row.rates["timeout"][0] == 0.25
+    assert row.rates["collision"][1:] == pytest.approx(wilson_interval(2, 4))
+    assert row.mean_return[0] == pytest.approx((15.0 - 5.0 + 0.0) / 3)
+    with pytest.raises(ValueError, match="unknown outcomes"):
+        summarize([_episode(0, 0.0, "crashed")], "m", "td3", "-")
+    with pytest.raises(ValueError, match="at least one episode"):
+        summarize([], "m", "td3", "-")
+
+
+def test_markdown_and_csv_hold_the_same_numbers(tmp_path):
+    row = summarize([_episode(0, 1.0, "success"), _episode(1, 3.0, "timeout")], "a.zip", "maml", "1")
+    table = markdown_table([row])
+    lines = table.strip().splitlines()
+    assert lines[0].startswith("| model | algo | adaptation steps |")
+    assert "| a.zip | maml | 1 | 2 | 2 | 50.0 [" in lines[2]
+    write_csv([row], tmp_path / "t.csv")
+    with (tmp_path / "t.csv").open() as f:
+        (record,) = list(csv.DictReader(f))
+    assert float(record["success_rate"]) == 0.5
+    assert float(record["mean_return"]) == 2.0
+    assert float(record["success_ci_low"]) == pytest.approx(wilson_interval(1, 2)[0])
+
+
+def test_parse_kwargs_reads_literals_like_rl_zoo3():
+    assert parse_kwargs(["reward:'r2'", "fixed_start:True", "goal_bonus:0", "name:r1"]) == {
+        "reward": "r2",
+        "fixed_start": True,
+        "goal_bonus": 0,
+        "name": "r1",
+    }
+    with pytest.raises(ValueError, match="key:value"):
+        parse_kwargs(["reward"])

@@ -1,0 +1,28 @@
+# MAML-3 of the CARML paper: R2 (+200 goal, -100 collision, -1 otherwise), one fixed start, random obstacles and goal.
+# Paper: at most 200 meta-iterations of 20 tasks x 20 trajectories of at most 300 steps, 2x100 ReLU policy
+# with tanh output, second order (no first-order approximation), policy-gradient inner step, TRPO outer step.
+# Budget: rl_zoo3 counts env transitions, and one meta-iteration steps at most
+# 20 tasks x 20 episodes x 300 steps x 2 (pre- and post-adaptation) = 240,000 transitions, so
+# n_timesteps = 200 x 240,000 = 4.8e7 is the budget of 200 full-length meta-iterations.
+# python -m sb3_maml.zoo train --algo maml --env CarmlNav-v0 --conf-file zoo_hparams/maml_exp3.yml
+CarmlNav-v0:
+  n_timesteps: !!float 4.8e7
+  policy: "MlpPolicy"
+  # 2x100 ReLU actor, tanh on the action mean (MAMLPolicy); no value net: MAML fits a linear baseline.
+  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU)"
+  n_envs: 20
+  meta_batch_size: 20
+  fast_batch_size: 20
+  num_inner_steps: 1
+  fast_lr: 0.1
+  gamma: 0.99
+  gae_lambda: 1.0
+  max_kl: 0.01
+  cg_iters: 10
+  cg_damping: !!float 1e-5
+  ls_max_steps: 15
+  ls_backtrack_ratio: 0.8
+  first_order: false
+  env_kwargs:
+    reward: "r2"
+    fixed_start: true
