@@ -2,13 +2,16 @@
 
 Importing this package registers ``CarmlNav-v0`` (``max_episode_steps=300``) with gymnasium;
 ``gym.make("carml_envs:CarmlNav-v0")`` imports it on demand. The single env is `CarmlNavEnv`, the
-batched SB3 vector env `CarmlNavVecEnv`, a task `NavTask`, the world constants `NavConfig`.
+batched SB3 vector env `CarmlNavVecEnv` (``gym.make_vec`` gives its gymnasium twin
+`carml_envs.gym_vector.CarmlNavVectorEnv`), a task `NavTask`, the world constants `NavConfig`;
+`record_episode` and `save_video` write episodes as GIF or MP4.
 """
 
 from gymnasium.envs.registration import register, registry
 
 from carml_envs.config import NavConfig
 from carml_envs.nav_env import CarmlNavEnv
+from carml_envs.rendering import record_episode, save_video
 from carml_envs.rewards import REWARDS
 from carml_envs.tasks import NavTask, check_task, make_task, sample_tasks
 from carml_envs.vec_env import CarmlNavVecEnv
@@ -32,5 +35,7 @@ __all__ = [
     "NavTask",
     "check_task",
     "make_task",
+    "record_episode",
     "sample_tasks",
+    "save_video",
 ]

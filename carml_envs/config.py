@@ -45,7 +45,7 @@ class NavConfig:
         n_obstacles: (min, max) count; obstacle_size: (min, max) extent (m) of a box side or of a
         polygon's circumscribed diameter; obstacle_vertices: (min, max) vertex count of the random
         convex polygons; obstacle_gap: free gap kept between obstacles, walls, start and goal (m), at
-        least the robot's diameter so every goal is reachable; min_start_goal_dist (m); blocking_prob:
+        more than the robot's diameter so every goal is reachable; min_start_goal_dist (m); blocking_prob:
         chance that the first obstacle sits on the start-goal segment.
     Reward (see `carml_envs.rewards`): ``reward`` names the function; its parameters default to the
     function's own defaults when left as None, and a parameter the function does not take is an error.
@@ -87,7 +87,15 @@ class NavConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        positive = ("arena_size", "lidar_range", "robot_radius", "goal_radius", "dt", "max_speed")
+        positive = (
+            "arena_size",
+            "lidar_fov",
+            "lidar_range",
+            "robot_radius",
+            "goal_radius",
+            "dt",
+            "max_speed",
+        )
         positive += ("max_steer", "wheelbase", "obstacle_gap", "min_start_goal_dist")
         for name in positive:
             value = getattr(self, name)
@@ -96,9 +104,8 @@ class NavConfig:
             if value <= 0:
                 raise ValueError(f"{name} must be > 0, got {value!r}")
             object.__setattr__(self, name, float(value))
-        if not 0 < self.lidar_fov <= 2 * math.pi:
+        if self.lidar_fov > 2 * math.pi:
             raise ValueError(f"lidar_fov must be in (0, 2*pi] radians, got {self.lidar_fov!r}")
-        object.__setattr__(self, "lidar_fov", float(self.lidar_fov))
         if self.max_steer >= math.pi / 2:
             raise ValueError(f"max_steer must be in (0, pi/2) radians, got {self.max_steer!r}")
         if self.max_speed * self.dt >= self.robot_radius:
@@ -108,9 +115,9 @@ class NavConfig:
             )
         if not 0 <= self.blocking_prob <= 1:
             raise ValueError(f"blocking_prob must be in [0, 1], got {self.blocking_prob!r}")
-        if self.obstacle_gap < 2 * self.robot_radius:
+        if self.obstacle_gap <= 2 * self.robot_radius:
             raise ValueError(
-                f"obstacle_gap ({self.obstacle_gap:g}) must be at least the robot's diameter "
+                f"obstacle_gap ({self.obstacle_gap:g}) must exceed the robot's diameter "
                 f"({2 * self.robot_radius:g}) so that every goal stays reachable"
             )
         self._check_layout()
@@ -130,8 +137,8 @@ class NavConfig:
         room = self.arena_size - 2 * self.obstacle_gap
         if s_hi > room:
             raise ValueError(
-                f"obstacle_size up to {s_hi:g} m cannot fit: obstacles must fit in arena_size - 2*obstacle_gap"
-                f" = {room:g} m"
+                f"obstacle_size up to {s_hi:g} m cannot fit: obstacles must fit in "
+                f"arena_size - 2*obstacle_gap = {room:g} m"
             )
         # Each obstacle claims roughly (size + gap)^2 of floor; beyond half the arena, placement fails.
         claimed = n_hi * (s_hi + self.obstacle_gap) ** 2
@@ -154,7 +161,9 @@ class NavConfig:
     def _check_start_pose(self) -> None:
         pose = tuple(self.start_pose)
         if len(pose) != 3 or not all(isinstance(v, int | float) and math.isfinite(v) for v in pose):
-            raise ValueError(f"start_pose must be three finite numbers (x, y, theta), got {self.start_pose!r}")
+            raise ValueError(
+                f"start_pose must be three finite numbers (x, y, theta), got {self.start_pose!r}"
+            )
         x, y, _ = pose
         lo, hi = self.obstacle_gap, self.arena_size - self.obstacle_gap
         if not (lo <= x <= hi and lo <= y <= hi):

@@ -75,7 +75,10 @@ class CarmlNavVectorEnv(VectorEnv):
             seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else list(seed)
             if len(seeds) != self.num_envs:
                 raise ValueError(f"need {self.num_envs} seeds, got {len(seeds)}")
-            self._rngs = [rng if s is None else seeding.np_random(s)[0] for rng, s in zip(self._rngs, seeds, strict=True)]
+            self._rngs = [
+                rng if s is None else seeding.np_random(s)[0]
+                for rng, s in zip(self._rngs, seeds, strict=True)
+            ]
         if options and "tasks" in options:
             self.set_tasks(options["tasks"])
         obs, clear = self._load(np.arange(self.num_envs))
@@ -83,7 +86,9 @@ class CarmlNavVectorEnv(VectorEnv):
         false = np.zeros(self.num_envs, dtype=bool)
         return obs, self._infos(false, false, self._batch.dist_to_goal.copy(), clear)
 
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         res = self._batch.step(actions)
         obs, reward = res.obs, res.reward
         terminated, truncated = res.terminated, res.truncated

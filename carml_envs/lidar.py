@@ -43,11 +43,20 @@ def cast(
     if fov <= math.pi:
         keep &= (local.ax >= 0) | (local.bx >= 0)
     flat = np.flatnonzero(keep)
+    inv_range = np.zeros((n, offsets.size))
+    if flat.size == 0:
+        return np.full((n, offsets.size), float(max_range))
     env = flat // keep[0].size
+    # Order rows by their rank among their env's rows: a run of equal rank holds distinct envs, so the
+    # max over an env's edges becomes a few row-wise maxima (reduceat and maximum.at are far slower).
+    first = np.flatnonzero(np.r_[True, env[1:] != env[:-1]])
+    rank = np.arange(env.size) - np.repeat(first, np.diff(np.r_[first, env.size]))
+    order = np.argsort(rank, kind="stable")
+    flat, env = flat[order], env[order]
+    bounds = np.searchsorted(rank[order], np.arange(rank.max() + 2)).tolist()
     ax, ay = local.ax.ravel()[flat], local.ay.ravel()[flat]
     bx, by = local.bx.ravel()[flat], local.by.ravel()[flat]
     scale = -1.0 / local.cross.ravel()[flat]
-    inv_range = np.zeros((n, offsets.size))
     rows = min(CHUNK_ROWS, flat.size)
     w_a, w_b, tmp = (np.empty((rows, offsets.size)) for _ in range(3))
     for lo in range(0, flat.size, CHUNK_ROWS):
@@ -65,8 +74,12 @@ def cast(
         wb -= wa  # (w(b) - w(a)) / -cross(a, b) = 1 / t
         wb *= scale[lo:hi, None]
         wb *= hit
-        group_env = env[lo:hi]
-        starts = np.flatnonzero(np.r_[True, group_env[1:] != group_env[:-1]])
-        ids = group_env[starts]
-        inv_range[ids] = np.maximum(inv_range[ids], np.maximum.reduceat(wb, starts, axis=0))
+        if n == 1:
+            np.maximum(inv_range[0], wb.max(axis=0), out=inv_range[0])
+            continue
+        for r in range(len(bounds) - 1):
+            start, stop = max(bounds[r], lo), min(bounds[r + 1], hi)
+            if start < stop:
+                ids = env[start:stop]
+                inv_range[ids] = np.maximum(inv_range[ids], wb[start - lo : stop - lo])
     return 1.0 / np.maximum(inv_range, 1.0 / max_range)

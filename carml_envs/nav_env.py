@@ -136,7 +136,13 @@ class CarmlNavEnv(gym.Env):
         }
         if self.render_mode == "human":
             self.render()
-        return result.obs[0], float(result.reward[0]), bool(result.terminated[0]), bool(result.truncated[0]), info
+        return (
+            result.obs[0],
+            float(result.reward[0]),
+            bool(result.terminated[0]),
+            bool(result.truncated[0]),
+            info,
+        )
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

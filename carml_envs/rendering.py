@@ -48,8 +48,15 @@ class NavRenderer:
         ax.set_ylim(0, cfg.arena_size)
         ax.set_aspect("equal")
         ax.set_axis_off()
-        ax.add_patch(PolygonPatch([[0, 0], [cfg.arena_size, 0], [cfg.arena_size, cfg.arena_size], [0, cfg.arena_size]],
-                                  closed=True, fill=False, edgecolor="dimgrey", linewidth=4))
+        ax.add_patch(
+            PolygonPatch(
+                [[0, 0], [cfg.arena_size, 0], [cfg.arena_size, cfg.arena_size], [0, cfg.arena_size]],
+                closed=True,
+                fill=False,
+                edgecolor="dimgrey",
+                linewidth=4,
+            )
+        )
         task = batch.tasks[i]
         for poly in task.obstacles if task is not None else ():
             ax.add_patch(PolygonPatch(np.asarray(poly.exterior.coords), closed=True, facecolor="grey"))
@@ -60,10 +67,10 @@ class NavRenderer:
         rays = np.stack([np.broadcast_to([x, y], hits.shape), hits], axis=1)
         ax.add_collection(LineCollection(rays, colors="orange", linewidths=0.4, alpha=0.6))
         gx, gy, _ = batch.goal[i]
-        ax.add_patch(Circle((gx, gy), cfg.goal_radius, color="red"))
-        ax.add_patch(Circle((x, y), cfg.robot_radius, color="green"))
+        ax.add_patch(Circle((gx, gy), cfg.goal_radius, color="red", zorder=3))
+        ax.add_patch(Circle((x, y), cfg.robot_radius, color="green", zorder=3))
         tip = (x + 1.5 * cfg.robot_radius * np.cos(theta), y + 1.5 * cfg.robot_radius * np.sin(theta))
-        ax.plot([x, tip[0]], [y, tip[1]], color="darkgreen", linewidth=2)
+        ax.plot([x, tip[0]], [y, tip[1]], color="darkgreen", linewidth=2, zorder=4)
         if self.human:
             import matplotlib.pyplot as plt
 
@@ -90,12 +97,16 @@ def save_video(frames: Sequence[np.ndarray], path: str | Path, fps: int = 10) ->
         from PIL import Image
 
         images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
-        images[0].save(path, save_all=True, append_images=images[1:], duration=max(1, round(1000 / fps)), loop=0)
+        images[0].save(
+            path, save_all=True, append_images=images[1:], duration=max(1, round(1000 / fps)), loop=0
+        )
     elif suffix == ".mp4":
         try:
             import imageio.v2 as imageio
         except ImportError as err:
-            raise ImportError("saving .mp4 needs imageio and imageio-ffmpeg: pip install 'imageio[ffmpeg]'") from err
+            raise ImportError(
+                "saving .mp4 needs imageio and imageio-ffmpeg: pip install 'imageio[ffmpeg]'"
+            ) from err
         imageio.mimsave(path, [np.asarray(f, dtype=np.uint8) for f in frames], fps=fps, macro_block_size=1)
     else:
         raise ValueError(f"unsupported video format {path.suffix!r}; valid: .gif, .mp4")
@@ -125,4 +136,9 @@ def record_episode(
         frames.append(env.render())
         done = terminated or truncated
     saved = save_video(frames, path, fps=fps)
-    return {"return": total, "length": len(frames) - 1, "is_success": bool(info.get("is_success")), "path": saved}
+    return {
+        "return": total,
+        "length": len(frames) - 1,
+        "is_success": bool(info.get("is_success")),
+        "path": saved,
+    }

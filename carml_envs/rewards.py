@@ -120,7 +120,14 @@ REWARDS: MappingProxyType = MappingProxyType(
 )
 """Reward name -> spec. ``"progress"`` is the default; ``"r1"`` and ``"r2"`` are the paper's."""
 
-REWARD_PARAMETERS = ("progress_weight", "goal_bonus", "collision_penalty", "step_cost", "critical_radius", "safety_radius")
+REWARD_PARAMETERS = (
+    "progress_weight",
+    "goal_bonus",
+    "collision_penalty",
+    "step_cost",
+    "critical_radius",
+    "safety_radius",
+)
 """Every reward parameter name any reward accepts (the config fields that hold them)."""
 
 

@@ -2,7 +2,7 @@
 
 A task is fully determined by an integer seed (`make_task`), so a task set is reproducible from a list
 of integers. Training seeds lie in [0, 2**31) and test seeds in [2**31, 2**32): the two splits are
-disjoint by construction. The generator keeps every obstacle at least ``obstacle_gap`` (>= the robot's
+disjoint by construction. The generator keeps every obstacle at least ``obstacle_gap`` (> the robot's
 diameter) from the walls, from every other obstacle, and beyond ``robot_radius + obstacle_gap`` from the
 start and the goal, so the free space is connected and every goal is reachable by the disc.
 """
@@ -98,16 +98,18 @@ class NavTask:
         for i, poly in enumerate(obstacles):
             if not isinstance(poly, Polygon):
                 raise TypeError(f"obstacle {i} must be a shapely Polygon, got {type(poly).__name__}")
-            if poly.is_empty or poly.area <= 0:
-                raise ValueError(f"obstacle {i} is empty or has zero area")
             if not poly.is_valid:
                 raise ValueError(f"obstacle {i} is not a valid polygon: {shapely.is_valid_reason(poly)}")
+            if poly.is_empty or poly.area <= 0:
+                raise ValueError(f"obstacle {i} is empty or has zero area")
         start, goal = _pose("start", self.start), _pose("goal", self.goal)
         for name, (x, y, _) in (("start", start), ("goal", goal)):
             for i, poly in enumerate(obstacles):
                 if poly.intersects(Point(x, y)):
                     raise ValueError(f"{name} ({x:g}, {y:g}) lies inside obstacle {i}")
-        if self.seed is not None and (isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer)):
+        if self.seed is not None and (
+            isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer)
+        ):
             raise TypeError(f"seed must be an int or None, got {self.seed!r}")
         edges, mask = _edge_arrays(obstacles)
         object.__setattr__(self, "obstacles", obstacles)

@@ -161,7 +161,12 @@ class CarmlNavVecEnv(VecEnv):
             obs[done_idx] = reset_obs
             dist = self._batch.dist_to_goal[done_idx]
             for i, d, c in zip(done_idx.tolist(), dist.tolist(), clear.tolist(), strict=True):
-                self.reset_infos[i] = {"is_success": False, "collision": False, "dist_to_goal": d, "clearance": c}
+                self.reset_infos[i] = {
+                    "is_success": False,
+                    "collision": False,
+                    "dist_to_goal": d,
+                    "clearance": c,
+                }
         return obs, res.reward.astype(np.float32), dones, infos
 
     def close(self) -> None:
@@ -183,8 +188,13 @@ class CarmlNavVecEnv(VecEnv):
         for i in self._indices(indices):
             setattr(self._views[i], attr_name, value)
 
-    def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
-        return [getattr(self._views[i], method_name)(*method_args, **method_kwargs) for i in self._indices(indices)]
+    def env_method(
+        self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
+    ) -> list[Any]:
+        return [
+            getattr(self._views[i], method_name)(*method_args, **method_kwargs)
+            for i in self._indices(indices)
+        ]
 
     def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
         return [False for _ in self._indices(indices)]

@@ -24,10 +24,11 @@ def baseline_features(obs: th.Tensor, t: th.Tensor) -> th.Tensor:
 
 def fit_linear_baseline(features: th.Tensor, targets: th.Tensor, mask: th.Tensor) -> th.Tensor:
     """Ridge weights [M, F] per task from features [M, N, F], targets [M, N] and a 0/1 mask [M, N]."""
-    x = features.to(th.float64) * mask.to(th.float64).unsqueeze(-1)
-    y = targets.to(th.float64) * mask.to(th.float64)
-    xtx = x.transpose(1, 2) @ x
-    xty = (x.transpose(1, 2) @ y.unsqueeze(-1)).squeeze(-1)
+    # The Gram matrices are accumulated in the features' precision (float32 is 4x faster on the
+    # paper's 274 features x 6000 steps per task); the ridge solve runs in float64.
+    x = features * mask.unsqueeze(-1)
+    xtx = (x.transpose(1, 2) @ x).to(th.float64)
+    xty = (x.transpose(1, 2) @ (targets * mask).unsqueeze(-1)).squeeze(-1).to(th.float64)
     eye = th.eye(xtx.shape[-1], dtype=th.float64)
     weights = th.zeros_like(xty)
     todo = th.ones(xtx.shape[0], dtype=th.bool)

@@ -1,11 +1,15 @@
 """Held-out evaluation of trained CarmlNav agents: ``python -m sb3_maml.evaluate MODEL.zip [MODEL.zip ...]``.
 
-One command for both algorithms of the paper. A TD3 (or any SB3) model is run with its own policy; a MAML
-model is run before and after adaptation through ``sb3_maml.evaluate_adaptation``. Every model meets the
-same held-out test tasks (``sample_tasks(n, split="test")`` after ``reset(seed=seed)``), so rows compare.
-Reported per row: success, collision and timeout rates with 95 % Wilson score intervals (episodes taken as
-independent Bernoulli draws) and the mean return with a 95 % normal interval over per-task mean returns
-(so several episodes of one task count once). The table is printed and written as markdown and CSV.
+One command for both algorithms of the paper. A TD3 model acts with its deterministic policy, one episode
+per task (env and policy are deterministic, so more would repeat it). A MAML model follows the test
+protocol of ``sb3_maml.evaluate_adaptation`` (the same ``adaptation_path``, seeded alike, so the means agree):
+per task, ``fast_batch_size`` sampled episodes of the meta-policy (0 steps), an inner step on them, as many
+episodes of the adapted policy (1 step), ...; its per-episode records are kept here for the intervals.
+Every model meets the same held-out test tasks (``sample_tasks(n, split="test")`` after
+``reset(seed=seed)``), so rows compare. Per row: success, collision and timeout rates with 95 % Wilson
+score intervals (episodes taken as independent Bernoulli draws) and the mean return with a 95 % normal
+interval over per-task mean returns (several episodes of one task count once). The table is printed and
+written as markdown and CSV.
 
 Env settings come from the rl_zoo3 run folder next to the model (``<env>/config.yml`` and ``args.yml``,
 as ``rl_zoo3.enjoy`` reads them), overridden by ``--env-kwargs``; the env's defaults otherwise.
@@ -117,19 +121,24 @@ def rollout(venv: VecEnv, predictors: Sequence[Predictor], task_ids: Sequence[in
     """
     n = venv.num_envs
     if len(predictors) != n or len(task_ids) != n:
-        raise ValueError(f"need one predictor and one task id per sub-env ({n}), got {len(predictors)}, {len(task_ids)}")
+        raise ValueError(
+            f"need one predictor and one task id per sub-env ({n}), got {len(predictors)}, {len(task_ids)}"
+        )
     obs = venv.reset()
     returns = np.zeros(n)
     lengths = np.zeros(n, dtype=int)
     paths: list[list[np.ndarray]] = [[o[129:131].copy()] for o in obs]
     episodes: dict[int, Episode] = {}
-    same = all(p is predictors[0] for p in predictors)
+    shared = all(p is predictors[0] for p in predictors)
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        """One batched call for a shared policy, else one per sub-env (each task's adapted policy)."""
+        if shared:
+            return predictors[0](obs)
+        return np.stack([predictors[i](obs[i : i + 1])[0] for i in range(n)])
+
     while len(episodes) < n:
-        if same:
-            actions = predictors[0](obs)
-        else:
-            actions = np.stack([predictors[i](obs[i : i + 1])[0] for i in range(n)])
-        obs, rewards, dones, infos = venv.step(actions)
+        obs, rewards, dones, infos = venv.step(act(obs))
         for i in range(n):
             if i in episodes:
                 continue
@@ -138,7 +147,9 @@ def rollout(venv: VecEnv, predictors: Sequence[Predictor], task_ids: Sequence[in
             last = infos[i].get("terminal_observation", obs[i]) if dones[i] else obs[i]
             paths[i].append(np.asarray(last[129:131], dtype=np.float64).copy())
             if dones[i]:
-                episodes[i] = Episode(task_ids[i], float(returns[i]), classify(infos[i]), int(lengths[i]), np.array(paths[i]))
+                episodes[i] = Episode(
+                    task_ids[i], float(returns[i]), classify(infos[i]), int(lengths[i]), np.array(paths[i])
+                )
     return [episodes[i] for i in range(n)]
 
 
@@ -162,6 +173,18 @@ def held_out_tasks(n_tasks: int, env_kwargs: dict[str, Any], seed: int) -> list[
     tasks = env.unwrapped.sample_tasks(n_tasks, split="test")
     env.close()
     return list(tasks)
+
+
+def episodes_on_tasks(
+    predictors: Sequence[Predictor], tasks: Sequence[Any], env_kwargs: dict[str, Any], seed: int = 0
+) -> list[Episode]:
+    """One episode per (predictor, task) pair, all stepped together in one vector env."""
+    venv = make_eval_env(len(tasks), env_kwargs, seed)
+    for i, task in enumerate(tasks):
+        venv.env_method("reset_task", task, indices=[i])
+    episodes = rollout(venv, predictors, list(range(len(tasks))))
+    venv.close()
+    return episodes
 
 
 def evaluate_policy_on_tasks(
@@ -189,15 +212,90 @@ def evaluate_policy_on_tasks(
 
 
 def evaluate_model(
-    model: BaseAlgorithm, algo: str, name: str, tasks: Sequence[Any], env_kwargs: dict[str, Any], args: argparse.Namespace
+    model: BaseAlgorithm,
+    algo: str,
+    name: str,
+    tasks: Sequence[Any],
+    env_kwargs: dict[str, Any],
+    args: argparse.Namespace,
 ) -> list[Row]:
     """Table rows of one model: one for a plain policy, one per adaptation step count for MAML."""
     if algo == "maml":
         return evaluate_maml(model, name, tasks, env_kwargs, args)
     episodes = evaluate_policy_on_tasks(
-        model, tasks, env_kwargs, args.episodes_per_task, deterministic=not args.stochastic, seed=args.seed
+        model,
+        tasks,
+        env_kwargs,
+        args.episodes_per_task or 1,
+        deterministic=not args.stochastic,
+        seed=args.seed,
     )
     return [summarize(episodes, name, algo, "-")]
+
+
+def maml_episodes(episodes: Any) -> list[Episode]:
+    """sb3_maml's padded ``Episodes`` [task, t, episode] as a flat list of ``Episode`` records."""
+    returns, lengths = episodes.returns, episodes.lengths
+    out = []
+    for m in range(returns.shape[0]):
+        for b in range(returns.shape[1]):
+            info = {"collision": episodes.collision[m, b] == 1, "is_success": episodes.success[m, b] == 1}
+            path = episodes.obs[m, : lengths[m, b], b, 129:131].astype(np.float64)
+            out.append(Episode(m, float(returns[m, b]), classify(info), int(lengths[m, b]), path))
+    return out
+
+
+def evaluate_maml(
+    model: Any, name: str, tasks: Sequence[Any], env_kwargs: dict[str, Any], args: argparse.Namespace
+) -> list[Row]:
+    """MAML's test protocol, as ``sb3_maml.evaluate_adaptation``: per task, episodes of the meta-policy
+    (0 steps), an inner step on them, episodes of the adapted policy (1 step), and so on; one row per
+    requested step count. The per-episode records give the intervals (evaluate_adaptation reports means).
+    """
+    import torch as th
+
+    from sb3_maml.adaptation import adaptation_path
+
+    n_episodes = args.episodes_per_task or model.fast_batch_size
+    steps = sorted(set(args.num_steps))
+    if not steps or steps[0] < 0:
+        raise ValueError(f"--num-steps must be integers >= 0, got {args.num_steps}")
+    venv = make_eval_env(len(tasks) * n_episodes, env_kwargs, args.seed)
+    th.manual_seed(args.seed)
+    rows = []
+    for k, _, episodes in adaptation_path(model, venv, list(tasks), steps[-1], n_episodes):
+        if k in steps:
+            rows.append(summarize(maml_episodes(episodes), name, "maml", str(k)))
+    venv.close()
+    return rows
+
+
+def adapted_predictors(
+    model: Any, tasks: Sequence[Any], env_kwargs: dict[str, Any], num_steps: int = 1, seed: int = 0
+) -> list[Predictor]:
+    """Per task, the deterministic action of the MAML policy adapted to it with ``num_steps`` steps."""
+    import torch as th
+
+    from sb3_maml import AdaptedPolicy
+    from sb3_maml.adaptation import adaptation_path
+
+    n_episodes = model.fast_batch_size
+    venv = make_eval_env(len(tasks) * n_episodes, env_kwargs, seed)
+    th.manual_seed(seed)
+    path = adaptation_path(model, venv, list(tasks), num_steps, n_episodes, sample_last=False)
+    params = list(path)[-1][1]  # theta^num_steps, one row per task
+    venv.close()
+    policies = [AdaptedPolicy(model.policy, params[m]) for m in range(len(tasks))]
+    return [lambda obs, p=p: p.predict(obs, deterministic=True)[0] for p in policies]
+
+
+def task_predictors(
+    model: Any, algo: str, tasks: Sequence[Any], env_kwargs: dict[str, Any], seed: int = 0
+) -> list[Predictor]:
+    """What acts in each task for pictures: TD3 its deterministic policy, MAML after one inner step."""
+    if algo == "maml":
+        return adapted_predictors(model, tasks, env_kwargs, num_steps=1, seed=seed)
+    return [lambda obs: model.predict(obs, deterministic=True)[0]] * len(tasks)
 
 
 def detect_algo(model_path: str | Path) -> str:
@@ -212,7 +310,9 @@ def detect_algo(model_path: str | Path) -> str:
         return "maml"
     if issubclass(policy_class, TD3Policy):
         return "td3"
-    raise ValueError(f"{model_path}: cannot tell the algorithm of policy {policy_class.__name__}; pass --algo")
+    raise ValueError(
+        f"{model_path}: cannot tell the algorithm of policy {policy_class.__name__}; pass --algo"
+    )
 
 
 def load_model(model_path: str | Path, algo: str) -> BaseAlgorithm:
@@ -323,10 +423,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("models", nargs="+", help="model zips (rl_zoo3's logs/<algo>/<env>_<n>/<env>.zip)")
     parser.add_argument("--algo", choices=["auto", "td3", "maml"], default="auto")
     parser.add_argument("--n-tasks", type=int, default=100, help="held-out test tasks (default 100)")
-    parser.add_argument("--episodes-per-task", type=int, default=1, help="evaluation episodes per task")
+    parser.add_argument(
+        "--episodes-per-task",
+        type=int,
+        default=None,
+        help="episodes per task (default: 1 for a deterministic policy; MAML: its fast_batch_size)",
+    )
     parser.add_argument("--num-steps", type=int, nargs="+", default=[0, 1], help="MAML adaptation steps")
-    parser.add_argument("--adapt-episodes", type=int, default=None, help="MAML: episodes per adaptation step")
-    parser.add_argument("--stochastic", action="store_true", help="sample actions (default deterministic)")
+    parser.add_argument(
+        "--stochastic", action="store_true", help="TD3: sample actions (MAML's protocol always samples)"
+    )
     parser.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE")
     parser.add_argument("--seed", type=int, default=0, help="seed of the test tasks and the rollouts")
     parser.add_argument("--out", default="results/evaluation", help="writes OUT.md and OUT.csv")

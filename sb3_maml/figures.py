@@ -28,6 +28,7 @@ from sb3_maml import evaluate  # noqa: E402
 
 Scalars = dict[str, tuple[np.ndarray, np.ndarray]]  # tag -> (steps, values)
 MAML_TAGS = ("meta/return_before", "meta/return_after")
+GIF_FRAME_SKIP, GIF_PX = 3, 240  # keeps a full-length episode GIF near 1 MB
 RUNNING_MEAN_EPISODES = 100  # SB3's ep_info_buffer length, so the curve matches rollout/ep_rew_mean
 
 
@@ -115,7 +116,9 @@ def learning_curves(runs_root: str | Path, out_dir: str | Path) -> list[Path]:
     return written
 
 
-def draw_episode(ax: Any, task: Any, episode: evaluate.Episode, arena_size: float, goal_radius: float) -> None:
+def draw_episode(
+    ax: Any, task: Any, episode: evaluate.Episode, arena_size: float, goal_radius: float
+) -> None:
     """Obstacles grey, start green with its heading, goal red (its radius), path blue; title says the end."""
     from matplotlib.patches import Circle, Polygon, Rectangle
 
@@ -135,25 +138,35 @@ def draw_episode(ax: Any, task: Any, episode: evaluate.Episode, arena_size: floa
     ax.set_title(f"{episode.outcome}, {episode.length} steps, return {episode.ret:.0f}", fontsize=8)
 
 
-def model_episodes(model_path: str | Path, n_layouts: int, seed: int) -> tuple[list[Any], list[evaluate.Episode], Any]:
+def model_env_kwargs(model_path: str | Path, overrides: dict[str, Any] | None) -> dict[str, Any]:
+    """The env kwargs the model trained with (rl_zoo3's saved config), updated by ``overrides``."""
+    return {**evaluate.saved_env_kwargs(model_path), **(overrides or {})}
+
+
+def model_episodes(
+    model_path: str | Path, n_layouts: int, seed: int, env_kwargs: dict[str, Any] | None = None
+) -> tuple[list[Any], list[evaluate.Episode]]:
     """Held-out tasks and one deterministic episode of the model on each (MAML: after one step)."""
     algo = evaluate.detect_algo(model_path)
-    env_kwargs = evaluate.saved_env_kwargs(model_path)
+    env_kwargs = model_env_kwargs(model_path, env_kwargs)
     tasks = evaluate.held_out_tasks(n_layouts, env_kwargs, seed)
     model = evaluate.load_model(model_path, algo)
-    if algo == "maml":
-        episodes = evaluate.adapted_episodes(model, tasks, env_kwargs, num_steps=1, seed=seed)
-    else:
-        episodes = evaluate.evaluate_policy_on_tasks(model, tasks, env_kwargs, seed=seed)
-    return tasks, episodes, model
+    predictors = evaluate.task_predictors(model, algo, tasks, env_kwargs, seed)
+    return tasks, evaluate.episodes_on_tasks(predictors, tasks, env_kwargs, seed)
 
 
-def plot_trajectories(model_path: str | Path, out_png: Path, n_layouts: int = 4, seed: int = 0) -> Path:
+def plot_trajectories(
+    model_path: str | Path,
+    out_png: Path,
+    n_layouts: int = 4,
+    seed: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+) -> Path:
     """Paths of a trained model on ``n_layouts`` held-out test layouts, one panel each."""
     import carml_envs
 
-    tasks, episodes, _ = model_episodes(model_path, n_layouts, seed)
-    config = carml_envs.CarmlNavEnv(**evaluate.saved_env_kwargs(model_path)).config
+    tasks, episodes = model_episodes(model_path, n_layouts, seed, env_kwargs)
+    config = carml_envs.NavConfig.from_kwargs(**model_env_kwargs(model_path, env_kwargs))
     cols = min(n_layouts, 4)
     rows = -(-n_layouts // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.8 * rows), dpi=100, squeeze=False)
@@ -169,14 +182,66 @@ def plot_trajectories(model_path: str | Path, out_png: Path, n_layouts: int = 4,
     return out_png
 
 
+def save_episode_gif(
+    model_path: str | Path,
+    out_gif: Path,
+    seed: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+    frame_skip: int = GIF_FRAME_SKIP,
+    size_px: int = GIF_PX,
+) -> Path:
+    """One held-out episode of the model rendered by the env (``render_mode="rgb_array"``), every
+    ``frame_skip``-th frame shrunk to ``size_px`` (a full 300-step episode at 480 px is ~13 MB), saved with
+    carml_envs' ``save_video``."""
+    import gymnasium as gym
+    from PIL import Image
+
+    from carml_envs.rendering import save_video
+
+    if frame_skip < 1 or size_px < 16:
+        raise ValueError(f"need frame_skip >= 1 and size_px >= 16, got {frame_skip}, {size_px}")
+    algo = evaluate.detect_algo(model_path)
+    env_kwargs = model_env_kwargs(model_path, env_kwargs)
+    (task,) = evaluate.held_out_tasks(1, env_kwargs, seed)
+    model = evaluate.load_model(model_path, algo)
+    (predict,) = evaluate.task_predictors(model, algo, [task], env_kwargs, seed)
+    env = gym.make(evaluate.ENV_ID, render_mode="rgb_array", **env_kwargs)
+    obs, _ = env.reset(seed=seed, options={"task": task})
+    frames, done, t = [env.render()], False, 0
+    while not done:
+        obs, _, terminated, truncated, _ = env.step(predict(obs[None])[0])
+        done, t = terminated or truncated, t + 1
+        if done or t % frame_skip == 0:
+            frames.append(env.render())
+    env.close()
+    small = [np.asarray(Image.fromarray(f).resize((size_px, size_px), Image.LANCZOS)) for f in frames]
+    out_gif.parent.mkdir(parents=True, exist_ok=True)
+    fps = max(1, round(env.metadata.get("render_fps", 10) / frame_skip))
+    return save_video(small, out_gif, fps=fps)
+
+
+def model_stem(model_path: str | Path) -> str:
+    """File stem for a model's pictures: rl_zoo3's ``logs/<exp>/<algo>/<env>_<n>/<env>.zip`` gives
+    ``<exp>-<env>_<n>``; any other zip its own stem."""
+    path = Path(model_path)
+    if path.stem == evaluate.ENV_ID and len(path.parents) >= 3:
+        return f"{path.parents[2].name}-{path.parent.name}"
+    return path.stem
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sb3_maml.figures", description=__doc__.split("\n")[0])
     parser.add_argument("--runs", default="runs", help="TensorBoard root (rl_zoo3's -tb folder)")
     parser.add_argument("--out", default="docs/figures", help="where the PNGs (and GIFs) go")
-    parser.add_argument("--model", nargs="*", default=[], help="model zips to draw on held-out layouts")
+    parser.add_argument(
+        "--model", nargs="+", action="extend", default=[], help="model zips to draw on held-out layouts"
+    )
     parser.add_argument("--n-layouts", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--no-gif", action="store_true", help="skip the episode GIF")
+    parser.add_argument(
+        "--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE", help="override saved ones"
+    )
     return parser
 
 
@@ -184,12 +249,14 @@ def main(argv: Sequence[str] | None = None) -> list[Path]:
     """Write every figure and print where."""
     args = build_parser().parse_args(argv)
     out = Path(args.out)
+    env_kwargs = evaluate.parse_kwargs(args.env_kwargs)
     written = learning_curves(args.runs, out) if Path(args.runs).is_dir() or not args.model else []
     for model_path in args.model:
-        stem = Path(model_path).parent.parent.parent.name + "-" + Path(model_path).parent.name
-        written.append(plot_trajectories(model_path, out / f"{stem}-trajectories.png", args.n_layouts, args.seed))
+        stem = model_stem(model_path)
+        png = out / f"{stem}-trajectories.png"
+        written.append(plot_trajectories(model_path, png, args.n_layouts, args.seed, env_kwargs))
         if not args.no_gif:
-            written.append(save_episode_gif(model_path, out / f"{stem}-episode.gif", args.seed))
+            written.append(save_episode_gif(model_path, out / f"{stem}-episode.gif", args.seed, env_kwargs))
     for path in written:
         print(f"wrote {path}")
     return written

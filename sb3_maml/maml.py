@@ -17,7 +17,6 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import safe_mean
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_maml.adaptation import AdaptedPolicy, adaptation_path
@@ -57,7 +56,9 @@ def check_meta_env(env: gym.Env | VecEnv) -> None:
     if not any(has(name) for name in _SET_TASK_NAMES):
         missing.append("reset_task(task) (or set_task(task))")
     if missing:
-        raise ValueError(f"MAML needs an env whose unwrapped env offers the task API; missing: {', '.join(missing)}")
+        raise ValueError(
+            f"MAML needs an env whose unwrapped env offers the task API; missing: {', '.join(missing)}"
+        )
 
 
 def make_meta_vec_env(env_id: str, n_envs: int) -> VecEnv:
@@ -365,12 +366,9 @@ class MAML(BaseAlgorithm):
         """
         env, tasks = self._adaptation_env(task_or_env)
         num_steps = self.num_inner_steps if num_steps is None else num_steps
-        params = None
-        for _, params, _ in adaptation_path(
-            self, env, tasks, num_steps, n_episodes, fast_lr, sample_last=False
-        ):
-            pass
-        return AdaptedPolicy(self.policy, params[0])
+        path = adaptation_path(self, env, tasks, num_steps, n_episodes, fast_lr, sample_last=False)
+        *_, (_, adapted, _) = path
+        return AdaptedPolicy(self.policy, adapted[0])
 
     def _adaptation_env(self, task_or_env: Any) -> tuple[VecEnv, list[Any]]:
         if isinstance(task_or_env, (gym.Env, VecEnv)):

@@ -4,7 +4,7 @@ For tasks i with inner batches D_i^0..D_i^{K-1} and a validation batch D_i' (sam
 parameters), the adaptation is theta_i^{k+1} = theta_i^k - alpha grad L_in(theta_i^k; D_i^k),
 theta_i^0 = theta, and the outer (TRPO) problem is
 
-    min_theta  mean_i surrogate(theta_i^K(theta); D_i')   s.t.  mean_i KL(pi_old || pi_{theta_i^K(theta)}) <= delta.
+    min_theta mean_i surrogate(theta_i^K(theta); D_i')  s.t.  mean_i KL(pi_old || pi_theta_i^K) <= delta.
 
 All tasks are evaluated at once: per-task parameters are a [M, P] tensor, the policy is mapped over
 tasks with ``vmap``.
@@ -96,7 +96,12 @@ class MetaObjective:
         with th.no_grad():  # the sampler's log-probabilities, the constants of the LVC ratio
             self._inner_old_log_probs.append(log_prob(self.policy, params.detach(), batch))
         new_params, grad = inner_step(
-            self.policy, params, batch, self.fast_lr, self.inner_loss, self._inner_old_log_probs[-1],
+            self.policy,
+            params,
+            batch,
+            self.fast_lr,
+            self.inner_loss,
+            self._inner_old_log_probs[-1],
             create_graph=not self.first_order,
         )
         if self.first_order:
@@ -123,7 +128,7 @@ class MetaObjective:
     def _adapt(self, theta: th.Tensor) -> th.Tensor:
         """The adapted parameters [M, P] at any theta, on the stored inner batches (no graph kept)."""
         params = theta.expand(self.valid_batch.obs.shape[0], -1)
-        for batch, old in zip(self.train_batches, self._inner_old_log_probs):
+        for batch, old in zip(self.train_batches, self._inner_old_log_probs, strict=True):
             params = inner_step(self.policy, params, batch, self.fast_lr, self.inner_loss, old)[0].detach()
         return params
 
@@ -139,7 +144,7 @@ class MetaObjective:
 
     @property
     def loss_old(self) -> float:
-        return float(self._loss)
+        return float(self._loss.detach())
 
     def gradient(self) -> th.Tensor:
         """d surrogate / d theta at theta_old, through the adaptation, [P]."""

@@ -83,13 +83,13 @@ class MAMLPolicy(ActorCriticPolicy):
     @th.no_grad()
     def set_flat_actor_params(self, flat: th.Tensor) -> None:
         named = dict(self.named_parameters())
-        for name, part in zip(self.actor_names, flat.split(self.actor_sizes)):
+        for name, part in zip(self.actor_names, flat.split(self.actor_sizes), strict=True):
             named[name].copy_(part.view_as(named[name]))
 
     def unflatten(self, flat: th.Tensor) -> dict[str, th.Tensor]:
         """Views of a flat vector [P] as the named actor parameters."""
         parts = flat.split(self.actor_sizes)
-        return {n: p.view(s) for n, p, s in zip(self.actor_names, parts, self.actor_shapes)}
+        return {n: p.view(s) for n, p, s in zip(self.actor_names, parts, self.actor_shapes, strict=True)}
 
     # --- the action distribution under given parameters ------------------------------------------
     def _mean_log_std(self, flat: th.Tensor, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:

@@ -168,12 +168,13 @@ class TaskSampler:
         mask = np.zeros((n_tasks, horizon, n_episodes), dtype=np.float32)
         success = np.full((n_tasks, n_episodes), np.nan)
         collision = np.full((n_tasks, n_episodes), np.nan)
+        # Steps after an episode's end hold the next (discarded) episode's data: masked, never used.
         for task, episode, r_obs, r_act, r_rew, lengths, r_succ, r_coll in rounds:
             n, t_round = len(task), r_obs.shape[0]
             lengths = lengths[:n]
             valid = (np.arange(t_round)[:, None] < lengths[None, :]).astype(np.float32)  # [t, n]
-            obs[task, :t_round, episode] = np.swapaxes(r_obs[:, :n] * valid[..., None], 0, 1)
-            actions[task, :t_round, episode] = np.swapaxes(r_act[:, :n] * valid[..., None], 0, 1)
+            obs[task, :t_round, episode] = np.swapaxes(r_obs[:, :n], 0, 1)
+            actions[task, :t_round, episode] = np.swapaxes(r_act[:, :n], 0, 1)
             rewards[task, :t_round, episode] = (r_rew[:, :n] * valid).T
             mask[task, :t_round, episode] = valid.T
             success[task, episode] = r_succ[:n]

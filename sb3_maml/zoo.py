@@ -31,9 +31,9 @@ ALGO_NAME = "maml"
 
 def register_maml() -> None:
     """Add MAML to rl_zoo3's algorithm table (idempotent) and register CarmlNav-v0."""
-    import carml_envs  # noqa: F401  (registers CarmlNav-v0, so --gym-packages is optional)
     from rl_zoo3.utils import ALGOS
 
+    import carml_envs  # noqa: F401  (registers CarmlNav-v0, so --gym-packages is optional)
     from sb3_maml import MAML
 
     ALGOS[ALGO_NAME] = MAML
@@ -70,6 +70,31 @@ class EpisodeReturnLogger(BaseCallback):
                 f.writer.flush()
 
 
+class StopAfterMetaIterations(BaseCallback):
+    """Stop MAML after ``max_meta_iterations`` meta-iterations (the paper's budget is 200).
+
+    rl_zoo3 budgets in ``n_timesteps``; a meta-iteration steps a varying number of transitions (episodes
+    end early on collisions), so the MAML YAMLs give the timestep bound of 200 full-length iterations and
+    this callback ends the run at the 200th. MAML calls ``on_rollout_start`` once per meta-iteration and
+    abandons an iteration whose ``on_step`` returns False, so only one vectorized step is wasted.
+    """
+
+    def __init__(self, max_meta_iterations: int, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if isinstance(max_meta_iterations, bool) or not isinstance(max_meta_iterations, int):
+            raise TypeError(f"max_meta_iterations must be an int, got {max_meta_iterations!r}")
+        if max_meta_iterations < 1:
+            raise ValueError(f"max_meta_iterations must be >= 1, got {max_meta_iterations}")
+        self.max_meta_iterations = max_meta_iterations
+        self.meta_iterations_started = 0
+
+    def _on_rollout_start(self) -> None:
+        self.meta_iterations_started += 1
+
+    def _on_step(self) -> bool:
+        return self.meta_iterations_started <= self.max_meta_iterations
+
+
 def _is_carml_env(env: gym.Env) -> bool:
     import carml_envs
 
@@ -91,7 +116,6 @@ def carml_vec_env(env_fns: Sequence[Callable[[], gym.Env]], **vec_env_kwargs: An
     if not isinstance(probe, Monitor) or not _is_carml_env(probe) or probe.unwrapped.spec is None:
         return DummyVecEnv([lambda: probe, *env_fns[1:]], **vec_env_kwargs)
     kwargs = dict(probe.unwrapped.spec.kwargs)
-    kwargs.pop("render_mode", None)  # make_vec_env asks for rgb_array; training never renders
     writer = probe.results_writer
     filename = writer.file_handler.name if writer is not None else None
     info_keywords = probe.info_keywords
@@ -112,7 +136,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] not in SCRIPTS:
         got = args[0] if args else "nothing"
-        raise ValueError(f"usage: python -m sb3_maml.zoo {{{'|'.join(SCRIPTS)}}} [rl_zoo3 flags]; got {got!r}")
+        raise ValueError(
+            f"usage: python -m sb3_maml.zoo {{{'|'.join(SCRIPTS)}}} [rl_zoo3 flags]; got {got!r}"
+        )
     script, zoo_args = args[0], args[1:]
     register_maml()
     from rl_zoo3.enjoy import enjoy
@@ -120,7 +146,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     from rl_zoo3.train import train
 
     if script == "train" and _requested_algo(zoo_args) == ALGO_NAME:
-        ExperimentManager.default_vec_env_cls = carml_vec_env  # type: ignore[assignment]
+        ExperimentManager.default_vec_env_cls = staticmethod(carml_vec_env)  # type: ignore[assignment]
     sys.argv = [f"sb3_maml.zoo {script}", *zoo_args]
     {"train": train, "enjoy": enjoy}[script]()
 

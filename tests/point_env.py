@@ -71,7 +71,6 @@ class PointNavVecEnv(VecEnv):
     def __init__(self, n_envs: int) -> None:
         env = PointNavEnv()
         super().__init__(n_envs, env.observation_space, env.action_space)
-        self.render_mode = None
         self._rngs = [np.random.default_rng() for _ in range(n_envs)]
         self._tasks: list[dict[str, np.ndarray] | None] = [None] * n_envs
         self._goals = np.zeros((n_envs, 2))
@@ -126,6 +125,8 @@ class PointNavVecEnv(VecEnv):
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
         if attr_name in ("sample_tasks", "reset_task", "set_task", "get_task"):
             return [partial(self.env_method, attr_name, indices=[i]) for i in self._indices(indices)]
+        if attr_name == "render_mode":
+            return [None] * len(self._indices(indices))
         raise AttributeError(attr_name)
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:

@@ -38,7 +38,9 @@ def wilson_by_bisection(k: int, n: int, z: float = 1.959963984540054) -> tuple[f
     return low, high
 
 
-@pytest.mark.parametrize(("k", "n"), [(0, 100), (1, 100), (37, 100), (50, 100), (99, 100), (100, 100), (3, 7)])
+@pytest.mark.parametrize(
+    ("k", "n"), [(0, 100), (1, 100), (37, 100), (50, 100), (99, 100), (100, 100), (3, 7)]
+)
 def test_wilson_interval_matches_its_definition(k, n):
     np.testing.assert_allclose(wilson_interval(k, n), wilson_by_bisection(k, n), atol=1e-9)
 

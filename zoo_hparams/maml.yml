@@ -8,7 +8,8 @@ CarmlNav-v0:
   policy: "MlpPolicy"
   # 2x100 ReLU actor, tanh on the action mean (MAMLPolicy); no value net: MAML fits a linear baseline.
   policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU)"
-  n_envs: 20
+  # One CarmlNavVecEnv slot per (task, episode): a meta-batch is sampled in one batched round.
+  n_envs: 400
   meta_batch_size: 20
   fast_batch_size: 20
   num_inner_steps: 1
@@ -21,3 +22,7 @@ CarmlNav-v0:
   ls_max_steps: 15
   ls_backtrack_ratio: 0.8
   first_order: false
+  # Ends the run at exactly 200 meta-iterations when episodes are shorter than the horizon.
+  callback:
+    - sb3_maml.zoo.StopAfterMetaIterations:
+        max_meta_iterations: 200

@@ -1,0 +1,102 @@
+"""Seconds per MAML-TRPO meta-iteration, split into sampling / inner / outer, against bare env stepping.
+
+Cases (second-order, LVC inner loss, TRPO max_kl 0.01, cg_iters 10, cg_damping 1e-5, line search 15/0.8):
+- ``point``: the MAML paper's 2-D point navigation with pytorch-maml-rl's settings, 20 tasks x 20
+  episodes x 100 steps, fast_lr 0.1 (``tests/point_env.py``, 400 points stepped by one numpy VecEnv).
+- ``carml``: the CARML paper's scale on CarmlNav-v0, 20 tasks x 20 episodes x up to 300 steps, in one
+  ``CarmlNavVecEnv(400)``.
+
+"bare" is the same number of vector steps of the same VecEnv with uniform random actions; the ratio is
+meta-iteration time / bare time. Each case runs in its own process so that its peak RSS is its own.
+Usage: ``OMP_NUM_THREADS=1 python benchmarks/meta_iteration.py [--case point|carml] [--iterations N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_case(case: str, iterations: int, threads: int) -> None:
+    import torch as th
+    from stable_baselines3.common.logger import KVWriter, Logger
+
+    from sb3_maml import MAML
+
+    th.set_num_threads(threads)
+    if case == "point":
+        sys.path.insert(0, str(ROOT / "tests"))
+        from point_env import PointNavVecEnv
+
+        env = PointNavVecEnv(400)
+    else:
+        import carml_envs
+
+        env = carml_envs.CarmlNavVecEnv(400)
+
+    class Capture(KVWriter):
+        def __init__(self) -> None:
+            self.rows: list[dict] = []
+
+        def write(self, key_values, key_excluded, step=0) -> None:
+            self.rows.append(dict(key_values))
+
+    capture = Capture()
+    model = MAML("MlpPolicy", env, seed=0)
+    model.set_logger(Logger(folder=None, output_formats=[capture]))
+    start = time.perf_counter()
+    model.learn(1)  # warm-up iteration (allocator, first-call overheads): not reported
+    warm = time.perf_counter() - start
+    totals = []
+    for _ in range(iterations):
+        steps_before = model.num_timesteps
+        start = time.perf_counter()
+        model.learn(1, reset_num_timesteps=False)
+        totals.append((time.perf_counter() - start, model.num_timesteps - steps_before))
+    rows = capture.rows[1:]
+    seconds = float(np.mean([t for t, _ in totals]))
+    vec_steps = int(np.mean([n for _, n in totals])) // env.num_envs
+    env.reset()
+    rng = np.random.default_rng(0)
+    start = time.perf_counter()
+    for _ in range(vec_steps):
+        env.step(rng.uniform(-1, 1, (env.num_envs, *env.action_space.shape)).astype(np.float32))
+    bare = time.perf_counter() - start
+    split = {k: float(np.mean([r[f"time/{k}_s"] for r in rows])) for k in ("sample", "inner", "outer")}
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(
+        f"{case:5s} threads={threads} iterations={iterations} (+1 warm-up, {warm:.2f} s) "
+        f"transitions/iter={vec_steps * env.num_envs}\n"
+        f"      s/iter={seconds:.2f}  sample={split['sample']:.2f}  inner={split['inner']:.2f}  "
+        f"outer={split['outer']:.2f}  bare_env={bare:.2f}  ratio={seconds / bare:.1f}  peak_rss={rss:.0f} MB",
+        flush=True,
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--case", choices=["point", "carml"], help="run one case in this process")
+    parser.add_argument("--iterations", type=int, default=2, help="timed meta-iterations per case")
+    parser.add_argument("--threads", type=int, default=int(os.environ.get("OMP_NUM_THREADS", "1")))
+    args = parser.parse_args()
+    if args.case:
+        run_case(args.case, args.iterations, args.threads)
+        return
+    for case in ("point", "carml"):
+        cmd = [sys.executable, __file__, "--case", case, "--iterations", str(args.iterations)]
+        subprocess.run([*cmd, "--threads", str(args.threads)], check=True, cwd=ROOT)
+
+
+if __name__ == "__main__":
+    main()

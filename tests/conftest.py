@@ -1,0 +1,56 @@
+"""Shared fixtures of the env tests: shapely reference geometry, independent of the numpy kernels."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import shapely
+from shapely.geometry import LineString, Point, box
+
+from carml_envs import NavConfig, NavTask
+
+
+def shapely_scan(
+    task: NavTask, pose: tuple[float, float, float], config: NavConfig, offsets: np.ndarray
+) -> np.ndarray:
+    """Naive reference LIDAR: one LineString per beam intersected with the obstacle and wall boundaries."""
+    x, y, theta = pose
+    boundary = shapely.union_all(
+        [p.boundary for p in task.obstacles] + [box(0, 0, config.arena_size, config.arena_size).boundary]
+    )
+    reach = config.lidar_range
+    beams = [
+        LineString([(x, y), (x + reach * math.cos(theta + b), y + reach * math.sin(theta + b))])
+        for b in offsets
+    ]
+    hits = shapely.intersection(np.array(beams, dtype=object), boundary)
+    dist = shapely.distance(Point(x, y), hits)
+    return np.where(shapely.is_empty(hits), reach, np.minimum(dist, reach))
+
+
+def shapely_clearance(task: NavTask, xy: tuple[float, float], config: NavConfig) -> float:
+    """Reference clearance: shapely distance to obstacles and walls minus the radius, negated inside."""
+    pt = Point(xy)
+    walls = box(0, 0, config.arena_size, config.arena_size).boundary
+    dists = [walls.distance(pt)] + [p.exterior.distance(pt) for p in task.obstacles]
+    inside = any(p.contains(pt) for p in task.obstacles)
+    return (-min(dists) if inside else min(dists)) - config.robot_radius
+
+
+@pytest.fixture(scope="session")
+def config() -> NavConfig:
+    return NavConfig()
+
+
+@pytest.fixture
+def box_task() -> NavTask:
+    """One 1 m x 2 m box at x in [4.05, 5.05], y in [4, 6]; start (2, 5) facing it, goal behind it."""
+    return NavTask((box(4.05, 4.0, 5.05, 6.0),), (2.0, 5.0, 0.0), (8.0, 5.0, 0.0))
+
+
+@pytest.fixture(scope="session")
+def reference():
+    """The shapely reference functions (scan, clearance)."""
+    return shapely_scan, shapely_clearance

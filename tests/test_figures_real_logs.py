@@ -1,0 +1,113 @@
+"""``sb3_maml.figures`` on real, short TensorBoard logs of TD3 and MAML trained on CarmlNav-v0."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from matplotlib import image as mpimg
+from PIL import Image
+from stable_baselines3 import TD3
+
+from sb3_maml import MAML
+from sb3_maml.figures import (
+    main,
+    model_episodes,
+    plot_learning_curve,
+    read_scalars,
+    run_name,
+    running_mean,
+)
+from sb3_maml.zoo import EpisodeReturnLogger
+
+ENV_KWARGS = {"reward": "r2", "horizon": 30}
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    """A TD3 and a MAML run, each writing TensorBoard logs and a zip, as the zoo layout names them."""
+    root = tmp_path_factory.mktemp("fig")
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env("CarmlNav-v0", 1, seed=0, env_kwargs=ENV_KWARGS)
+    td3 = TD3("MlpPolicy", env, learning_starts=60, batch_size=16, buffer_size=500, seed=0)
+    td3.tensorboard_log = str(root / "runs" / "td3_exp2" / "CarmlNav-v0")
+    logger = EpisodeReturnLogger()
+    td3.learn(200, callback=logger, log_interval=1)
+    td3.save(root / "td3.zip")
+
+    import carml_envs
+
+    maml_env = carml_envs.CarmlNavVecEnv(4, **ENV_KWARGS)
+    maml = MAML("MlpPolicy", maml_env, meta_batch_size=2, fast_batch_size=2, seed=0)
+    maml.tensorboard_log = str(root / "runs" / "maml_exp3" / "CarmlNav-v0")
+    maml.learn(1, log_interval=1)  # one meta-iteration (a started one is finished) ...
+    maml.learn(1, log_interval=1, reset_num_timesteps=False)  # ... and a second, same TensorBoard run
+    maml.save(root / "maml.zip")
+    return root, td3, logger, maml
+
+
+def test_td3_episode_returns_in_tensorboard_are_monitors(runs):
+    root, td3, logger, _ = runs
+    (run,) = (root / "runs" / "td3_exp2" / "CarmlNav-v0").iterdir()
+    scalars = read_scalars(run)
+    episodes, returns = scalars["episode/return"]
+    assert logger.n_episodes == td3._episode_num >= 5
+    np.testing.assert_array_equal(episodes, np.arange(1, logger.n_episodes + 1))
+    monitor = [info["r"] for info in td3.ep_info_buffer]  # Monitor's own record of the same episodes
+    np.testing.assert_allclose(returns[-len(monitor) :], monitor, rtol=1e-6)
+    assert run_name(run, root / "runs") == "td3_exp2-TD3_1"
+
+
+def test_figures_cli_writes_the_learning_curves_and_pictures(runs, tmp_path):
+    root = runs[0]
+    written = main(
+        ["--runs", str(root / "runs"), "--out", str(tmp_path), "--model", str(root / "td3.zip")]
+        + ["--model", str(root / "maml.zip"), "--n-layouts", "2", "--env-kwargs", "horizon:30", "reward:'r2'"]
+    )
+    names = sorted(p.name for p in written)
+    assert names == sorted(
+        [
+            "maml_exp3-MAML_1.png",
+            "td3_exp2-TD3_1.png",
+            "td3-trajectories.png",
+            "td3-episode.gif",
+            "maml-trajectories.png",
+            "maml-episode.gif",
+        ]
+    )
+    for path in written:
+        assert path.stat().st_size > 1000
+        if path.suffix == ".png":
+            assert mpimg.imread(path).shape[2] in (3, 4)
+    gif = Image.open(tmp_path / "td3-episode.gif")
+    assert gif.size == (240, 240) and gif.n_frames >= 2
+
+
+def test_maml_curve_has_one_point_per_meta_iteration(runs):
+    root, _, _, maml = runs
+    (run,) = (root / "runs" / "maml_exp3" / "CarmlNav-v0").iterdir()
+    scalars = read_scalars(run)
+    assert scalars["meta/return_before"][1].size == scalars["meta/return_after"][1].size == 2
+    assert scalars["meta/return_after"][0][-1] == maml.num_timesteps
+
+
+def test_trajectories_start_at_the_task_start(runs):
+    root = runs[0]
+    for zip_name in ("td3.zip", "maml.zip"):
+        tasks, episodes = model_episodes(root / zip_name, 3, seed=1, env_kwargs=ENV_KWARGS)
+        for task, episode in zip(tasks, episodes, strict=True):
+            np.testing.assert_allclose(episode.path[0], task.start[:2], atol=1e-5)
+            assert len(episode.path) == episode.length + 1 <= ENV_KWARGS["horizon"] + 1
+
+
+def test_running_mean_matches_a_plain_loop():
+    x = np.random.default_rng(0).normal(size=250)
+    expected = [x[max(0, i - 99) : i + 1].mean() for i in range(len(x))]
+    np.testing.assert_allclose(running_mean(x, 100), expected)
+    with pytest.raises(ValueError, match="window"):
+        running_mean(x, 0)
+
+
+def test_learning_curve_needs_return_scalars(tmp_path):
+    with pytest.raises(ValueError, match="no return scalars"):
+        plot_learning_curve({"train/kl": (np.arange(3), np.ones(3))}, "x", tmp_path / "x.png")

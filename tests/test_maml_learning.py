@@ -1,0 +1,34 @@
+"""MAML learns on the MAML paper's 2-D point navigation: adaptation helps, meta-training helps more."""
+
+from __future__ import annotations
+
+import numpy as np
+from point_env import PointNavVecEnv
+from stable_baselines3.common.logger import KVWriter, Logger
+
+from sb3_maml import MAML
+
+
+class Capture(KVWriter):
+    def __init__(self) -> None:
+        self.rows: list[dict] = []
+
+    def write(self, key_values, key_excluded, step=0) -> None:
+        self.rows.append(dict(key_values))
+
+
+def test_adaptation_and_meta_training_improve_the_return():
+    tasks, episodes, iterations = 10, 10, 6
+    model = MAML(
+        "MlpPolicy", PointNavVecEnv(tasks * episodes), meta_batch_size=tasks, fast_batch_size=episodes, seed=0
+    )
+    capture = Capture()
+    model.set_logger(Logger(folder=None, output_formats=[capture]))
+    model.learn(iterations * 2 * tasks * episodes * 100)
+    before = np.array([r["meta/return_before"] for r in capture.rows])
+    after = np.array([r["meta/return_after"] for r in capture.rows])
+    assert len(after) == iterations
+    # One inner step helps in every late iteration, by a margin (returns are about -50 here).
+    assert np.all(after[-3:] > before[-3:] + 3.0), (before, after)
+    # Meta-training improves the post-adaptation return.
+    assert after[-2:].mean() > after[:2].mean() + 3.0, after

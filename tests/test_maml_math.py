@@ -1,0 +1,271 @@
+"""The math of sb3_maml against independent references: finite differences, dense Hessians, a direct
+linear solve, and the closed-form Hessian of a Gaussian bandit's expected return."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from torch import nn
+
+from sb3_maml.baseline import baseline_features, fit_linear_baseline
+from sb3_maml.meta_objective import MetaObjective, log_prob
+from sb3_maml.objectives import inner_loss, surrogate_loss
+from sb3_maml.policies import MAMLPolicy, gaussian_kl, gaussian_log_prob
+from sb3_maml.returns import Batch, process_episodes
+from sb3_maml.sampler import Episodes
+from sb3_maml.trpo import conjugate_gradient, trpo_step
+
+ALPHA = 0.3
+OBS_DIM, ACT_DIM, N_TASKS, N = 3, 2, 3, 40
+
+
+def small_policy(seed: int = 0, hidden: int = 6) -> MAMLPolicy:
+    """float64 MAMLPolicy with tanh hidden units (smooth, so finite differences are exact to O(eps^2))."""
+    th.manual_seed(seed)
+    policy = MAMLPolicy(
+        spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32),
+        spaces.Box(-1, 1, (ACT_DIM,), np.float32),
+        lambda _: 1e-3,
+        net_arch=dict(pi=[hidden, hidden], vf=[]),
+        activation_fn=nn.Tanh,
+        log_std_init=-0.3,
+    )
+    return policy.double()
+
+
+def random_batch(seed: int) -> Batch:
+    g = th.Generator().manual_seed(seed)
+    mask = (th.rand(N_TASKS, N, generator=g, dtype=th.float64) > 0.2).double()
+    return Batch(
+        obs=th.randn(N_TASKS, N, OBS_DIM, generator=g, dtype=th.float64),
+        actions=th.randn(N_TASKS, N, ACT_DIM, generator=g, dtype=th.float64),
+        advantages=th.randn(N_TASKS, N, generator=g, dtype=th.float64) * mask,
+        mask=mask,
+    )
+
+
+def build_objective(kind: str, first_order: bool, n_steps: int = 1, seed: int = 0):
+    policy = small_policy(seed)
+    theta = policy.get_flat_actor_params()
+    objective = MetaObjective(policy, theta, ALPHA, kind, first_order)
+    for k in range(n_steps):
+        objective.add_inner_batch(random_batch(seed + 10 + k))
+    objective.set_valid_batch(random_batch(seed + 99))
+    return policy, theta, objective
+
+
+def reference_adapt(objective: MetaObjective, theta: th.Tensor, create_graph: bool) -> th.Tensor:
+    """theta'(theta) written out: K plain gradient steps on the stored inner batches."""
+    params = theta.expand(N_TASKS, -1)
+    with th.enable_grad():
+        for batch, old in zip(objective.train_batches, objective._inner_old_log_probs, strict=True):
+            if not params.requires_grad:
+                params = params.detach().requires_grad_()
+            lp = log_prob(objective.policy, params, batch)
+            loss = inner_loss(lp, old, batch.advantages, batch.mask, objective.inner_loss).sum()
+            (grad,) = th.autograd.grad(loss, params, create_graph=create_graph)
+            params = params - ALPHA * grad
+    return params if create_graph else params.detach()
+
+
+def reference_mean_kl(objective: MetaObjective, theta: th.Tensor) -> th.Tensor:
+    v = objective.valid_batch
+    with th.no_grad():
+        old_mean, old_log_std = objective.policy.mean_log_std(
+            reference_adapt(objective, theta.detach(), False), v.obs
+        )
+    mean, log_std = objective.policy.mean_log_std(reference_adapt(objective, theta, True), v.obs)
+    kl = gaussian_kl(old_mean, old_log_std, mean, log_std)
+    return ((kl * v.mask).sum(1) / v.mask.sum(1)).mean()
+
+
+@pytest.mark.parametrize(("kind", "n_steps"), [("reinforce", 1), ("lvc", 1), ("lvc", 2)])
+def test_kl_hvp_matches_finite_difference_of_the_gradient(kind, n_steps):
+    _, theta, objective = build_objective(kind, first_order=False, n_steps=n_steps)
+    g = th.Generator().manual_seed(1)
+    v = th.randn(theta.shape, generator=g, dtype=th.float64)
+    theta_old = theta.detach()
+
+    def grad_kl(point: th.Tensor) -> th.Tensor:
+        # KL relative to the adapted policy at theta_old, as a function of theta.
+        point = point.clone().requires_grad_()
+        v_batch = objective.valid_batch
+        with th.no_grad():
+            old_mean, old_log_std = objective.policy.mean_log_std(
+                reference_adapt(objective, theta_old, False), v_batch.obs
+            )
+        mean, log_std = objective.policy.mean_log_std(reference_adapt(objective, point, True), v_batch.obs)
+        kl = gaussian_kl(old_mean, old_log_std, mean, log_std)
+        kl = ((kl * v_batch.mask).sum(1) / v_batch.mask.sum(1)).mean()
+        return th.autograd.grad(kl, point)[0]
+
+    eps = 1e-5
+    fd = (grad_kl(theta_old + eps * v) - grad_kl(theta_old - eps * v)) / (2 * eps)
+    hvp = objective.kl_hvp(v)
+    assert th.linalg.norm(hvp - fd) / th.linalg.norm(fd) < 1e-4
+    # The second-order term matters: the Fisher alone (first-order curvature) is measurably different.
+    _, _, first = build_objective(kind, first_order=True, n_steps=n_steps)
+    assert th.linalg.norm(first.kl_hvp(v) - fd) / th.linalg.norm(fd) > 1e-3
+
+
+@pytest.mark.parametrize("kind", ["reinforce", "lvc"])
+def test_meta_gradient_matches_finite_difference_of_the_loss(kind):
+    _, theta, objective = build_objective(kind, first_order=False)
+    g = th.Generator().manual_seed(2)
+    v = th.randn(theta.shape, generator=g, dtype=th.float64)
+    eps = 1e-6
+    fd = (objective.loss_and_kl(theta + eps * v)[0] - objective.loss_and_kl(theta - eps * v)[0]) / (2 * eps)
+    assert objective.gradient() @ v == pytest.approx(fd, rel=1e-6)
+
+
+def test_first_order_drops_exactly_the_second_order_term():
+    policy, theta, second = build_objective("lvc", first_order=False)
+    _, _, first = build_objective("lvc", first_order=True)
+    adapted = second.adapted_params
+    v = second.valid_batch
+    # Per-task gradient of the surrogate at the adapted parameters, and dense inner Hessians.
+    adapted_leaf = adapted.clone().requires_grad_()
+    lp = log_prob(policy, adapted_leaf, v)
+    outer = surrogate_loss(lp, lp.detach(), v.advantages, v.mask).mean()
+    (u,) = th.autograd.grad(outer, adapted_leaf)  # includes the 1/M of the mean
+    batch, old = second.train_batches[0], second._inner_old_log_probs[0]
+
+    def task_inner_loss(flat: th.Tensor, m: int) -> th.Tensor:
+        mean, log_std = policy.mean_log_std(flat, batch.obs[m])
+        lp_m = gaussian_log_prob(mean, log_std, batch.actions[m])
+        return inner_loss(lp_m[None], old[m][None], batch.advantages[m][None], batch.mask[m][None], "lvc")[0]
+
+    hessians = [
+        th.autograd.functional.hessian(lambda f, m=m: task_inner_loss(f, m), theta) for m in range(N_TASKS)
+    ]
+    second_order_term = -ALPHA * sum(h @ u[m] for m, h in enumerate(hessians))
+    th.testing.assert_close(first.gradient(), u.sum(0))
+    th.testing.assert_close(second.gradient() - first.gradient(), second_order_term)
+
+    # And the first-order KL curvature is the task-mean Fisher at the adapted parameters.
+    def task_kl(flat: th.Tensor, m: int) -> th.Tensor:
+        with th.no_grad():
+            old_mean, old_log_std = policy.mean_log_std(adapted[m], v.obs[m])
+        mean, log_std = policy.mean_log_std(flat, v.obs[m])
+        kl = gaussian_kl(old_mean, old_log_std, mean, log_std)
+        return (kl * v.mask[m]).sum() / v.mask[m].sum()
+
+    vec = th.randn(theta.shape, generator=th.Generator().manual_seed(3), dtype=th.float64)
+    fishers = [
+        th.autograd.functional.hessian(lambda f, m=m: task_kl(f, m), adapted[m]) for m in range(N_TASKS)
+    ]
+    th.testing.assert_close(first.kl_hvp(vec), sum(f @ vec for f in fishers) / N_TASKS)
+
+
+def test_conjugate_gradient_solves_random_spd_system():
+    g = th.Generator().manual_seed(0)
+    q = th.randn(30, 30, generator=g, dtype=th.float64)
+    a = q @ q.T + 0.5 * th.eye(30, dtype=th.float64)
+    b = th.randn(30, generator=g, dtype=th.float64)
+    x = conjugate_gradient(lambda v: a @ v, b, max_iter=200, residual_tol=1e-20)
+    th.testing.assert_close(x, th.linalg.solve(a, b), rtol=1e-7, atol=1e-9)
+    assert th.count_nonzero(conjugate_gradient(lambda v: a @ v, th.zeros(30, dtype=th.float64))) == 0
+
+
+def test_accepted_trpo_step_respects_the_trust_region_and_improves():
+    policy, theta, objective = build_objective("lvc", first_order=False)
+    max_kl = 1e-3
+    result = trpo_step(
+        theta, objective.loss_old, objective.gradient(), objective.kl_hvp, objective.loss_and_kl, max_kl
+    )
+    assert result.accepted
+    # Re-evaluate independently of the line search's own numbers.
+    new_loss, _ = objective.loss_and_kl(result.params)
+    assert new_loss < objective.loss_old
+    assert float(reference_mean_kl(objective, result.params).detach()) <= max_kl
+    assert not th.equal(result.params, theta)
+
+
+@pytest.mark.parametrize("where", ["loss", "gradient", "line_search"])
+def test_non_finite_values_are_rejected_with_parameters_unchanged(where):
+    _, theta, objective = build_objective("lvc", first_order=False)
+    loss, grad = objective.loss_old, objective.gradient()
+    loss_and_kl = objective.loss_and_kl
+    if where == "loss":
+        loss = float("nan")
+    elif where == "gradient":
+        grad = grad.clone()
+        grad[0] = float("inf")
+    else:
+        loss_and_kl = lambda _: (float("nan"), 0.0)  # noqa: E731
+    result = trpo_step(theta, loss, grad, objective.kl_hvp, loss_and_kl, 0.01)
+    assert not result.accepted
+    assert th.equal(result.params, theta)
+
+
+def test_lvc_and_reinforce_same_gradient_different_hessian_on_gaussian_bandit():
+    """One-step bandit a ~ N(mu, sigma^2), r(a) = -(a - c)^2: E[r] = -((mu - c)^2 + sigma^2), so the
+    exact Hessian in (mu, log sigma) is diag(-2, -4 sigma^2). LVC's estimate is unbiased for it (the
+    importance-sampled objective equals E[r] in expectation for every theta); REINFORCE's is not: its
+    expectation misses E[grad log pi grad log pi^T r]."""
+    mu, log_sigma, c, n = 0.5, -0.2, 0.1, 400_000
+    g = th.Generator().manual_seed(0)
+    actions = mu + math.exp(log_sigma) * th.randn(1, n, 1, generator=g, dtype=th.float64)
+    rewards = -((actions[..., 0] - c) ** 2)
+    mask = th.ones(1, n, dtype=th.float64)
+    theta0 = th.tensor([mu, log_sigma], dtype=th.float64)
+    old = gaussian_log_prob(theta0[:1].view(1, 1, 1), theta0[1:], actions).detach()
+
+    def objective(theta: th.Tensor, kind: str) -> th.Tensor:
+        lp = gaussian_log_prob(theta[:1].view(1, 1, 1), theta[1:], actions)
+        return -inner_loss(lp, old, rewards, mask, kind)[0]  # the estimated expected return
+
+    grads = {}
+    hessians = {}
+    for kind in ("lvc", "reinforce"):
+        t = theta0.clone().requires_grad_()
+        grads[kind] = th.autograd.grad(objective(t, kind), t)[0]
+        hessians[kind] = th.autograd.functional.hessian(lambda t, kind=kind: objective(t, kind), theta0)
+    assert th.equal(grads["lvc"], grads["reinforce"])
+    exact = th.diag(th.tensor([-2.0, -4.0 * math.exp(2 * log_sigma)], dtype=th.float64))
+    th.testing.assert_close(hessians["lvc"], exact, atol=0.03, rtol=0.0)
+    assert th.linalg.norm(hessians["reinforce"] - exact) > 1.0
+    # The expected exact gradient, as a sanity check of the estimator (both agree with it).
+    exact_grad = th.tensor([-2 * (mu - c), -2 * math.exp(2 * log_sigma)], dtype=th.float64)
+    th.testing.assert_close(grads["lvc"], exact_grad, atol=0.01, rtol=0.0)
+
+
+def test_linear_baseline_recovers_a_linear_target():
+    g = th.Generator().manual_seed(0)
+    obs = th.randn(2, 300, 3, generator=g, dtype=th.float64)
+    t = th.arange(300, dtype=th.float64).remainder(50).expand(2, 300)
+    features = baseline_features(obs, t)
+    w_true = th.randn(2, features.shape[-1], generator=g, dtype=th.float64)
+    targets = (features @ w_true.unsqueeze(-1)).squeeze(-1)
+    w = fit_linear_baseline(features, targets, th.ones(2, 300, dtype=th.float64))
+    th.testing.assert_close((features @ w.unsqueeze(-1)).squeeze(-1), targets, atol=1e-4, rtol=1e-4)
+
+
+def degenerate_episodes(kind: str) -> Episodes:
+    m, t, b, d = 2, 5, 3, 4
+    obs = np.zeros((m, t, b, d), np.float32)
+    rewards = np.ones((m, t, b), np.float32)
+    mask = np.ones((m, t, b), np.float32)
+    if kind == "one_step":
+        t, b = 1, 1
+        obs, rewards, mask = obs[:, :1, :1] + 3.0, rewards[:, :1, :1], mask[:, :1, :1]
+    elif kind == "constant_returns":
+        rewards = np.zeros((m, t, b), np.float32)
+        obs = np.random.default_rng(0).normal(size=(m, t, b, d)).astype(np.float32)
+    nan = np.full((m, b), np.nan)
+    return Episodes(obs, np.zeros((m, t, b, 2), np.float32), rewards, mask, nan, nan)
+
+
+@pytest.mark.parametrize("kind", ["zero_obs", "constant_returns", "one_step"])
+def test_linear_baseline_is_finite_on_degenerate_data(kind):
+    episodes = degenerate_episodes(kind)
+    batch = process_episodes(episodes, gamma=0.99, gae_lambda=1.0, normalize_advantages=True)
+    assert th.isfinite(batch.advantages).all()
+    obs = th.as_tensor(episodes.obs).flatten(1, 2)
+    features = baseline_features(obs, th.zeros(obs.shape[:2]))
+    w = fit_linear_baseline(features, th.ones(obs.shape[:2]), th.ones(obs.shape[:2]))
+    assert th.isfinite(w).all()

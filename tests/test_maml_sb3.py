@@ -1,0 +1,196 @@
+"""MAML as an SB3 algorithm: callbacks, logger, save/load, seeding, env checks, adaptation."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from point_env import HORIZON, PointNavEnv, PointNavVecEnv
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from sb3_maml import MAML, AdaptedPolicy, evaluate_adaptation
+
+TINY = dict(meta_batch_size=2, fast_batch_size=2, policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[])))
+STEPS_PER_ITERATION = 2 * 4 * HORIZON  # (inner + validation) x 4 envs x 100 steps
+
+
+def tiny_model(seed: int = 0, **kwargs) -> MAML:
+    return MAML("MlpPolicy", PointNavVecEnv(4), seed=seed, **{**TINY, **kwargs})
+
+
+class CountingCallback(BaseCallback):
+    def __init__(self) -> None:
+        super().__init__()
+        self.counts = dict(training_start=0, step=0, rollout_start=0, rollout_end=0, training_end=0)
+
+    def _on_training_start(self) -> None:
+        self.counts["training_start"] += 1
+
+    def _on_step(self) -> bool:
+        self.counts["step"] += 1
+        assert "dones" in self.locals and "infos" in self.locals
+        return True
+
+    def _on_rollout_start(self) -> None:
+        self.counts["rollout_start"] += 1
+
+    def _on_rollout_end(self) -> None:
+        self.counts["rollout_end"] += 1
+
+    def _on_training_end(self) -> None:
+        self.counts["training_end"] += 1
+
+
+def test_callbacks_are_called_per_vector_step_and_per_meta_iteration(tmp_path):
+    model = tiny_model()
+    counter = CountingCallback()
+    checkpoints = CheckpointCallback(save_freq=150, save_path=str(tmp_path), name_prefix="maml")
+    model.learn(2 * STEPS_PER_ITERATION, callback=[counter, checkpoints])
+    # Point episodes here never reach the goal, so every round is 100 vector steps of 4 envs.
+    assert model.num_timesteps == 2 * STEPS_PER_ITERATION
+    assert counter.counts == dict(training_start=1, step=400, rollout_start=2, rollout_end=2, training_end=1)
+    assert len(list(tmp_path.glob("maml_*_steps.zip"))) == 400 // 150
+
+
+def test_a_callback_returning_false_stops_training():
+    class Stop(BaseCallback):
+        def _on_step(self) -> bool:
+            return self.n_calls < 30
+
+    model = tiny_model()
+    model.learn(10 * STEPS_PER_ITERATION, callback=Stop())
+    assert model.num_timesteps == 30 * 4
+
+
+def test_tensorboard_tags_are_written(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    model = tiny_model(tensorboard_log=str(tmp_path))
+    model.learn(STEPS_PER_ITERATION, tb_log_name="run")
+    (run_dir,) = tmp_path.iterdir()
+    tags = set(EventAccumulator(str(run_dir)).Reload().Tags()["scalars"])
+    expected = {
+        "rollout/ep_rew_mean", "meta/return_before", "meta/return_after", "meta/success_before",
+        "meta/success_after", "train/kl", "train/surrogate_before", "train/surrogate_after",
+        "train/line_search_steps", "train/step_accepted", "time/sample_s", "time/inner_s",
+        "time/outer_s", "time/fps",
+    }  # fmt: skip
+    assert expected <= tags
+
+
+def test_seeded_runs_are_identical_and_training_changes_parameters():
+    # SB3 seeds the global RNGs at construction, so each model is built right before it learns.
+    a = tiny_model(seed=3)
+    before = a.policy.get_flat_actor_params()
+    a.learn(STEPS_PER_ITERATION)
+    b = tiny_model(seed=3)
+    b.learn(STEPS_PER_ITERATION)
+    assert th.equal(a.policy.get_flat_actor_params(), b.policy.get_flat_actor_params())
+    assert not th.equal(a.policy.get_flat_actor_params(), before)
+
+
+PREDICT_SCRIPT = """
+import sys, numpy as np
+from sb3_maml import MAML
+model = MAML.load(sys.argv[1])
+obs = np.load(sys.argv[2])
+np.save(sys.argv[3], model.predict(obs, deterministic=True)[0])
+"""
+
+
+def test_save_load_predicts_identically_in_this_and_a_fresh_process_and_learning_continues(tmp_path):
+    model = tiny_model()
+    model.learn(STEPS_PER_ITERATION)
+    obs = np.random.default_rng(0).normal(size=(16, 2)).astype(np.float32)
+    expected = model.predict(obs, deterministic=True)[0]
+    model.save(tmp_path / "maml.zip")
+
+    loaded = MAML.load(tmp_path / "maml.zip")
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], expected)
+    assert loaded.fast_lr == model.fast_lr and loaded.inner_loss == "lvc"
+
+    np.save(tmp_path / "obs.npy", obs)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    subprocess.run(
+        [sys.executable, "-c", PREDICT_SCRIPT, str(tmp_path / "maml.zip"), str(tmp_path / "obs.npy"),
+         str(tmp_path / "act.npy")],
+        check=True, env=env,
+    )  # fmt: skip
+    np.testing.assert_array_equal(np.load(tmp_path / "act.npy"), expected)
+
+    loaded.set_env(PointNavVecEnv(4))
+    params = loaded.policy.get_flat_actor_params()
+    loaded.learn(STEPS_PER_ITERATION, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 2 * STEPS_PER_ITERATION
+    assert not th.equal(loaded.policy.get_flat_actor_params(), params)
+
+
+class NoTaskEnv(gym.Env):
+    observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+    action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
+
+
+class DiscreteTaskEnv(PointNavEnv):
+    def __init__(self) -> None:
+        super().__init__()
+        self.action_space = gym.spaces.Discrete(3)
+
+
+def test_bad_envs_raise_clear_errors():
+    with pytest.raises(ValueError, match="sample_tasks"):
+        MAML("MlpPolicy", NoTaskEnv())
+    with pytest.raises(ValueError, match="sample_tasks"):
+        MAML("MlpPolicy", DummyVecEnv([NoTaskEnv]))
+    with pytest.raises(TypeError, match="Box"):
+        MAML("MlpPolicy", DiscreteTaskEnv())
+    with pytest.raises(TypeError, match="env"):
+        MAML("MlpPolicy", 42)
+    with pytest.raises(ValueError, match="inner_loss"):
+        MAML("MlpPolicy", PointNavEnv(), inner_loss="dice")
+    with pytest.raises(ValueError, match="num_inner_steps"):
+        MAML("MlpPolicy", PointNavEnv(), num_inner_steps=0)
+
+
+def test_works_with_a_plain_gym_env_and_dummy_vec_env_and_schedules():
+    # One env: episodes in several rounds; a callable fast_lr (as rl_zoo3 passes) and 2 inner steps.
+    model = MAML("MlpPolicy", PointNavEnv(), seed=0, num_inner_steps=2, fast_lr=lambda p: 0.1 * p, **TINY)
+    model.learn(1)
+    assert model.num_timesteps == 3 * 2 * 2 * HORIZON
+    model = MAML("MlpPolicy", DummyVecEnv([PointNavEnv] * 3), seed=0, **TINY)
+    model.learn(1)
+    assert model.num_timesteps == 2 * 2 * 3 * HORIZON  # 4 jobs on 3 envs: 2 rounds, twice
+
+
+def test_adapt_changes_the_policy_but_not_the_model():
+    model = tiny_model()
+    params, steps = model.policy.get_flat_actor_params(), model.num_timesteps
+    task = model.sample_tasks(1)[0]
+    adapted = model.adapt(task)
+    assert isinstance(adapted, AdaptedPolicy)
+    assert th.equal(model.policy.get_flat_actor_params(), params) and model.num_timesteps == steps
+    assert not th.equal(adapted.params, params)
+    obs = np.zeros(2, np.float32)
+    action, state = adapted.predict(obs, deterministic=True)
+    assert action.shape == (2,) and state is None
+    np.testing.assert_array_equal(model.adapt(task, num_steps=0).predict(obs, deterministic=True)[0],
+                                  model.predict(obs, deterministic=True)[0])  # fmt: skip
+    single = PointNavEnv()
+    single.reset_task(task)
+    assert not th.equal(model.adapt(single, n_episodes=3).params, params)
+
+
+def test_evaluate_adaptation_reports_per_step_count():
+    model = tiny_model()
+    tasks = model.sample_tasks(3)
+    result = evaluate_adaptation(model, tasks, num_steps=(0, 2), n_episodes=2)
+    assert set(result) == {0, 2}
+    for row in result.values():
+        assert row["n_episodes"] == 6 and np.isfinite(row["mean_return"]) and 0 <= row["success_rate"] <= 1
+        assert np.isnan(row["collision_rate"])  # the point env has no collisions

@@ -1,0 +1,160 @@
+"""The six paper experiments end to end at a tiny budget, through the same commands as the full runs.
+
+Each config trains in a subprocess (``python -m rl_zoo3.train`` for TD3, ``python -m sb3_maml.zoo train``
+for MAML) with only the budget shrunk (n_timesteps, batch sizes, horizon); the saved zips are then loaded
+and evaluated on held-out tasks in one fresh ``python -m sb3_maml.evaluate`` process, and replayed by
+rl_zoo3's ``enjoy``.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from sb3_maml.evaluate import saved_env_kwargs
+
+ROOT = Path(__file__).resolve().parents[1]
+EXPERIMENTS = ("td3_exp1", "td3_exp2", "td3_exp3", "maml_exp1", "maml_exp2", "maml_exp3")
+HORIZON = 40
+# Shrinks only the budget. MAML's n_timesteps stays large: the YAML's meta-iteration cap, lowered to 2,
+# must end the run.
+TINY = {
+    "td3": ["-n", "150", "--hyperparams", "learning_starts:64", "buffer_size:500", "batch_size:32"],
+    "maml": [
+        "-n",
+        "100000",
+        "--hyperparams",
+        "meta_batch_size:2",
+        "fast_batch_size:2",
+        "n_envs:4",
+        "callback:[{'sb3_maml.zoo.StopAfterMetaIterations':{'max_meta_iterations':2}}]",
+    ],
+}
+ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+
+def yaml_env_kwargs(exp: str) -> dict:
+    with (ROOT / "zoo_hparams" / f"{exp}.yml").open() as f:
+        return yaml.safe_load(f)["CarmlNav-v0"].get("env_kwargs", {})
+
+
+def train_command(exp: str) -> list[str]:
+    algo = exp.split("_")[0]
+    launcher = ["-m", "rl_zoo3.train"] if algo == "td3" else ["-m", "sb3_maml.zoo", "train"]
+    # --env-kwargs replaces the YAML's env_kwargs in rl_zoo3, so the experiment's own are passed again.
+    env_kwargs = {**yaml_env_kwargs(exp), "horizon": HORIZON}
+    return [
+        sys.executable,
+        *launcher,
+        "--algo",
+        algo,
+        "--env",
+        "CarmlNav-v0",
+        "--gym-packages",
+        "carml_envs",
+        "--conf-file",
+        str(ROOT / "zoo_hparams" / f"{exp}.yml"),
+        "-f",
+        f"logs/{exp}",
+        "-tb",
+        f"runs/{exp}",
+        "--seed",
+        "0",
+        "--eval-freq",
+        "-1",
+        "--num-threads",
+        "1",
+        *TINY[algo],
+        "--env-kwargs",
+        *[f"{k}:{v!r}" for k, v in env_kwargs.items()],
+    ]
+
+
+def model_zip(root: Path, exp: str) -> Path:
+    return root / "logs" / exp / exp.split("_")[0] / "CarmlNav-v0_1" / "CarmlNav-v0.zip"
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    """All six experiments trained at the tiny budget, two subprocesses at a time."""
+    root = tmp_path_factory.mktemp("zoo")
+    pending = list(EXPERIMENTS)
+    while pending:
+        batch, pending = pending[:2], pending[2:]
+        procs = [
+            (
+                exp,
+                subprocess.Popen(
+                    train_command(exp), cwd=root, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+                ),
+            )
+            for exp in batch
+        ]
+        for exp, proc in procs:
+            out = proc.communicate(timeout=300)[0].decode()
+            assert proc.returncode == 0, f"{exp} failed:\n{out[-3000:]}"
+    return root
+
+
+@pytest.mark.parametrize("exp", EXPERIMENTS)
+def test_experiment_trains_with_its_settings(trained, exp):
+    zip_path = model_zip(trained, exp)
+    assert zip_path.is_file()
+    assert saved_env_kwargs(zip_path) == {**yaml_env_kwargs(exp), "horizon": HORIZON}
+    episodes = np.loadtxt(zip_path.parent / "0.monitor.csv", delimiter=",", skiprows=2, ndmin=2)
+    assert len(episodes) > 0 and np.all(episodes[:, 1] <= HORIZON)
+    if yaml_env_kwargs(exp)["reward"] == "r2":
+        # R2 pays -1 per step and, on the last one, +200 (goal), -100 (collision) or -1 (time-out).
+        ret, length = episodes[:, 0], episodes[:, 1]
+        last = ret + (length - 1)
+        assert np.all(np.isclose(last[:, None], [200.0, -100.0, -1.0]).any(axis=1)), episodes
+
+
+def test_maml_stops_at_the_meta_iteration_budget(trained):
+    from sb3_maml.figures import find_runs, read_scalars
+
+    for exp in ("maml_exp1", "maml_exp2", "maml_exp3"):
+        (run,) = find_runs(trained / "runs" / exp)
+        assert read_scalars(run)["meta/return_after"][1].size == 2
+
+
+def test_fresh_process_evaluates_every_experiment(trained):
+    zips = [str(model_zip(trained, exp)) for exp in EXPERIMENTS]
+    cmd = [sys.executable, "-m", "sb3_maml.evaluate", *zips, "--n-tasks", "3", "--out", "results/eval"]
+    cmd += ["--episodes-per-task", "2"]
+    out = subprocess.run(cmd, cwd=trained, env=ENV, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    with (trained / "results" / "eval.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [(Path(r["model"]).parents[2].name, r["algo"], r["adaptation_steps"]) for r in rows] == [
+        *[(e, "td3", "-") for e in EXPERIMENTS[:3]],
+        *[(e, "maml", k) for e in EXPERIMENTS[3:] for k in ("0", "1")],
+    ]
+    for r in rows:
+        assert int(r["n_tasks"]) == 3 and int(r["n_episodes"]) == 6
+        rates = [float(r[f"{o}_rate"]) for o in ("success", "collision", "timeout")]
+        assert sum(rates) == pytest.approx(1.0)
+        assert float(r["return_ci_low"]) <= float(r["mean_return"]) <= float(r["return_ci_high"])
+    assert (trained / "results" / "eval.md").read_text().count("\n") == 2 + len(rows)
+    assert "| mean return [95% CI] |" in out.stdout
+
+
+@pytest.mark.parametrize(
+    ("exp", "launcher"),
+    [("td3_exp1", ["-m", "rl_zoo3.enjoy"]), ("maml_exp1", ["-m", "sb3_maml.zoo", "enjoy"])],
+)
+def test_enjoy_replays_the_model(trained, exp, launcher):
+    algo = exp.split("_")[0]
+    cmd = [sys.executable, *launcher, "--algo", algo, "--env", "CarmlNav-v0", "--gym-packages", "carml_envs"]
+    cmd += ["-f", f"logs/{exp}", "-n", str(2 * HORIZON + 5), "--no-render", "--deterministic"]
+    out = subprocess.run(cmd, cwd=trained, env=ENV, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert f"Loading {Path('logs') / exp / algo / 'CarmlNav-v0_1' / 'CarmlNav-v0.zip'}" in out.stdout
+    assert "Episode Reward" in out.stdout  # at least one full episode within the horizon

@@ -1,0 +1,94 @@
+"""``sb3_maml.zoo``: MAML in rl_zoo3's table, the batched env it swaps in, its callbacks, the Makefile."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
+
+import carml_envs
+from sb3_maml import MAML
+from sb3_maml.zoo import StopAfterMetaIterations, carml_vec_env, main, register_maml
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_register_puts_maml_in_rl_zoo3_table():
+    from rl_zoo3.utils import ALGOS
+
+    register_maml()
+    register_maml()
+    assert ALGOS["maml"] is MAML
+    assert ALGOS["td3"].__name__ == "TD3"  # the stock entries stay
+
+
+def test_batched_env_gives_rl_zoo3s_transitions(tmp_path):
+    kwargs = {"reward": "r2", "horizon": 25}
+    ours = make_vec_env(
+        "CarmlNav-v0", 3, seed=7, env_kwargs=kwargs, monitor_dir=str(tmp_path), vec_env_cls=carml_vec_env
+    )
+    reference = make_vec_env("CarmlNav-v0", 3, seed=7, env_kwargs=kwargs, vec_env_cls=DummyVecEnv)
+    assert isinstance(ours, VecMonitor) and isinstance(ours.venv, carml_envs.CarmlNavVecEnv)
+    assert ours.venv.get_attr("config")[0].reward == "r2" and ours.venv.get_attr("config")[0].horizon == 25
+    rng = np.random.default_rng(0)
+    np.testing.assert_allclose(ours.reset(), reference.reset(), atol=1e-5)
+    n_done = 0
+    for _ in range(60):  # more than two horizons: auto-resets to fresh tasks included
+        actions = rng.uniform(-1, 1, size=(3, 2)).astype(np.float32)
+        obs, rew, done, infos = ours.step(actions)
+        ref_obs, ref_rew, ref_done, ref_infos = reference.step(actions)
+        np.testing.assert_allclose(obs, ref_obs, atol=1e-5)
+        np.testing.assert_allclose(rew, ref_rew, atol=1e-5)
+        np.testing.assert_array_equal(done, ref_done)
+        for i in np.flatnonzero(done):
+            assert infos[i]["episode"]["r"] == pytest.approx(ref_infos[i]["episode"]["r"], abs=1e-4)
+        n_done += int(done.sum())
+    assert n_done >= 3
+    # Episodes still land in rl_zoo3's monitor file (its folder, its "0" name).
+    lines = (tmp_path / "0.monitor.csv").read_text().strip().splitlines()
+    assert len(lines) == 2 + n_done
+
+
+def test_other_envs_keep_rl_zoo3s_default():
+    venv = make_vec_env("Pendulum-v1", 2, seed=0, vec_env_cls=carml_vec_env)
+    assert isinstance(venv, DummyVecEnv) and venv.num_envs == 2
+
+
+def test_stop_after_meta_iterations_counts_rollouts():
+    callback = StopAfterMetaIterations(max_meta_iterations=2)
+    verdicts = []
+    for _ in range(3):
+        callback.on_rollout_start()
+        verdicts.append(callback._on_step())
+    assert verdicts == [True, True, False]
+    with pytest.raises(ValueError, match=">= 1"):
+        StopAfterMetaIterations(0)
+    with pytest.raises(TypeError, match="int"):
+        StopAfterMetaIterations(2.5)
+
+
+@pytest.mark.parametrize("argv", [[], ["fly"], ["--algo", "maml"]])
+def test_launcher_rejects_unknown_scripts(argv):
+    with pytest.raises(ValueError, match=r"train\|enjoy"):
+        main(argv)
+
+
+@pytest.mark.parametrize(
+    ("exp", "module"),
+    [("td3_exp3", "-m rl_zoo3.train --algo td3"), ("maml_exp2", "-m sb3_maml.zoo train --algo maml")],
+)
+def test_make_reproduce_runs_the_experiment_yaml(exp, module):
+    out = subprocess.run(["make", "-n", "reproduce", f"EXP={exp}"], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert module in out.stdout
+    assert f"--conf-file zoo_hparams/{exp}.yml -f logs/{exp} -tb runs/{exp}" in out.stdout
+
+
+def test_make_reproduce_names_the_valid_experiments():
+    out = subprocess.run(["make", "reproduce", "EXP=td3_exp9"], cwd=ROOT, capture_output=True, text=True)
+    assert out.returncode != 0
+    assert "maml_exp1" in out.stdout and "td3_exp3" in out.stdout
