@@ -47,6 +47,9 @@ SEED ?= 0
 ZOO_FLAGS ?=
 EXP_ALGO = $(firstword $(subst _, ,$(EXP)))
 ZOO_TRAIN = $(if $(filter td3,$(EXP_ALGO)),-m rl_zoo3.train,-m sb3_maml.zoo train)
+# rl_zoo3's periodic EvalCallback would score MAML's unadapted meta-policy ~10 times per meta-iteration;
+# MAML is evaluated before and after adaptation by `make evaluate` instead.
+ZOO_EVAL = $(if $(filter maml,$(EXP_ALGO)),--eval-freq -1)
 # Every trained model under logs/ unless MODELS=... is given.
 MODELS ?= $(wildcard logs/*/*/CarmlNav-v0_*/CarmlNav-v0.zip)
 
@@ -55,7 +58,7 @@ MODELS ?= $(wildcard logs/*/*/CarmlNav-v0_*/CarmlNav-v0.zip)
 reproduce: $(STAMP)
 	@test -f zoo_hparams/$(EXP).yml || { echo "no zoo_hparams/$(EXP).yml; EXP is one of: $(basename $(notdir $(wildcard zoo_hparams/*.yml)))"; exit 2; }
 	$(PY) $(ZOO_TRAIN) --algo $(EXP_ALGO) --env CarmlNav-v0 --gym-packages carml_envs \
-		--conf-file zoo_hparams/$(EXP).yml -f logs/$(EXP) -tb runs/$(EXP) --seed $(SEED) --num-threads 1 $(ZOO_FLAGS)
+		--conf-file zoo_hparams/$(EXP).yml -f logs/$(EXP) -tb runs/$(EXP) --seed $(SEED) --num-threads 1 $(ZOO_EVAL) $(ZOO_FLAGS)
 
 evaluate: $(STAMP)
 	@test -n "$(MODELS)" || { echo "no model under logs/; run make reproduce first or pass MODELS=path.zip"; exit 2; }

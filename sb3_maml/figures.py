@@ -28,7 +28,7 @@ from sb3_maml import evaluate  # noqa: E402
 
 Scalars = dict[str, tuple[np.ndarray, np.ndarray]]  # tag -> (steps, values)
 MAML_TAGS = ("meta/return_before", "meta/return_after")
-GIF_FRAME_SKIP, GIF_PX = 3, 240  # keeps a full-length episode GIF near 1 MB
+GIF_FRAME_SKIP, GIF_PX = 4, 200  # a full 300-step episode in under 1 MB
 RUNNING_MEAN_EPISODES = 100  # SB3's ep_info_buffer length, so the curve matches rollout/ep_rew_mean
 
 
@@ -174,7 +174,7 @@ def plot_trajectories(
         draw_episode(ax, task, episode, config.arena_size, config.goal_radius)
     for ax in list(axes.flat)[len(tasks) :]:
         ax.axis("off")
-    fig.suptitle(f"{Path(model_path).parent.name}: held-out layouts", fontsize=9)
+    fig.suptitle(f"{model_stem(model_path)}: held-out test layouts", fontsize=9)
     fig.tight_layout()
     out_png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_png)

@@ -244,6 +244,7 @@ class MAML(BaseAlgorithm):
             cg_damping=self.cg_damping,
             ls_max_steps=self.ls_max_steps,
             ls_backtrack_ratio=self.ls_backtrack_ratio,
+            release_curvature=objective.release_curvature,
         )
         if result.accepted:
             self.policy.set_flat_actor_params(result.params)

@@ -13,13 +13,15 @@ Hessian-vector products of the mean KL. At theta_old the KL's gradient with resp
 parameters is zero, so its Hessian through the adaptation is exactly J^T F J, with J = d theta'/d theta
 = prod_k (I - alpha H_k) (H_k the inner-loss Hessian at step k) and F the Fisher matrix (the KL's
 Hessian) at theta'. A product therefore costs two inner-loss HVPs per step and one Fisher-vector
-product, all by double backprop on graphs built once at theta_old and reused by every conjugate-
-gradient iteration. With ``first_order`` the inner gradients are constants, J = I and F alone remains.
+product (Gauss-Newton form, exact at theta_old), on graphs built once at theta_old and reused by every
+conjugate-gradient iteration; the inner HVPs are double backprop through the inner step's graph.
+With ``first_order`` the inner gradients are constants, J = I and F alone remains.
 """
 
 from __future__ import annotations
 
 import torch as th
+from torch.func import jvp
 
 from sb3_maml.objectives import inner_loss, masked_mean, surrogate_loss
 from sb3_maml.policies import MAMLPolicy, gaussian_kl, gaussian_log_prob
@@ -111,7 +113,7 @@ class MetaObjective:
         self._adapted = new_params
 
     def set_valid_batch(self, batch: Batch) -> None:
-        """Build the outer loss and the Fisher graph on the batch sampled with ``adapted_params``."""
+        """Build the outer loss and the Fisher's graph on the batch sampled with ``adapted_params``."""
         if not self._steps:
             raise ValueError("add at least one inner batch before the validation batch")
         self.valid_batch = batch
@@ -119,10 +121,16 @@ class MetaObjective:
         with th.no_grad():
             self._old_mean, self._old_log_std = self.policy.mean_log_std(adapted.detach(), batch.obs)
             self._old_log_prob = gaussian_log_prob(self._old_mean, self._old_log_std, batch.actions)
-        self._loss = self._surrogate(adapted)
+        # The meta-gradient right away, so that the outer loss's graph is freed before the Fisher's.
+        loss = self._surrogate(adapted)
+        self.loss_old = float(loss.detach())
+        (self._gradient,) = th.autograd.grad(loss, self.theta_old, retain_graph=True)
+        del loss
+        # Gauss-Newton form of the Fisher at theta'_old (the KL's exact Hessian there, see fisher_vp).
         self._adapted_leaf = adapted.detach().requires_grad_()
-        kl_per_task = self._kl_per_task(self._adapted_leaf)
-        (self._kl_grad,) = th.autograd.grad(kl_per_task.sum(), self._adapted_leaf, create_graph=True)
+        self._fisher_mean, _ = self.policy.mean_log_std(self._adapted_leaf, batch.obs)
+        step_weight = batch.mask / batch.mask.sum(1, keepdim=True).clamp(min=1)
+        self._fisher_weight = step_weight.unsqueeze(-1) * th.exp(-2 * self._old_log_std).unsqueeze(-2)
 
     # --- values ----------------------------------------------------------------------------------
     def _adapt(self, theta: th.Tensor) -> th.Tensor:
@@ -133,29 +141,24 @@ class MetaObjective:
         return params
 
     def _surrogate(self, adapted: th.Tensor) -> th.Tensor:
-        lp = log_prob(self.policy, adapted, self.valid_batch)
         v = self.valid_batch
+        mean, log_std = self.policy.mean_log_std(adapted, v.obs)
+        lp = gaussian_log_prob(mean, log_std, v.actions)
         return surrogate_loss(lp, self._old_log_prob, v.advantages, v.mask).mean()
-
-    def _kl_per_task(self, adapted: th.Tensor) -> th.Tensor:
-        mean, log_std = self.policy.mean_log_std(adapted, self.valid_batch.obs)
-        kl = gaussian_kl(self._old_mean, self._old_log_std, mean, log_std)
-        return masked_mean(kl, self.valid_batch.mask)
-
-    @property
-    def loss_old(self) -> float:
-        return float(self._loss.detach())
 
     def gradient(self) -> th.Tensor:
         """d surrogate / d theta at theta_old, through the adaptation, [P]."""
-        (grad,) = th.autograd.grad(self._loss, self.theta_old, retain_graph=True)
-        return grad
+        return self._gradient
 
+    @th.no_grad()
     def loss_and_kl(self, theta: th.Tensor) -> tuple[float, float]:
         """Surrogate loss and mean KL at any theta (adaptation redone on the same inner batches)."""
-        adapted = self._adapt(theta.detach())
-        with th.no_grad():
-            return float(self._surrogate(adapted)), float(self._kl_per_task(adapted).mean())
+        v = self.valid_batch
+        mean, log_std = self.policy.mean_log_std(self._adapt(theta.detach()), v.obs)
+        lp = gaussian_log_prob(mean, log_std, v.actions)
+        loss = surrogate_loss(lp, self._old_log_prob, v.advantages, v.mask).mean()
+        kl = masked_mean(gaussian_kl(self._old_mean, self._old_log_std, mean, log_std), v.mask)
+        return float(loss), float(kl.mean())
 
     # --- curvature -------------------------------------------------------------------------------
     def _inner_hvp(self, k: int, vectors: th.Tensor) -> th.Tensor:
@@ -173,9 +176,28 @@ class MetaObjective:
         return vectors
 
     def fisher_vp(self, vectors: th.Tensor) -> th.Tensor:
-        """Per-task Hessian of the KL at theta'_old times vectors [M, P]."""
-        (fv,) = th.autograd.grad(self._kl_grad, self._adapted_leaf, grad_outputs=vectors, retain_graph=True)
+        """Per-task Hessian of the KL at theta'_old times vectors [M, P].
+
+        For KL(N(mu_old, s_old) || N(mu(theta'), s)) at mu = mu_old, s = s_old it is exactly
+        E_s[J_mu^T diag(s^-2) J_mu] on the network's parameters, and 2 I on the log-stds (no cross
+        terms): one forward-mode product J_mu u and one backward J_mu^T y on the kept forward graph.
+        """
+        v = self.valid_batch
+        _, jmu = jvp(
+            lambda p: self.policy.mean_log_std(p, v.obs)[0], (self._adapted_leaf.detach(),), (vectors,)
+        )
+        (fv,) = th.autograd.grad(
+            self._fisher_mean, self._adapted_leaf, grad_outputs=jmu * self._fisher_weight, retain_graph=True
+        )
+        log_std = self.policy.log_std_slice
+        fv[:, log_std] += 2.0 * vectors[:, log_std]
         return fv
+
+    def release_curvature(self) -> None:
+        """Free the graphs of the HVPs (inner steps, Fisher); values and line search still work."""
+        self._steps = [(params.detach(), grad.detach()) for params, grad in self._steps]
+        self._adapted = self._adapted.detach()
+        del self._fisher_mean
 
     def kl_hvp(self, vector: th.Tensor) -> th.Tensor:
         """Hessian of the mean KL with respect to theta at theta_old, times a vector [P]."""

@@ -75,6 +75,13 @@ class MAMLPolicy(ActorCriticPolicy):
     def num_actor_params(self) -> int:
         return sum(self.actor_sizes)
 
+    @property
+    def log_std_slice(self) -> slice:
+        """Where the log-stds sit in the flat actor parameters."""
+        index = self.actor_names.index("log_std")
+        start = sum(self.actor_sizes[:index])
+        return slice(start, start + self.actor_sizes[index])
+
     def get_flat_actor_params(self) -> th.Tensor:
         """A detached copy of the actor parameters as one vector (the theta of MAML)."""
         named = dict(self.named_parameters())

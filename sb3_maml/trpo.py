@@ -17,9 +17,13 @@ import torch as th
 
 def conjugate_gradient(
     matvec: Callable[[th.Tensor], th.Tensor], b: th.Tensor, max_iter: int = 10, residual_tol: float = 1e-10
-) -> th.Tensor:
-    """Approximately solve A x = b for symmetric positive-definite A given by ``matvec``."""
-    x = th.zeros_like(b)
+) -> tuple[th.Tensor, th.Tensor]:
+    """Approximately solve A x = b for symmetric positive-definite A given by ``matvec``.
+
+    Returns x and A x; the latter is accumulated from the iterations' products (x = sum alpha_k p_k),
+    which saves TRPO the extra product for the step length.
+    """
+    x, ax = th.zeros_like(b), th.zeros_like(b)
     r = b.clone()
     p = b.clone()
     r_dot_r = r @ r
@@ -29,11 +33,12 @@ def conjugate_gradient(
         ap = matvec(p)
         alpha = r_dot_r / (p @ ap)
         x = x + alpha * p
+        ax = ax + alpha * ap
         r = r - alpha * ap
         new_r_dot_r = r @ r
         p = r + (new_r_dot_r / r_dot_r) * p
         r_dot_r = new_r_dot_r
-    return x
+    return x, ax
 
 
 @dataclass
@@ -60,12 +65,14 @@ def trpo_step(
     cg_damping: float = 1e-5,
     ls_max_steps: int = 15,
     ls_backtrack_ratio: float = 0.8,
+    release_curvature: Callable[[], None] | None = None,
 ) -> TRPOResult:
     """Minimize a loss within mean KL <= max_kl from ``params``.
 
     The step is accepted only if the loss decreases and the KL is at most ``max_kl``; otherwise, and
     whenever a NaN or inf appears (loss, gradient, direction, trial point), the old ``params`` are
-    returned with ``accepted=False`` and the reason.
+    returned with ``accepted=False`` and the reason. ``release_curvature`` is called once the
+    direction is known (the line search needs no Hessian: its graphs can be freed).
     """
     params = params.detach()
 
@@ -79,8 +86,10 @@ def trpo_step(
     def damped_hvp(v: th.Tensor) -> th.Tensor:
         return kl_hvp(v).detach() + cg_damping * v
 
-    direction = conjugate_gradient(damped_hvp, gradient, max_iter=cg_iters)
-    shs = 0.5 * (direction @ damped_hvp(direction))
+    direction, h_direction = conjugate_gradient(damped_hvp, gradient, max_iter=cg_iters)
+    shs = 0.5 * (direction @ h_direction)
+    if release_curvature is not None:
+        release_curvature()
     if not (th.isfinite(direction).all() and th.isfinite(shs)) or shs <= 0:
         return reject("non-finite or degenerate search direction")
     full_step = direction * th.sqrt(shs / max_kl).reciprocal()

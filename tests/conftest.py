@@ -40,7 +40,7 @@ def shapely_clearance(task: NavTask, xy: tuple[float, float], config: NavConfig)
 
 
 @pytest.fixture(scope="session")
-def config() -> NavConfig:
+def nav_config() -> NavConfig:
     return NavConfig()
 
 
@@ -51,6 +51,6 @@ def box_task() -> NavTask:
 
 
 @pytest.fixture(scope="session")
-def reference():
+def shapely_reference():
     """The shapely reference functions (scan, clearance)."""
     return shapely_scan, shapely_clearance

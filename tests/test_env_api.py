@@ -62,25 +62,25 @@ def test_config_has_contract_fields():
         cfg.arena_size = 3.0  # frozen
 
 
-def test_observation_layout(config):
+def test_observation_layout(nav_config):
     env = CarmlNavEnv()
     obs, _ = env.reset(seed=4)
     task = env.get_task()
     assert obs.shape == (135,) and obs.dtype == np.float32
     np.testing.assert_allclose(obs[129:132], task.start, atol=1e-6)
     np.testing.assert_allclose(obs[132:135], task.goal, atol=1e-6)
-    assert obs[:129].min() > 0 and obs[:129].max() <= config.lidar_range
+    assert obs[:129].min() > 0 and obs[:129].max() <= nav_config.lidar_range
     norm = CarmlNavEnv(normalize_obs=True)
     nobs, _ = norm.reset(seed=4)
-    np.testing.assert_allclose(nobs[:129], obs[:129] / config.lidar_range, atol=1e-6)
+    np.testing.assert_allclose(nobs[:129], obs[:129] / nav_config.lidar_range, atol=1e-6)
     np.testing.assert_allclose(nobs[129:131], obs[129:131] / 5.0 - 1.0, atol=1e-6)
     np.testing.assert_allclose(nobs[131], obs[131] / np.pi, atol=1e-6)
     assert norm.observation_space.contains(nobs)
 
 
-def test_tasks_are_seeded_and_splits_disjoint(config):
-    assert make_task(123, config) == make_task(123, config)
-    assert make_task(123, config) != make_task(124, config)
+def test_tasks_are_seeded_and_splits_disjoint(nav_config):
+    assert make_task(123, nav_config) == make_task(123, nav_config)
+    assert make_task(123, nav_config) != make_task(124, nav_config)
     env = CarmlNavEnv()
     env.reset(seed=7)
     train, test = env.sample_tasks(30), env.sample_tasks(30, split="test")
@@ -90,22 +90,22 @@ def test_tasks_are_seeded_and_splits_disjoint(config):
     assert not set(train) & set(test)
     (lo_train, hi_train), (lo_test, hi_test) = SPLITS["train"], SPLITS["test"]
     assert hi_train <= lo_test or hi_test <= lo_train
-    assert all(make_task(t.seed, config) == t for t in test)
+    assert all(make_task(t.seed, nav_config) == t for t in test)
 
 
-def test_generated_tasks_respect_layout_rules(config):
-    r, gap = config.robot_radius, config.obstacle_gap
+def test_generated_tasks_respect_layout_rules(nav_config):
+    r, gap = nav_config.robot_radius, nav_config.obstacle_gap
     blocked = 0
     for seed in range(60):
-        task = make_task(seed, config)
+        task = make_task(seed, nav_config)
         start, goal = Point(task.start[:2]), Point(task.goal[:2])
-        assert start.distance(goal) >= config.min_start_goal_dist
-        assert len(task.obstacles) <= config.n_obstacles[1]
-        inner = box(gap, gap, config.arena_size - gap, config.arena_size - gap)
+        assert start.distance(goal) >= nav_config.min_start_goal_dist
+        assert len(task.obstacles) <= nav_config.n_obstacles[1]
+        inner = box(gap, gap, nav_config.arena_size - gap, nav_config.arena_size - gap)
         for i, poly in enumerate(task.obstacles):
             assert inner.contains(poly) and poly.distance(start) > r + gap and poly.distance(goal) > r + gap
             assert all(poly.distance(other) >= gap for other in task.obstacles[i + 1 :])
-        free = box(r, r, config.arena_size - r, config.arena_size - r).difference(
+        free = box(r, r, nav_config.arena_size - r, nav_config.arena_size - r).difference(
             shapely.union_all([p.buffer(r) for p in task.obstacles])
         )
         assert free.geom_type == "Polygon" and free.contains(start) and free.contains(goal)  # reachable
@@ -113,16 +113,16 @@ def test_generated_tasks_respect_layout_rules(config):
     assert blocked >= 30  # "often an obstacle between start and goal"
 
 
-def test_fixed_start(config):
+def test_fixed_start(nav_config):
     env = CarmlNavEnv(reward="r2", fixed_start=True)
     env.reset(seed=0)
     starts = {t.start for t in env.sample_tasks(10)}
-    assert starts == {config.start_pose}
+    assert starts == {nav_config.start_pose}
     assert len({t.goal for t in env.sample_tasks(10)}) == 10
 
 
-def test_navtask_pickles(config):
-    task = make_task(5, config)
+def test_navtask_pickles(nav_config):
+    task = make_task(5, nav_config)
     clone = pickle.loads(pickle.dumps(task))
     assert clone == task and hash(clone) == hash(task) and clone.seed == 5
     np.testing.assert_array_equal(clone.edges, task.edges)
@@ -144,7 +144,7 @@ def test_trajectories_are_seeded():
     assert not np.array_equal(run(3), run(4))
 
 
-def test_task_persistence_and_get_task(config):
+def test_task_persistence_and_get_task(nav_config):
     env = CarmlNavEnv()
     env.reset(seed=0)
     first = env.get_task()

@@ -10,6 +10,7 @@ from stable_baselines3 import TD3
 
 from sb3_maml import MAML
 from sb3_maml.figures import (
+    GIF_PX,
     main,
     model_episodes,
     plot_learning_curve,
@@ -80,7 +81,7 @@ def test_figures_cli_writes_the_learning_curves_and_pictures(runs, tmp_path):
         if path.suffix == ".png":
             assert mpimg.imread(path).shape[2] in (3, 4)
     gif = Image.open(tmp_path / "td3-episode.gif")
-    assert gif.size == (240, 240) and gif.n_frames >= 2
+    assert gif.size == (GIF_PX, GIF_PX) and gif.n_frames >= 2
 
 
 def test_maml_curve_has_one_point_per_meta_iteration(runs):

@@ -166,9 +166,13 @@ def test_conjugate_gradient_solves_random_spd_system():
     q = th.randn(30, 30, generator=g, dtype=th.float64)
     a = q @ q.T + 0.5 * th.eye(30, dtype=th.float64)
     b = th.randn(30, generator=g, dtype=th.float64)
-    x = conjugate_gradient(lambda v: a @ v, b, max_iter=200, residual_tol=1e-20)
+    x, ax = conjugate_gradient(lambda v: a @ v, b, max_iter=200, residual_tol=1e-20)
     th.testing.assert_close(x, th.linalg.solve(a, b), rtol=1e-7, atol=1e-9)
-    assert th.count_nonzero(conjugate_gradient(lambda v: a @ v, th.zeros(30, dtype=th.float64))) == 0
+    th.testing.assert_close(ax, a @ x)
+    # Ten iterations (TRPO's setting): the accumulated product is still A x of the returned x.
+    x10, ax10 = conjugate_gradient(lambda v: a @ v, b, max_iter=10)
+    th.testing.assert_close(ax10, a @ x10)
+    assert th.count_nonzero(conjugate_gradient(lambda v: a @ v, th.zeros(30, dtype=th.float64))[0]) == 0
 
 
 def test_accepted_trpo_step_respects_the_trust_region_and_improves():
