@@ -6,9 +6,12 @@ Cases (second-order, LVC inner loss, TRPO max_kl 0.01, cg_iters 10, cg_damping 1
 - ``carml``: the CARML paper's scale on CarmlNav-v0, 20 tasks x 20 episodes x up to 300 steps, in one
   ``CarmlNavVecEnv(400)``.
 
-"bare" is the same number of vector steps of the same VecEnv with uniform random actions; the ratio is
-meta-iteration time / bare time. Each case runs in its own process so that its peak RSS is its own.
-Usage: ``OMP_NUM_THREADS=1 python benchmarks/meta_iteration.py [--case point|carml] [--iterations N]``.
+"bare" is the same number of vector steps of the same VecEnv with uniform random actions; "ratio" is
+meta-iteration time / bare time, "sampling_ratio" the sampling part (collection, baseline, GAE) / bare.
+Process CPU seconds are printed too: on a shared machine they are less disturbed by other load than
+wall-clock seconds. Each case runs in its own process so that its peak RSS is its own.
+Usage: ``OMP_NUM_THREADS=1 python benchmarks/meta_iteration.py [--case point|carml] [--iterations N]
+[--no-malloc-tuning]`` (by default the benchmark calls ``sb3_maml.malloc.keep_freed_memory``).
 """
 
 from __future__ import annotations
@@ -26,13 +29,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_case(case: str, iterations: int, threads: int) -> None:
+def run_case(case: str, iterations: int, threads: int, malloc_tuning: bool) -> None:
     import torch as th
     from stable_baselines3.common.logger import KVWriter, Logger
 
     from sb3_maml import MAML
+    from sb3_maml.malloc import keep_freed_memory
 
     th.set_num_threads(threads)
+    tuned = keep_freed_memory() if malloc_tuning else False
     if case == "point":
         sys.path.insert(0, str(ROOT / "tests"))
         from point_env import PointNavVecEnv
@@ -57,27 +62,32 @@ def run_case(case: str, iterations: int, threads: int) -> None:
     model.learn(1)  # warm-up iteration (allocator, first-call overheads): not reported
     warm = time.perf_counter() - start
     totals = []
+    cpu_start = time.process_time()
     for _ in range(iterations):
         steps_before = model.num_timesteps
         start = time.perf_counter()
         model.learn(1, reset_num_timesteps=False)
         totals.append((time.perf_counter() - start, model.num_timesteps - steps_before))
+    cpu = (time.process_time() - cpu_start) / iterations
     rows = capture.rows[1:]
     seconds = float(np.mean([t for t, _ in totals]))
     vec_steps = int(np.mean([n for _, n in totals])) // env.num_envs
     env.reset()
     rng = np.random.default_rng(0)
-    start = time.perf_counter()
+    start, cpu_bare_start = time.perf_counter(), time.process_time()
     for _ in range(vec_steps):
         env.step(rng.uniform(-1, 1, (env.num_envs, *env.action_space.shape)).astype(np.float32))
-    bare = time.perf_counter() - start
+    bare, cpu_bare = time.perf_counter() - start, time.process_time() - cpu_bare_start
     split = {k: float(np.mean([r[f"time/{k}_s"] for r in rows])) for k in ("sample", "inner", "outer")}
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     print(
-        f"{case:5s} threads={threads} iterations={iterations} (+1 warm-up, {warm:.2f} s) "
+        f"{case:5s} threads={threads} malloc_tuning={tuned} iterations={iterations} "
+        f"(+1 warm-up, {warm:.2f} s) "
         f"transitions/iter={vec_steps * env.num_envs}\n"
         f"      s/iter={seconds:.2f}  sample={split['sample']:.2f}  inner={split['inner']:.2f}  "
-        f"outer={split['outer']:.2f}  bare_env={bare:.2f}  ratio={seconds / bare:.1f}  peak_rss={rss:.0f} MB",
+        f"outer={split['outer']:.2f}  bare_env={bare:.2f}  ratio={seconds / bare:.1f}  "
+        f"sampling_ratio={split['sample'] / bare:.2f}  peak_rss={rss:.0f} MB\n"
+        f"      process CPU s/iter={cpu:.2f}  bare_env CPU={cpu_bare:.2f}",
         flush=True,
     )
 
@@ -89,13 +99,17 @@ def main() -> None:
     parser.add_argument("--case", choices=["point", "carml"], help="run one case in this process")
     parser.add_argument("--iterations", type=int, default=2, help="timed meta-iterations per case")
     parser.add_argument("--threads", type=int, default=int(os.environ.get("OMP_NUM_THREADS", "1")))
+    parser.add_argument(
+        "--no-malloc-tuning", action="store_true", help="leave glibc's thresholds (see sb3_maml.malloc)"
+    )
     args = parser.parse_args()
     if args.case:
-        run_case(args.case, args.iterations, args.threads)
+        run_case(args.case, args.iterations, args.threads, not args.no_malloc_tuning)
         return
     for case in ("point", "carml"):
         cmd = [sys.executable, __file__, "--case", case, "--iterations", str(args.iterations)]
-        subprocess.run([*cmd, "--threads", str(args.threads)], check=True, cwd=ROOT)
+        cmd += ["--threads", str(args.threads)] + (["--no-malloc-tuning"] if args.no_malloc_tuning else [])
+        subprocess.run(cmd, check=True, cwd=ROOT)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ With ``first_order`` the inner gradients are constants, J = I and F alone remain
 from __future__ import annotations
 
 import torch as th
-from torch.func import jvp
 
 from sb3_maml.objectives import inner_loss, masked_mean, surrogate_loss
 from sb3_maml.policies import MAMLPolicy, gaussian_kl, gaussian_log_prob
@@ -129,6 +128,12 @@ class MetaObjective:
         # Gauss-Newton form of the Fisher at theta'_old (the KL's exact Hessian there, see fisher_vp).
         self._adapted_leaf = adapted.detach().requires_grad_()
         self._fisher_mean, _ = self.policy.mean_log_std(self._adapted_leaf, batch.obs)
+        # J_mu^T w as a differentiable function of a dummy w: its backward gives J_mu u (the
+        # "double-vjp" forward-mode product), reusing this graph (twice as fast as torch.func.jvp here).
+        self._fisher_dummy = th.zeros_like(self._fisher_mean, requires_grad=True)
+        (self._fisher_vjp,) = th.autograd.grad(
+            self._fisher_mean, self._adapted_leaf, grad_outputs=self._fisher_dummy, create_graph=True
+        )
         step_weight = batch.mask / batch.mask.sum(1, keepdim=True).clamp(min=1)
         self._fisher_weight = step_weight.unsqueeze(-1) * th.exp(-2 * self._old_log_std).unsqueeze(-2)
 
@@ -180,11 +185,10 @@ class MetaObjective:
 
         For KL(N(mu_old, s_old) || N(mu(theta'), s)) at mu = mu_old, s = s_old it is exactly
         E_s[J_mu^T diag(s^-2) J_mu] on the network's parameters, and 2 I on the log-stds (no cross
-        terms): one forward-mode product J_mu u and one backward J_mu^T y on the kept forward graph.
+        terms): one forward-mode product J_mu u and one backward J_mu^T y on the kept graphs.
         """
-        v = self.valid_batch
-        _, jmu = jvp(
-            lambda p: self.policy.mean_log_std(p, v.obs)[0], (self._adapted_leaf.detach(),), (vectors,)
+        (jmu,) = th.autograd.grad(
+            self._fisher_vjp, self._fisher_dummy, grad_outputs=vectors, retain_graph=True
         )
         (fv,) = th.autograd.grad(
             self._fisher_mean, self._adapted_leaf, grad_outputs=jmu * self._fisher_weight, retain_graph=True
@@ -197,7 +201,7 @@ class MetaObjective:
         """Free the graphs of the HVPs (inner steps, Fisher); values and line search still work."""
         self._steps = [(params.detach(), grad.detach()) for params, grad in self._steps]
         self._adapted = self._adapted.detach()
-        del self._fisher_mean
+        del self._fisher_mean, self._fisher_dummy, self._fisher_vjp
 
     def kl_hvp(self, vector: th.Tensor) -> th.Tensor:
         """Hessian of the mean KL with respect to theta at theta_old, times a vector [P]."""

@@ -37,6 +37,9 @@ def main(argv: list[str] | None = None) -> None:
     th.set_num_threads(args.threads)
 
     from sb3_maml import MAML
+    from sb3_maml.malloc import keep_freed_memory
+
+    keep_freed_memory()
 
     model = MAML(
         "MlpPolicy",

@@ -194,3 +194,41 @@ def test_evaluate_adaptation_reports_per_step_count():
     for row in result.values():
         assert row["n_episodes"] == 6 and np.isfinite(row["mean_return"]) and 0 <= row["success_rate"] <= 1
         assert np.isnan(row["collision_rate"])  # the point env has no collisions
+
+
+class NaNValidationMAML(MAML):
+    """Poisons the advantages of every validation batch (the second batch of each meta-iteration)."""
+
+    def process_episodes(self, episodes):
+        batch = super().process_episodes(episodes)
+        self._calls = getattr(self, "_calls", 0) + 1
+        if self._calls % 2 == 0:
+            batch.advantages = batch.advantages * float("nan")
+        return batch
+
+
+def test_a_nan_meta_loss_is_rejected_logged_and_leaves_parameters_unchanged():
+    from stable_baselines3.common.logger import KVWriter, Logger
+
+    class Capture(KVWriter):
+        rows: list = []
+
+        def write(self, key_values, key_excluded, step=0) -> None:
+            self.rows.append(dict(key_values))
+
+    model = NaNValidationMAML("MlpPolicy", PointNavVecEnv(4), seed=0, **TINY)
+    model.set_logger(Logger(folder=None, output_formats=[Capture()]))
+    params = model.policy.get_flat_actor_params()
+    with pytest.warns(UserWarning, match="rejected"):
+        model.learn(STEPS_PER_ITERATION)
+    assert th.equal(model.policy.get_flat_actor_params(), params)
+    assert Capture.rows[-1]["train/step_accepted"] == 0
+    assert "non-finite" in Capture.rows[-1]["train/rejected_because"]
+
+
+@pytest.mark.parametrize(("first_order", "inner_loss"), [(True, "lvc"), (False, "reinforce")])
+def test_first_order_and_reinforce_variants_train(first_order, inner_loss):
+    model = tiny_model(first_order=first_order, inner_loss=inner_loss)
+    params = model.policy.get_flat_actor_params()
+    model.learn(STEPS_PER_ITERATION)
+    assert not th.equal(model.policy.get_flat_actor_params(), params)
