@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import sys
 import time
 import warnings
@@ -63,11 +64,13 @@ def check_meta_env(env: gym.Env | VecEnv) -> None:
 
 def make_meta_vec_env(env_id: str, n_envs: int) -> VecEnv:
     """A VecEnv for an env id: ``CarmlNavVecEnv`` for CarmlNav ids, otherwise SB3's ``make_vec_env``."""
-    if env_id.split(":")[-1].startswith("CarmlNav"):
+    module, _, name = env_id.rpartition(":")
+    if name.startswith("CarmlNav"):
         import carml_envs
 
-        kwargs = gym.spec(env_id).kwargs or {}
-        return carml_envs.CarmlNavVecEnv(n_envs, **kwargs)
+        if module:
+            importlib.import_module(module)
+        return carml_envs.CarmlNavVecEnv(n_envs, **(gym.spec(name).kwargs or {}))
     return make_vec_env(env_id, n_envs=n_envs)
 
 

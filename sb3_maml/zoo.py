@@ -2,8 +2,9 @@
 
 rl_zoo3 runs any algorithm found in its ``rl_zoo3.utils.ALGOS`` table, so an external algorithm only has
 to be added to that table before rl_zoo3's own ``train``/``enjoy`` parse the command line (the pattern
-of rl_zoo3's guide for external SBX algorithms, docs/guide/sbx). Everything after the script name is rl_zoo3's: same flags,
-same ``logs/<algo>/<env>_<n>/`` folders, same ``<env>.zip`` checkpoints, same TensorBoard layout.
+of rl_zoo3's guide for external SBX algorithms, docs/guide/sbx). Everything after the script name is
+rl_zoo3's: same flags, same ``logs/<algo>/<env>_<n>/`` folders, same ``<env>.zip`` checkpoints, same
+TensorBoard layout.
 
 One thing is added for training ``--algo maml`` on CarmlNav: rl_zoo3 builds a ``DummyVecEnv`` of
 Monitor-wrapped single envs, a Python loop per step. Through rl_zoo3's own hook for special vector envs

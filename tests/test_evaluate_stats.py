@@ -43,6 +43,7 @@ def wilson_by_bisection(k: int, n: int, z: float = 1.959963984540054) -> tuple[f
 )
 def test_wilson_interval_matches_its_definition(k, n):
     np.testing.assert_allclose(wilson_interval(k, n), wilson_by_bisection(k, n), atol=1e-9)
+    assert (wilson_interval(k, n)[0] == 0.0) == (k == 0) and (wilson_interval(k, n)[1] == 1.0) == (k == n)
 
 
 def test_wilson_interval_known_value():

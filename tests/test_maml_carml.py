@@ -28,3 +28,8 @@ def test_carmlnav_meta_iteration_and_adaptation_smoke():
     obs = model.env.reset()
     action = model.adapt(tasks[0]).predict(obs[0], deterministic=True)[0]
     assert action.shape == (2,) and np.all(np.abs(action) <= 1)
+
+
+def test_module_qualified_id_builds_the_batched_env():
+    model = MAML("MlpPolicy", "carml_envs:CarmlNav-v0", meta_batch_size=3, fast_batch_size=2)
+    assert isinstance(model.env, carml_envs.CarmlNavVecEnv) and model.env.num_envs == 6
