@@ -135,7 +135,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=40_000, help="training env steps")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--env-kwargs", nargs="*", default=[], help="JSON or key=value pairs")
-    parser.add_argument("--eval-episodes", type=int, default=100, help="held-out test tasks, one episode each")
+    parser.add_argument(
+        "--eval-episodes", type=int, default=100, help="held-out test tasks, one episode each"
+    )
     parser.add_argument("--learning-starts", type=int, default=5_000, help="random warm-up steps")
     parser.add_argument("--buffer-size", type=int, default=1_000_000)
     parser.add_argument("--batch-size", type=int, default=256)
@@ -151,11 +153,15 @@ def main() -> None:
     env_kwargs = parse_env_kwargs(args.env_kwargs)
     env = gym.make("CarmlNav-v0", **env_kwargs)
     config = env.unwrapped.config
-    print(f"env_kwargs={env_kwargs}  reward={config.reward} {config.reward_params}  "
-          f"normalize_obs={config.normalize_obs}")
-    print(f"TD3 net_arch={args.net_arch} steps={args.steps} learning_starts={args.learning_starts} "
-          f"buffer={args.buffer_size} batch={args.batch_size} lr={args.learning_rate} gamma={args.gamma} "
-          f"noise_std={args.noise_std} seed={args.seed}")
+    print(
+        f"env_kwargs={env_kwargs}  reward={config.reward} {config.reward_params}  "
+        f"normalize_obs={config.normalize_obs}"
+    )
+    print(
+        f"TD3 net_arch={args.net_arch} steps={args.steps} learning_starts={args.learning_starts} "
+        f"buffer={args.buffer_size} batch={args.batch_size} lr={args.learning_rate} gamma={args.gamma} "
+        f"noise_std={args.noise_std} seed={args.seed}"
+    )
     print(f"threads: torch={torch.get_num_threads()} OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS')}")
     n_actions = env.action_space.shape[0]
     model = TD3(
@@ -184,8 +190,18 @@ def main() -> None:
         f"mean return {result['mean_return']:.2f}  mean length {result['mean_length']:.0f}  "
         f"(eval {eval_s:.0f} s)"
     )
-    print("RESULT " + json.dumps({"env_kwargs": env_kwargs, "steps": args.steps, "seed": args.seed,
-                                  "train_s": round(train_s, 1), **result}))
+    print(
+        "RESULT "
+        + json.dumps(
+            {
+                "env_kwargs": env_kwargs,
+                "steps": args.steps,
+                "seed": args.seed,
+                "train_s": round(train_s, 1),
+                **result,
+            }
+        )
+    )
 
 
 if __name__ == "__main__":

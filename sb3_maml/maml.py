@@ -115,6 +115,11 @@ class MAML(BaseAlgorithm):
     :param verbose: verbosity level: 0 no output, 1 info messages, 2 debug messages
     :param seed: seed for the pseudo random generators
     :param device: device (cpu, cuda, ...) on which the code should be run
+    :param cg_subsample: fraction of each task's episodes (drawn with the seeded torch RNG) on which
+        the curvature of the conjugate gradient, the KL-Hessian-vector products, is computed, as TRPO
+        implementations do for the Fisher; 1.0 (default) is exact. The gradient, the surrogate and the
+        line search's KL always use all episodes, so an accepted step still has KL <= max_kl; smaller
+        values make the outer step about proportionally cheaper and the search direction noisier
     :param _init_setup_model: whether or not to build the network at the creation of the instance
     """
 
@@ -144,6 +149,7 @@ class MAML(BaseAlgorithm):
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
+        cg_subsample: float = 1.0,
         _init_setup_model: bool = True,
     ) -> None:
         _check_hyperparameters(locals())
@@ -173,6 +179,7 @@ class MAML(BaseAlgorithm):
         self.max_kl = max_kl
         self.cg_iters = cg_iters
         self.cg_damping = cg_damping
+        self.cg_subsample = cg_subsample
         self.ls_max_steps = ls_max_steps
         self.ls_backtrack_ratio = ls_backtrack_ratio
         self.first_order = first_order
@@ -271,7 +278,9 @@ class MAML(BaseAlgorithm):
         tasks = self.sample_tasks(self.meta_batch_size)
         fast_lr = float(self.lr_schedule(self._current_progress_remaining))
         theta = self.policy.get_flat_actor_params()
-        objective = MetaObjective(self.policy, theta, fast_lr, self.inner_loss, self.first_order)
+        objective = MetaObjective(
+            self.policy, theta, fast_lr, self.inner_loss, self.first_order, getattr(self, "cg_subsample", 1.0)
+        )
         timings = {"sample": 0.0, "inner": 0.0, "outer": 0.0}
         first_episodes = None
         for _ in range(self.num_inner_steps):
@@ -401,6 +410,7 @@ def _check_hyperparameters(args: dict[str, Any]) -> None:
         "gae_lambda": lambda v: 0 <= v <= 1,
         "max_kl": lambda v: v > 0,
         "cg_damping": lambda v: v >= 0,
+        "cg_subsample": lambda v: 0 < v <= 1,
         "ls_backtrack_ratio": lambda v: 0 < v < 1,
     }
     for name, ok in checks.items():

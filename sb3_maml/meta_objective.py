@@ -16,6 +16,12 @@ Hessian) at theta'. A product therefore costs two inner-loss HVPs per step and o
 product (Gauss-Newton form, exact at theta_old), on graphs built once at theta_old and reused by every
 conjugate-gradient iteration; the inner HVPs are double backprop through the inner step's graph.
 With ``first_order`` the inner gradients are constants, J = I and F alone remains.
+
+Subsampled curvature (``cg_subsample < 1``, as TRPO implementations commonly do for the Fisher): the
+H_k and F of the products are computed on a random fraction of each task's episodes (at the same
+theta^k and theta'_old), on graphs of their own; the gradient, the surrogate and the KL of the line
+search stay on the full batches, so an accepted step still satisfies KL <= max_kl exactly. The product
+is then exactly the KL Hessian of the same meta-objective restricted to the chosen episodes.
 """
 
 from __future__ import annotations
@@ -67,11 +73,22 @@ class MetaObjective:
     :param fast_lr: inner step size alpha
     :param inner_loss: ``"lvc"`` or ``"reinforce"``
     :param first_order: drop the second-order terms (inner gradients treated as constants)
+    :param cg_subsample: fraction of each task's episodes on which the curvature (the KL-Hessian-vector
+        products) is computed; 1.0 is exact, the subset is drawn with the global torch RNG
     """
 
     def __init__(
-        self, policy: MAMLPolicy, theta_old: th.Tensor, fast_lr: float, inner_loss: str, first_order: bool
+        self,
+        policy: MAMLPolicy,
+        theta_old: th.Tensor,
+        fast_lr: float,
+        inner_loss: str,
+        first_order: bool,
+        cg_subsample: float = 1.0,
     ) -> None:
+        if not 0 < cg_subsample <= 1:
+            raise ValueError(f"cg_subsample must be in (0, 1], got {cg_subsample!r}")
+        self.cg_subsample = cg_subsample
         self.policy = policy
         self.fast_lr = fast_lr
         self.inner_loss = inner_loss
@@ -125,6 +142,9 @@ class MetaObjective:
         self.loss_old = float(loss.detach())
         (self._gradient,) = th.autograd.grad(loss, self.theta_old, retain_graph=True)
         del loss
+        old_log_std = self._old_log_std
+        if self.cg_subsample < 1:
+            batch = self._subsample_curvature(batch)
         # Gauss-Newton form of the Fisher at theta'_old (the KL's exact Hessian there, see fisher_vp).
         self._adapted_leaf = adapted.detach().requires_grad_()
         self._fisher_mean, _ = self.policy.mean_log_std(self._adapted_leaf, batch.obs)
@@ -135,7 +155,33 @@ class MetaObjective:
             self._fisher_mean, self._adapted_leaf, grad_outputs=self._fisher_dummy, create_graph=True
         )
         step_weight = batch.mask / batch.mask.sum(1, keepdim=True).clamp(min=1)
-        self._fisher_weight = step_weight.unsqueeze(-1) * th.exp(-2 * self._old_log_std).unsqueeze(-2)
+        self._fisher_weight = step_weight.unsqueeze(-1) * th.exp(-2 * old_log_std).unsqueeze(-2)
+
+    def _subsample_curvature(self, valid_batch: Batch) -> Batch:
+        """Rebuild the inner HVP graphs on episode subsets (freeing the full-batch graphs, whose only
+        other use, the gradient, is done) and return the validation subset for the Fisher."""
+        steps = []
+        for (params, _), batch, old in zip(
+            self._steps, self.train_batches, self._inner_old_log_probs, strict=True
+        ):
+            if self.first_order:  # J = I: no inner curvature to subsample
+                steps.append((params.detach(), None))
+                continue
+            sub, index = batch.subsample_episodes(self.cg_subsample)
+            leaf = params.detach().requires_grad_()
+            _, grad = inner_step(
+                self.policy,
+                leaf,
+                sub,
+                self.fast_lr,
+                self.inner_loss,
+                th.gather(old, 1, index),
+                create_graph=True,
+            )
+            steps.append((leaf, grad))
+        self._steps = steps
+        self._adapted = self._adapted.detach()
+        return valid_batch.subsample_episodes(self.cg_subsample)[0]
 
     # --- values ----------------------------------------------------------------------------------
     def _adapt(self, theta: th.Tensor) -> th.Tensor:
@@ -199,7 +245,7 @@ class MetaObjective:
 
     def release_curvature(self) -> None:
         """Free the graphs of the HVPs (inner steps, Fisher); values and line search still work."""
-        self._steps = [(params.detach(), grad.detach()) for params, grad in self._steps]
+        self._steps = [(p.detach(), None if g is None else g.detach()) for p, g in self._steps]
         self._adapted = self._adapted.detach()
         del self._fisher_mean, self._fisher_dummy, self._fisher_vjp
 

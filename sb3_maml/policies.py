@@ -16,12 +16,26 @@ from typing import Any
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
+from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 from torch.func import functional_call, vmap
 
 # The modules (and log_std) that define the action distribution; the value net is not adapted.
 _ACTOR_MODULES = ("mlp_extractor.policy_net.", "action_net.", "log_std")
+# Stateless elementwise activations: an MLP made of these and Linear layers is evaluated for all tasks
+# at once with batched matrix products (``baddbmm``) instead of ``vmap`` over ``functional_call``.
+_ELEMENTWISE = (
+    nn.ReLU,
+    nn.Tanh,
+    nn.ELU,
+    nn.LeakyReLU,
+    nn.Sigmoid,
+    nn.GELU,
+    nn.SiLU,
+    nn.Softplus,
+    nn.Identity,
+)
 
 
 class MAMLPolicy(ActorCriticPolicy):
@@ -69,6 +83,29 @@ class MAMLPolicy(ActorCriticPolicy):
         self.actor_names = [n for n in named if n.startswith(_ACTOR_MODULES)]
         self.actor_shapes = [named[n].shape for n in self.actor_names]
         self.actor_sizes = [named[n].numel() for n in self.actor_names]
+        self._batched_layers = self._batched_plan()
+
+    def _batched_plan(self) -> list[tuple[str, Any]] | None:
+        """The actor as a list of ("linear", (weight index, bias index)) / ("act", module) steps, or
+        None if some module is not a Linear or an elementwise activation (then ``vmap`` is used)."""
+        if type(self.pi_features_extractor) is not FlattenExtractor:
+            return None
+        plan: list[tuple[str, Any]] = []
+        for prefix, net in (
+            ("mlp_extractor.policy_net.", self.mlp_extractor.policy_net),
+            ("action_net.", self.action_net),
+        ):
+            modules = net if isinstance(net, nn.Sequential) else [net]
+            for name, module in modules.named_children() if isinstance(net, nn.Sequential) else [("", net)]:
+                if type(module) is nn.Linear and module.bias is not None:
+                    base = f"{prefix}{name}." if name else prefix
+                    index = (self.actor_names.index(base + "weight"), self.actor_names.index(base + "bias"))
+                    plan.append(("linear", index))
+                elif type(module) in _ELEMENTWISE:
+                    plan.append(("act", module))
+                else:
+                    return None
+        return plan
 
     # --- flat actor parameters -------------------------------------------------------------------
     @property
@@ -107,12 +144,33 @@ class MAMLPolicy(ActorCriticPolicy):
         latent = functional_call(self.mlp_extractor.policy_net, pi_net, (features,))
         return functional_call(self.action_net, head, (latent,)), params["log_std"]
 
+    def _batched_mean_log_std(self, flat: th.Tensor, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """``vmap(_mean_log_std)`` for plain MLPs, as batched matrix products: [M, P], [M, N, ...]."""
+        n_tasks = flat.shape[0]
+        parts = flat.split(self.actor_sizes, dim=1)
+        single = obs.dim() - 1 == len(self.observation_space.shape)  # one observation per task
+        x = obs.reshape(n_tasks, 1 if single else obs.shape[1], -1).to(flat.dtype)
+        for kind, item in self._batched_layers:
+            if kind == "linear":
+                w_index, b_index = item
+                weight = parts[w_index].view(n_tasks, *self.actor_shapes[w_index])  # [M, out, in]
+                x = th.baddbmm(parts[b_index].unsqueeze(1), x, weight.transpose(1, 2))
+            else:
+                x = item(x)
+        log_std = parts[self.actor_names.index("log_std")].view(
+            n_tasks, *self.actor_shapes[self.actor_names.index("log_std")]
+        )
+        return (x.squeeze(1) if single else x), log_std
+
     def mean_log_std(self, flat: th.Tensor, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Mean [..., N, A] and log-std [..., A] under flat parameters [..., P] for observations
-        [..., N, obs_dim]; a leading task dimension on both is mapped with ``vmap``."""
+        [..., N, obs_dim]; a leading task dimension on both is mapped with ``vmap`` (or, for a plain
+        MLP, evaluated with batched matrix products, the same function)."""
         if flat.dim() == 1:
             return self._mean_log_std(flat, obs)
         if flat.dim() == 2:
+            if getattr(self, "_batched_layers", None) is not None:
+                return self._batched_mean_log_std(flat, obs)
             return vmap(self._mean_log_std)(flat, obs)
         raise ValueError(f"flat parameters must be [P] or [tasks, P], got shape {tuple(flat.shape)}")
 

@@ -23,6 +23,32 @@ class Batch:
     actions: th.Tensor
     advantages: th.Tensor
     mask: th.Tensor
+    episode: th.Tensor | None = None  # [M, N] index of each row's episode within its task (long)
+
+    def subsample_episodes(self, fraction: float) -> tuple[Batch, th.Tensor]:
+        """The rows of ``round(fraction * B)`` (at least one) episodes of each task, drawn with the
+        global torch RNG, packed again; and their indices [M, n] into this batch's rows. Without
+        ``episode`` ids (a hand-made batch) each valid row counts as an episode."""
+        n_tasks, n_rows = self.mask.shape
+        if self.episode is None:
+            episode = th.arange(n_rows, device=self.mask.device).expand(n_tasks, -1)
+        else:
+            episode = self.episode
+        n_episodes = int(episode.max()) + 1 if episode.numel() else 1
+        keep = max(1, round(fraction * n_episodes))
+        chosen_ids = th.rand(n_tasks, n_episodes).argsort(dim=1)[:, :keep].to(episode.device)
+        chosen = th.zeros(n_tasks, n_episodes, dtype=th.bool, device=episode.device)
+        chosen.scatter_(1, chosen_ids, True)
+        sub_mask = self.mask * th.gather(chosen, 1, episode).to(self.mask.dtype)
+        index, packed = _pack(sub_mask)
+        batch = Batch(
+            _gather(self.obs, index),
+            _gather(self.actions, index),
+            _gather(self.advantages, index) * packed,
+            packed,
+            _gather(episode, index),
+        )
+        return batch, index
 
 
 def discounted_returns(rewards: th.Tensor, mask: th.Tensor, gamma: float) -> th.Tensor:
@@ -57,7 +83,8 @@ def _pack(mask: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     order = th.argsort(mask == 0, dim=1, stable=True)
     counts = mask.sum(1).long()
     n = int(counts.max())
-    return order[:, :n], (th.arange(n).unsqueeze(0) < counts.unsqueeze(1)).to(mask.dtype)
+    packed = (th.arange(n, device=mask.device).unsqueeze(0) < counts.unsqueeze(1)).to(mask.dtype)
+    return order[:, :n], packed
 
 
 def _gather(x: th.Tensor, index: th.Tensor) -> th.Tensor:
@@ -99,4 +126,5 @@ def process_episodes(
         mean = advantages.sum(1, keepdim=True) / count
         var = ((advantages - mean).pow(2) * packed_mask).sum(1, keepdim=True) / count
         advantages = (advantages - mean) / (var.sqrt() + 1e-8) * packed_mask
-    return Batch(packed_obs, _gather(actions, index), advantages, packed_mask)
+    episode = th.arange(n_eps, device=mask.device).repeat(horizon).expand(n_tasks, -1)
+    return Batch(packed_obs, _gather(actions, index), advantages, packed_mask, th.gather(episode, 1, index))

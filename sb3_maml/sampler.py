@@ -54,6 +54,25 @@ def _flag(info: dict[str, Any], key: str) -> float:
     return float(info[key]) if key in info else np.nan
 
 
+class _StepBuffers:
+    """Growable [t, slot, ...] float32 arrays of observations, actions and rewards."""
+
+    def __init__(self, n_envs: int, obs_dim: int, act_shape: tuple[int, ...], capacity: int = 128) -> None:
+        self.arrays = [
+            np.empty((capacity, n_envs, obs_dim), dtype=np.float32),
+            np.empty((capacity, n_envs, *act_shape), dtype=np.float32),
+            np.empty((capacity, n_envs), dtype=np.float32),
+        ]
+
+    def row(self, t: int) -> list[np.ndarray]:
+        if t == len(self.arrays[0]):
+            self.arrays = [np.concatenate([a, np.empty_like(a)]) for a in self.arrays]
+        return [a[t] for a in self.arrays]
+
+    def view(self, t: int) -> list[np.ndarray]:
+        return [a[:t] for a in self.arrays]
+
+
 class TaskSampler:
     """Samples episodes of given tasks with given (per-task) actor parameters of a ``MAMLPolicy``.
 
@@ -69,6 +88,7 @@ class TaskSampler:
         self._low = env.action_space.low
         self._high = env.action_space.high
         self._set_task = "reset_task" if env.has_attr("reset_task") else "set_task"
+        self._capacity = 128  # rows of the step buffers: the longest round seen so far
 
     def sample(
         self,
@@ -111,30 +131,42 @@ class TaskSampler:
         lengths = np.zeros(n_envs, dtype=np.int64)
         success = np.full(n_envs, np.nan)
         collision = np.full(n_envs, np.nan)
-        obs_t, act_t, rew_t = [], [], []
+        # Preallocated [t, slot] buffers (doubled when an episode runs longer): the per-step path is
+        # one policy forward, one clip, one env step and three row copies.
+        buffers = _StepBuffers(n_envs, obs.reshape(n_envs, -1).shape[1], self._low.shape, self._capacity)
+        clipped = np.empty((n_envs, *self._low.shape), dtype=np.float32)
+        t = 0
         while active.any():
-            actions = act_fn(obs)
-            new_obs, rewards, dones, infos = self.env.step(np.clip(actions, self._low, self._high))
-            obs_t.append(obs.reshape(n_envs, -1))
-            act_t.append(actions)
-            rew_t.append(rewards)
+            obs_row, act_row, rew_row = buffers.row(t)
+            obs_row[...] = obs.reshape(n_envs, -1)
+            actions = act_fn(obs_row, act_row)
+            np.clip(actions, self._low, self._high, out=clipped)
+            new_obs, rewards, dones, infos = self.env.step(clipped)
+            rew_row[...] = rewards
             lengths += active
-            for i in np.flatnonzero(dones & active):
-                success[i] = _flag(infos[i], "is_success")
-                collision[i] = _flag(infos[i], "collision")
-            active &= ~dones
+            finished = dones & active
+            if finished.any():
+                for i in np.flatnonzero(finished):
+                    success[i] = _flag(infos[i], "is_success")
+                    collision[i] = _flag(infos[i], "collision")
+                active &= ~dones
+            t += 1
             if on_step is not None and on_step(locals()) is False:
                 return None
             obs = new_obs
-        return np.stack(obs_t), np.stack(act_t), np.stack(rew_t), lengths, success, collision
+        self._capacity = max(self._capacity, t)  # the next rounds' buffers need not grow
+        return (*buffers.view(t), lengths, success, collision)
 
-    def _actor(self, params: th.Tensor, slot_task: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-        """Sampling function obs [n_envs, d] -> actions, under each slot's task parameters."""
+    def _actor(
+        self, params: th.Tensor, slot_task: np.ndarray
+    ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+        """Sampling function (obs [n_envs, d], out [n_envs, A]) -> actions written into ``out``, under
+        each slot's task parameters."""
         policy = self.policy
         dtype = next(policy.parameters()).dtype
         params = params.detach().to(dtype)
         if params.dim() == 2:
-            # Group slots by task (contiguous, equal runs in the usual layout) to batch with vmap.
+            # Group slots by task (contiguous, equal runs in the usual layout) to batch all tasks.
             counts = np.bincount(slot_task)
             runs = counts[counts > 0]
             if np.all(np.diff(slot_task) >= 0) and np.all(runs == runs[0]):
@@ -144,17 +176,23 @@ class TaskSampler:
                 group_params, group_size = params[slot_task], 1
         else:
             group_params, group_size = params, None
+        on_cpu = th.device(policy.device).type == "cpu"
 
         @th.no_grad()
-        def act(obs: np.ndarray) -> np.ndarray:
-            obs_t = th.as_tensor(obs, device=policy.device).to(dtype).reshape(len(obs), -1)
+        def act(obs: np.ndarray, out: np.ndarray) -> np.ndarray:
+            n = len(obs)
+            obs_t = th.from_numpy(obs).to(device=policy.device, dtype=dtype)
             if group_size is not None:
                 obs_t = obs_t.view(-1, group_size, obs_t.shape[-1])
             mean, log_std = policy.mean_log_std(group_params, obs_t)
             if group_size is not None:
-                mean, log_std = mean.reshape(len(obs), -1), log_std.repeat_interleave(group_size, 0)
+                mean, log_std = mean.reshape(n, -1), log_std.repeat_interleave(group_size, 0)
             actions = mean + th.exp(log_std) * th.randn_like(mean)
-            return actions.cpu().numpy().astype(np.float32)
+            if on_cpu and actions.dtype == th.float32:
+                th.from_numpy(out).copy_(actions)
+            else:
+                out[...] = actions.cpu().numpy()
+            return out
 
         return act
 

@@ -3,6 +3,7 @@ linear solve, and the closed-form Hessian of a Gaussian bandit's expected return
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -12,7 +13,7 @@ from gymnasium import spaces
 from torch import nn
 
 from sb3_maml.baseline import baseline_features, fit_linear_baseline
-from sb3_maml.meta_objective import MetaObjective, log_prob
+from sb3_maml.meta_objective import MetaObjective, inner_step, log_prob
 from sb3_maml.objectives import inner_loss, surrogate_loss
 from sb3_maml.policies import MAMLPolicy, gaussian_kl, gaussian_log_prob
 from sb3_maml.returns import Batch, process_episodes
@@ -273,3 +274,81 @@ def test_linear_baseline_is_finite_on_degenerate_data(kind):
     features = baseline_features(obs, th.zeros(obs.shape[:2]))
     w = fit_linear_baseline(features, th.ones(obs.shape[:2]), th.ones(obs.shape[:2]))
     assert th.isfinite(w).all()
+
+
+def build_subsampled(kind: str, n_steps: int, fraction: float, seed: int = 0, rng_seed: int = 5):
+    """``build_objective`` with ``cg_subsample=fraction`` and 8 episodes (of 5 rows) per task."""
+    policy = small_policy(seed)
+    theta = policy.get_flat_actor_params()
+    objective = MetaObjective(policy, theta, ALPHA, kind, False, cg_subsample=fraction)
+    episode = (th.arange(N) // 5).expand(N_TASKS, -1)
+    for k in range(n_steps):
+        objective.add_inner_batch(dataclasses.replace(random_batch(seed + 10 + k), episode=episode))
+    th.manual_seed(rng_seed)
+    objective.set_valid_batch(dataclasses.replace(random_batch(seed + 99), episode=episode))
+    return policy, theta, objective
+
+
+def test_cg_subsample_one_is_exactly_the_default_path():
+    _, theta, default = build_objective("lvc", first_order=False, n_steps=2)
+    th.manual_seed(3)
+    state = th.get_rng_state()
+    _, _, explicit = build_subsampled("lvc", 2, 1.0, rng_seed=3)
+    v = th.randn(theta.shape, generator=th.Generator().manual_seed(1), dtype=th.float64)
+    # (build_subsampled adds episode ids: with cg_subsample=1.0 they are unused and no RNG is drawn)
+    assert th.equal(th.get_rng_state(), state)
+    assert th.equal(default.kl_hvp(v), explicit.kl_hvp(v))
+    assert th.equal(default.gradient(), explicit.gradient())
+    assert default.loss_and_kl(theta + 1e-3 * v) == explicit.loss_and_kl(theta + 1e-3 * v)
+
+
+@pytest.mark.parametrize(("kind", "n_steps"), [("reinforce", 1), ("lvc", 1), ("lvc", 2)])
+def test_subsampled_kl_hvp_is_the_kl_hessian_on_the_chosen_episodes(kind, n_steps):
+    fraction = 0.25  # 2 of 8 episodes per task
+    _, theta, objective = build_subsampled(kind, n_steps, fraction, rng_seed=7)
+    _, _, full = build_objective(kind, first_order=False, n_steps=n_steps)
+    # Gradient and line-search values stay on the full batches.
+    assert th.equal(objective.gradient(), full.gradient())
+    v = th.randn(theta.shape, generator=th.Generator().manual_seed(1), dtype=th.float64)
+    assert objective.loss_and_kl(theta + 1e-3 * v) == full.loss_and_kl(theta + 1e-3 * v)
+
+    # Replay the RNG to get the chosen episodes: inner batches in order, then the validation batch.
+    th.manual_seed(7)
+    subsets = [b.subsample_episodes(fraction) for b in objective.train_batches]
+    valid_sub, _ = objective.valid_batch.subsample_episodes(fraction)
+    for sub, _ in [*subsets, (valid_sub, None)]:  # two episodes per task
+        assert all(ep[m > 0].unique().numel() == 2 for ep, m in zip(sub.episode, sub.mask, strict=True))
+    theta_old = theta.detach()
+    points = [theta_old.expand(N_TASKS, -1)]  # theta^k at theta_old, on the full batches
+    for batch, old in zip(objective.train_batches, objective._inner_old_log_probs, strict=True):
+        points.append(inner_step(objective.policy, points[-1], batch, ALPHA, kind, old)[0].detach())
+
+    def sub_grad(k: int, params: th.Tensor) -> th.Tensor:
+        sub, index = subsets[k]
+        old = th.gather(objective._inner_old_log_probs[k], 1, index)
+        lp = log_prob(objective.policy, params, sub)
+        loss = inner_loss(lp, old, sub.advantages, sub.mask, kind).sum()
+        return th.autograd.grad(loss, params, create_graph=True)[0]
+
+    offsets = [
+        (sub_grad(k, points[k].clone().requires_grad_()) - (points[k] - points[k + 1]) / ALPHA).detach()
+        for k in range(n_steps)
+    ]  # phi(theta) below passes through theta'_old with the subsets' Jacobian
+
+    def grad_kl(point: th.Tensor) -> th.Tensor:
+        point = point.clone().requires_grad_()
+        params = point.expand(N_TASKS, -1)
+        for k in range(n_steps):
+            params = params - ALPHA * (sub_grad(k, params) - offsets[k])
+        with th.no_grad():
+            old_mean, old_log_std = objective.policy.mean_log_std(points[-1], valid_sub.obs)
+        mean, log_std = objective.policy.mean_log_std(params, valid_sub.obs)
+        kl = gaussian_kl(old_mean, old_log_std, mean, log_std)
+        kl = ((kl * valid_sub.mask).sum(1) / valid_sub.mask.sum(1)).mean()
+        return th.autograd.grad(kl, point)[0]
+
+    eps = 1e-5
+    fd = (grad_kl(theta_old + eps * v) - grad_kl(theta_old - eps * v)) / (2 * eps)
+    hvp = objective.kl_hvp(v)
+    assert th.linalg.norm(hvp - fd) / th.linalg.norm(fd) < 1e-4
+    assert th.linalg.norm(full.kl_hvp(v) - fd) / th.linalg.norm(fd) > 1e-3  # it is a different matrix

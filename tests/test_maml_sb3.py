@@ -232,3 +232,16 @@ def test_first_order_and_reinforce_variants_train(first_order, inner_loss):
     params = model.policy.get_flat_actor_params()
     model.learn(STEPS_PER_ITERATION)
     assert not th.equal(model.policy.get_flat_actor_params(), params)
+
+
+def test_cg_subsample_is_validated_saved_and_trains(tmp_path):
+    with pytest.raises(ValueError, match="cg_subsample"):
+        tiny_model(cg_subsample=0.0)
+    model = tiny_model(cg_subsample=0.5)
+    params = model.policy.get_flat_actor_params()
+    model.learn(STEPS_PER_ITERATION)
+    assert not th.equal(model.policy.get_flat_actor_params(), params)
+    twin = tiny_model(cg_subsample=0.5).learn(STEPS_PER_ITERATION)  # seeded: identical
+    assert th.equal(twin.policy.get_flat_actor_params(), model.policy.get_flat_actor_params())
+    model.save(tmp_path / "maml.zip")
+    assert MAML.load(tmp_path / "maml.zip").cg_subsample == 0.5
