@@ -8,10 +8,16 @@ Cases (second-order, LVC inner loss, TRPO max_kl 0.01, cg_iters 10, cg_damping 1
 
 "bare" is the same number of vector steps of the same VecEnv with uniform random actions; "ratio" is
 meta-iteration time / bare time, "sampling_ratio" the sampling part (collection, baseline, GAE) / bare.
-Process CPU seconds are printed too: on a shared machine they are less disturbed by other load than
-wall-clock seconds. Each case runs in its own process so that its peak RSS is its own.
-Usage: ``OMP_NUM_THREADS=1 python benchmarks/meta_iteration.py [--case point|carml] [--iterations N]
-[--no-malloc-tuning]`` (by default the benchmark calls ``sb3_maml.malloc.keep_freed_memory``).
+The sampling part is split further into the env's own step time inside the sampler ("env"), the
+sampler's overhead around it ("collect", policy forward and bookkeeping) and "process" (linear
+baseline fit, GAE, packing). Every case runs twice: with the default (exact) settings and with
+``cg_subsample=0.2`` (curvature of the conjugate gradient on 20% of each task's episodes; gradient and
+line search on all of them). Process CPU seconds are printed too: on a shared machine they are less
+disturbed by other load than wall-clock seconds. Each run is its own process so that its peak RSS is
+its own.
+Usage: ``OMP_NUM_THREADS=1 python benchmarks/meta_iteration.py [--case point|carml] [--cg-subsample F]
+[--iterations N] [--no-malloc-tuning]`` (by default the benchmark calls
+``sb3_maml.malloc.keep_freed_memory``).
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_case(case: str, iterations: int, threads: int, malloc_tuning: bool) -> None:
+def run_case(case: str, iterations: int, threads: int, malloc_tuning: bool, cg_subsample: float) -> None:
     import torch as th
     from stable_baselines3.common.logger import KVWriter, Logger
 
@@ -56,11 +62,24 @@ def run_case(case: str, iterations: int, threads: int, malloc_tuning: bool) -> N
             self.rows.append(dict(key_values))
 
     capture = Capture()
-    model = MAML("MlpPolicy", env, seed=0)
+    model = MAML("MlpPolicy", env, seed=0, cg_subsample=cg_subsample)
     model.set_logger(Logger(folder=None, output_formats=[capture]))
     start = time.perf_counter()
     model.learn(1)  # warm-up iteration (allocator, first-call overheads): not reported
     warm = time.perf_counter() - start
+    spent = {"env": 0.0, "process": 0.0}
+
+    def timed(name, fn):
+        def wrapper(*args, **kwargs):
+            start = time.perf_counter()
+            result = fn(*args, **kwargs)
+            spent[name] += time.perf_counter() - start
+            return result
+
+        return wrapper
+
+    env.step = timed("env", env.step)  # instance attributes: only this benchmark's objects
+    model.process_episodes = timed("process", model.process_episodes)
     totals = []
     cpu_start = time.process_time()
     for _ in range(iterations):
@@ -69,6 +88,7 @@ def run_case(case: str, iterations: int, threads: int, malloc_tuning: bool) -> N
         model.learn(1, reset_num_timesteps=False)
         totals.append((time.perf_counter() - start, model.num_timesteps - steps_before))
     cpu = (time.process_time() - cpu_start) / iterations
+    env_s, process_s = spent["env"] / iterations, spent["process"] / iterations
     rows = capture.rows[1:]
     seconds = float(np.mean([t for t, _ in totals]))
     vec_steps = int(np.mean([n for _, n in totals])) // env.num_envs
@@ -80,14 +100,18 @@ def run_case(case: str, iterations: int, threads: int, malloc_tuning: bool) -> N
     bare, cpu_bare = time.perf_counter() - start, time.process_time() - cpu_bare_start
     split = {k: float(np.mean([r[f"time/{k}_s"] for r in rows])) for k in ("sample", "inner", "outer")}
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    collect_s = split["sample"] - env_s - process_s
+    label = "default (exact curvature)" if cg_subsample == 1.0 else f"cg_subsample={cg_subsample}"
     print(
-        f"{case:5s} threads={threads} malloc_tuning={tuned} iterations={iterations} "
+        f"{case:5s} [{label}] threads={threads} malloc_tuning={tuned} iterations={iterations} "
         f"(+1 warm-up, {warm:.2f} s) "
         f"transitions/iter={vec_steps * env.num_envs}\n"
-        f"      s/iter={seconds:.2f}  sample={split['sample']:.2f}  inner={split['inner']:.2f}  "
+        f"      wall s/iter={seconds:.2f}  sample={split['sample']:.2f}  inner={split['inner']:.2f}  "
         f"outer={split['outer']:.2f}  bare_env={bare:.2f}  ratio={seconds / bare:.1f}  "
         f"sampling_ratio={split['sample'] / bare:.2f}  peak_rss={rss:.0f} MB\n"
-        f"      process CPU s/iter={cpu:.2f}  bare_env CPU={cpu_bare:.2f}",
+        f"      sample = env {env_s:.2f} + collect {collect_s:.2f} + process {process_s:.2f}  "
+        f"(env+collect)/bare={(env_s + collect_s) / bare:.2f}\n"
+        f"      process CPU s/iter={cpu:.2f}  bare_env CPU={cpu_bare:.2f}  CPU ratio={cpu / cpu_bare:.1f}",
         flush=True,
     )
 
@@ -100,16 +124,23 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=2, help="timed meta-iterations per case")
     parser.add_argument("--threads", type=int, default=int(os.environ.get("OMP_NUM_THREADS", "1")))
     parser.add_argument(
+        "--cg-subsample", type=float, help="run only this cg_subsample (default: 1.0 and 0.2)"
+    )
+    parser.add_argument(
         "--no-malloc-tuning", action="store_true", help="leave glibc's thresholds (see sb3_maml.malloc)"
     )
     args = parser.parse_args()
-    if args.case:
-        run_case(args.case, args.iterations, args.threads, not args.no_malloc_tuning)
+    if args.case and args.cg_subsample is not None:
+        run_case(args.case, args.iterations, args.threads, not args.no_malloc_tuning, args.cg_subsample)
         return
-    for case in ("point", "carml"):
-        cmd = [sys.executable, __file__, "--case", case, "--iterations", str(args.iterations)]
-        cmd += ["--threads", str(args.threads)] + (["--no-malloc-tuning"] if args.no_malloc_tuning else [])
-        subprocess.run(cmd, check=True, cwd=ROOT)
+    cases = [args.case] if args.case else ["point", "carml"]
+    fractions = [args.cg_subsample] if args.cg_subsample is not None else [1.0, 0.2]
+    for case in cases:
+        for fraction in fractions:
+            cmd = [sys.executable, __file__, "--case", case, "--iterations", str(args.iterations)]
+            cmd += ["--threads", str(args.threads), "--cg-subsample", str(fraction)]
+            cmd += ["--no-malloc-tuning"] if args.no_malloc_tuning else []
+            subprocess.run(cmd, check=True, cwd=ROOT)
 
 
 if __name__ == "__main__":
