@@ -120,6 +120,9 @@ class MAML(BaseAlgorithm):
         implementations do for the Fisher; 1.0 (default) is exact. The gradient, the surrogate and the
         line search's KL always use all episodes, so an accepted step still has KL <= max_kl; smaller
         values make the outer step about proportionally cheaper and the search direction noisier
+    :param torch_threads: torch intra-op threads set when ``learn`` starts (``th.set_num_threads``);
+        1 by default because one thread was fastest on a 2-core machine (extra threads fight numpy and
+        each other); None leaves torch's setting alone
     :param _init_setup_model: whether or not to build the network at the creation of the instance
     """
 
@@ -150,6 +153,7 @@ class MAML(BaseAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         cg_subsample: float = 1.0,
+        torch_threads: int | None = 1,
         _init_setup_model: bool = True,
     ) -> None:
         _check_hyperparameters(locals())
@@ -180,6 +184,7 @@ class MAML(BaseAlgorithm):
         self.cg_iters = cg_iters
         self.cg_damping = cg_damping
         self.cg_subsample = cg_subsample
+        self.torch_threads = torch_threads
         self.ls_max_steps = ls_max_steps
         self.ls_backtrack_ratio = ls_backtrack_ratio
         self.first_order = first_order
@@ -348,6 +353,8 @@ class MAML(BaseAlgorithm):
         :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
         :param progress_bar: display a progress bar using tqdm and rich
         """
+        if self.torch_threads is not None:
+            th.set_num_threads(self.torch_threads)
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
@@ -417,5 +424,10 @@ def _check_hyperparameters(args: dict[str, Any]) -> None:
         value = args[name]
         if not isinstance(value, (int, float)) or not ok(value):
             raise ValueError(f"{name} has an invalid value {value!r}")
+    threads = args["torch_threads"]
+    if threads is not None and (
+        not isinstance(threads, (int, np.integer)) or isinstance(threads, bool) or threads < 1
+    ):
+        raise ValueError(f"torch_threads must be None or an integer >= 1, got {threads!r}")
     if args["inner_loss"] not in INNER_LOSSES:
         raise ValueError(f"inner_loss must be one of {INNER_LOSSES}, got {args['inner_loss']!r}")

@@ -245,3 +245,18 @@ def test_cg_subsample_is_validated_saved_and_trains(tmp_path):
     assert th.equal(twin.policy.get_flat_actor_params(), model.policy.get_flat_actor_params())
     model.save(tmp_path / "maml.zip")
     assert MAML.load(tmp_path / "maml.zip").cg_subsample == 0.5
+
+
+def test_torch_threads_is_validated_and_applied_by_learn():
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="torch_threads"):
+            tiny_model(torch_threads=bad)
+    before = th.get_num_threads()
+    try:
+        th.set_num_threads(2)
+        tiny_model(torch_threads=None).learn(STEPS_PER_ITERATION)
+        assert th.get_num_threads() == 2  # None leaves torch's setting alone
+        tiny_model().learn(STEPS_PER_ITERATION)
+        assert th.get_num_threads() == 1  # the library default: one thread
+    finally:
+        th.set_num_threads(before)
