@@ -53,10 +53,13 @@ ZOO_EVAL = $(if $(filter maml,$(EXP_ALGO)),--eval-freq -1)
 # Every trained model under logs/ unless MODELS=... is given.
 MODELS ?= $(wildcard logs/*/*/CarmlNav-v0_*/CarmlNav-v0.zip)
 
-.PHONY: reproduce evaluate figures
+.PHONY: check-exp reproduce evaluate figures
 
-reproduce: $(STAMP)
+# Checked before $(STAMP) so that a wrong EXP fails at once, before any install.
+check-exp:
 	@test -f zoo_hparams/$(EXP).yml || { echo "no zoo_hparams/$(EXP).yml; EXP is one of: $(basename $(notdir $(wildcard zoo_hparams/*.yml)))"; exit 2; }
+
+reproduce: check-exp $(STAMP)
 	$(PY) $(ZOO_TRAIN) --algo $(EXP_ALGO) --env CarmlNav-v0 --gym-packages carml_envs \
 		--conf-file zoo_hparams/$(EXP).yml -f logs/$(EXP) -tb runs/$(EXP) --seed $(SEED) --num-threads 1 $(ZOO_EVAL) $(ZOO_FLAGS)
 

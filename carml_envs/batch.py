@@ -36,17 +36,41 @@ class StepResult(NamedTuple):
 
 
 def observation_space(config: NavConfig) -> spaces.Box:
-    """The 135-float observation box (raw SI units, or the fixed normalisation of `normalize_obs`)."""
+    """The 135-float observation box (raw SI units, or the fixed normalisation of `normalize_obs`).
+
+    With ``relative_goal`` the goal entries are (forward, leftward, bearing): offsets within the arena
+    diagonal ``arena_size * sqrt(2)`` (normalised: divided by it, so in [-1, 1]), bearing in [-pi, pi]
+    (normalised: divided by pi).
+    """
     b = config.lidar_beams
     if config.normalize_obs:
         low = np.r_[np.zeros(b), -np.ones(6)]
         high = np.ones(b + 6)
     else:
-        pose_low = [0.0, 0.0, -np.pi] * 2
-        pose_high = [config.arena_size, config.arena_size, np.pi] * 2
-        low = np.r_[np.zeros(b), pose_low]
-        high = np.r_[np.full(b, config.lidar_range), pose_high]
+        robot_low, robot_high = [0.0, 0.0, -np.pi], [config.arena_size, config.arena_size, np.pi]
+        if config.relative_goal:
+            diag = config.arena_size * np.sqrt(2.0)
+            goal_low, goal_high = [-diag, -diag, -np.pi], [diag, diag, np.pi]
+        else:
+            goal_low, goal_high = robot_low, robot_high
+        low = np.r_[np.zeros(b), robot_low, goal_low]
+        high = np.r_[np.full(b, config.lidar_range), robot_high, goal_high]
     return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+
+def relative_goal(pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """The goal in each robot's frame, ``[N, 3]``: (d cos b, d sin b, b).
+
+    d is the centre distance to the goal and b = wrap(atan2(gy - y, gx - x) - theta) in [-pi, pi) the
+    bearing (positive: the goal is to the left). The offsets are the world offset rotated by -theta.
+    """
+    dx, dy = goal[:, 0] - pose[:, 0], goal[:, 1] - pose[:, 1]
+    cos, sin = np.cos(pose[:, 2]), np.sin(pose[:, 2])
+    out = np.empty_like(pose)
+    out[:, 0] = cos * dx + sin * dy
+    out[:, 1] = cos * dy - sin * dx
+    out[:, 2] = wrap_angle(np.arctan2(dy, dx) - pose[:, 2])
+    return out
 
 
 def action_space() -> spaces.Box:
@@ -75,8 +99,14 @@ class NavBatch:
         self._allocate(1, 4)
         b, size = config.lidar_beams, config.arena_size
         if config.normalize_obs:
-            self._obs_scale = np.r_[np.full(b, 1 / config.lidar_range), [2 / size, 2 / size, 1 / np.pi] * 2]
-            self._obs_shift = np.r_[np.zeros(b), [-1.0, -1.0, 0.0] * 2]
+            pose_scale, pose_shift = [2 / size, 2 / size, 1 / np.pi], [-1.0, -1.0, 0.0]
+            if config.relative_goal:
+                diag = size * np.sqrt(2.0)
+                goal_scale, goal_shift = [1 / diag, 1 / diag, 1 / np.pi], [0.0, 0.0, 0.0]
+            else:
+                goal_scale, goal_shift = pose_scale, pose_shift
+            self._obs_scale = np.r_[np.full(b, 1 / config.lidar_range), pose_scale, goal_scale]
+            self._obs_shift = np.r_[np.zeros(b), pose_shift, goal_shift]
         else:
             self._obs_scale = self._obs_shift = None
 
@@ -129,7 +159,7 @@ class NavBatch:
         obs = np.empty((ranges.shape[0], b + 6))
         obs[:, :b] = ranges
         obs[:, b : b + 3] = pose
-        obs[:, b + 3 :] = goal
+        obs[:, b + 3 :] = relative_goal(pose, goal) if self.config.relative_goal else goal
         if self._obs_scale is not None:
             obs *= self._obs_scale
             obs += self._obs_shift

@@ -40,7 +40,8 @@ class NavConfig:
     Episodes:
         horizon: steps before truncation. fixed_start: every task starts at ``start_pose`` (the paper's
         experiment 3) instead of a sampled start. normalize_obs: fixed observation scaling (see
-        `CarmlNavEnv`).
+        `CarmlNavEnv`). relative_goal: obs[132:135] hold the goal in the robot's frame (forward offset,
+        leftward offset, bearing) instead of its world pose; off by default (the paper's observation).
     Layout generator (see `carml_envs.tasks.make_task`):
         n_obstacles: (min, max) count; obstacle_size: (min, max) extent (m) of a box side or of a
         polygon's circumscribed diameter; obstacle_vertices: (min, max) vertex count of the random
@@ -65,6 +66,7 @@ class NavConfig:
     fixed_start: bool = False
     start_pose: tuple[float, float, float] = (1.0, 1.0, math.pi / 4)
     normalize_obs: bool = False
+    relative_goal: bool = False
     n_obstacles: tuple[int, int] = (3, 6)
     obstacle_size: tuple[float, float] = (0.6, 1.6)
     obstacle_vertices: tuple[int, int] = (3, 6)
@@ -80,7 +82,7 @@ class NavConfig:
     safety_radius: float | None = None
 
     def __post_init__(self) -> None:
-        for name in ("fixed_start", "normalize_obs"):
+        for name in ("fixed_start", "normalize_obs", "relative_goal"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
         for name in ("lidar_beams", "horizon"):

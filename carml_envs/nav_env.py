@@ -46,6 +46,20 @@ class CarmlNavEnv(gym.Env):
     `normalize_obs=True` the ranges are divided by `lidar_range`, positions mapped to `2 x / arena_size
     - 1` and headings divided by pi.
 
+    With `relative_goal=True` (opt-in; the default above is the paper's observation) obs[132:135] hold
+    the goal in the robot's frame instead, so that a policy need not learn the bearing from world
+    coordinates. With d the centre distance to the goal and b = wrap(atan2(gy - y, gx - x) - theta) the
+    bearing in [-pi, pi) (positive: the goal is to the left):
+
+    | Index    | Observation (`relative_goal=True`)                                  | Min     | Max    |
+    |----------|---------------------------------------------------------------------|---------|--------|
+    | 132      | goal forward offset d cos b (m)                                     | -D      | D      |
+    | 133      | goal leftward offset d sin b (m)                                    | -D      | D      |
+    | 134      | goal bearing b (rad)                                                | -pi     | pi     |
+
+    D = arena_size * sqrt(2), the arena diagonal. With `normalize_obs=True` as well, the offsets are
+    divided by D and the bearing by pi (all in [-1, 1]). The goal's own heading is then not observed.
+
     ## Rewards
 
     `reward="progress"` (default, designed to learn): `10 (d_prev - d) + 50 [goal] - 50 [collision]
@@ -74,7 +88,9 @@ class CarmlNavEnv(gym.Env):
     `reward="r1", goal_bonus=0` (paper experiment 1), `reward="r1", critical_radius=1.0,
     safety_radius=2.0` (experiment 2), `reward="r2", fixed_start=True` (experiment 3). Defaults: a 10 m
     arena, 3-6 obstacles of 0.6-1.6 m, lidar_range 5 m, robot_radius 0.2 m, goal_radius 0.3 m, dt 0.1 s,
-    max_speed 1 m/s, max_steer 0.6 rad, wheelbase 0.3 m. `render_mode` is "rgb_array" or "human".
+    max_speed 1 m/s, max_steer 0.6 rad, wheelbase 0.3 m. `normalize_obs=False` (raw SI units) and
+    `relative_goal=False` (world-frame goal pose) keep the paper's observation; `relative_goal=True` gives
+    the goal in the robot's frame (see Observation Space). `render_mode` is "rgb_array" or "human".
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
