@@ -49,7 +49,7 @@ class CarmlNavEnv(gym.Env):
     With `relative_goal=True` (opt-in; the default above is the paper's observation) obs[132:135] hold
     the goal in the robot's frame instead, so that a policy need not learn the bearing from world
     coordinates. With d the centre distance to the goal and b = wrap(atan2(gy - y, gx - x) - theta) the
-    bearing in [-pi, pi) (positive: the goal is to the left):
+    bearing in [-pi, pi] (positive: the goal is to the left):
 
     | Index    | Observation (`relative_goal=True`)                                  | Min     | Max    |
     |----------|---------------------------------------------------------------------|---------|--------|

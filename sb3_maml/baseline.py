@@ -29,9 +29,9 @@ def fit_linear_baseline(features: th.Tensor, targets: th.Tensor, mask: th.Tensor
     x = features * mask.unsqueeze(-1)
     xtx = (x.transpose(1, 2) @ x).to(th.float64)
     xty = (x.transpose(1, 2) @ (targets * mask).unsqueeze(-1)).squeeze(-1).to(th.float64)
-    eye = th.eye(xtx.shape[-1], dtype=th.float64)
+    eye = th.eye(xtx.shape[-1], dtype=th.float64, device=xtx.device)
     weights = th.zeros_like(xty)
-    todo = th.ones(xtx.shape[0], dtype=th.bool)
+    todo = th.ones(xtx.shape[0], dtype=th.bool, device=xtx.device)
     reg = _REG_START
     for _ in range(_REG_TRIES):
         solution, info = th.linalg.solve_ex(xtx[todo] + reg * eye, xty[todo])

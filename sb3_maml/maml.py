@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import numbers
 import sys
 import time
 import warnings
@@ -44,9 +45,11 @@ def _vec_has(env: VecEnv, name: str) -> bool:
 
 
 def check_meta_env(env: gym.Env | VecEnv) -> None:
-    """Raise TypeError/ValueError unless ``env`` has a Box action space and the task API."""
+    """Raise TypeError/ValueError unless ``env`` has Box observation and action spaces and the task API."""
     if not isinstance(env, (gym.Env, VecEnv)):
         raise TypeError(f"env must be an env id, a gymnasium Env or an SB3 VecEnv, got {type(env).__name__}")
+    if not isinstance(env.observation_space, spaces.Box):
+        raise TypeError(f"MAML needs a Box observation space, got {env.observation_space}")
     if not isinstance(env.action_space, spaces.Box):
         raise TypeError(f"MAML needs a continuous (Box) action space, got {env.action_space}")
     if isinstance(env, VecEnv):
@@ -62,10 +65,15 @@ def check_meta_env(env: gym.Env | VecEnv) -> None:
         )
 
 
+def is_carml_nav_id(env_id: str) -> bool:
+    """Whether an env id (optionally ``module:``-qualified) names a CarmlNav env."""
+    return env_id.rpartition(":")[2].startswith("CarmlNav")
+
+
 def make_meta_vec_env(env_id: str, n_envs: int) -> VecEnv:
     """A VecEnv for an env id: ``CarmlNavVecEnv`` for CarmlNav ids, otherwise SB3's ``make_vec_env``."""
     module, _, name = env_id.rpartition(":")
-    if name.startswith("CarmlNav"):
+    if is_carml_nav_id(env_id):
         import carml_envs
 
         if module:
@@ -89,6 +97,14 @@ class MAML(BaseAlgorithm):
     steps (linear feature baseline, GAE), collects validation episodes with the adapted policies and
     takes a TRPO step on the mean surrogate loss of the adapted policies, differentiated through the
     adaptation.
+
+    Truncated episodes (time limit) are not bootstrapped: the value after an episode's last step is 0
+    whether it terminated or was truncated, as in MAML and pytorch-maml-rl (the linear baseline has
+    the time step among its features, so it learns the horizon's effect instead).
+
+    A seeded model is reproducible from its construction: the env's seeds apply at its next reset
+    (SB3's ``VecEnv.seed``), so ``learn`` resets it as SB3 does, and ``sample_tasks``, ``adapt`` and
+    ``evaluate_adaptation`` reset it once first if no reset has happened since seeding.
 
     :param policy: the policy model to use (``"MlpPolicy"`` or a ``MAMLPolicy`` subclass)
     :param env: an env id, env or VecEnv whose unwrapped env offers ``sample_tasks(n)`` and
@@ -120,9 +136,10 @@ class MAML(BaseAlgorithm):
         implementations do for the Fisher; 1.0 (default) is exact. The gradient, the surrogate and the
         line search's KL always use all episodes, so an accepted step still has KL <= max_kl; smaller
         values make the outer step about proportionally cheaper and the search direction noisier
-    :param torch_threads: torch intra-op threads set when ``learn`` starts (``th.set_num_threads``);
-        1 by default because one thread was fastest on a 2-core machine (extra threads fight numpy and
-        each other); None leaves torch's setting alone
+    :param torch_threads: torch intra-op threads used during ``learn`` (``th.set_num_threads``; the
+        previous setting is restored when ``learn`` returns or raises); 1 by default because one thread
+        was fastest on a 2-core machine (extra threads fight numpy and each other); None leaves torch's
+        setting alone
     :param _init_setup_model: whether or not to build the network at the creation of the instance
     """
 
@@ -157,8 +174,13 @@ class MAML(BaseAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         _check_hyperparameters(locals())
+        # numpy reals (np.float32 from a YAML or a sweep) become floats: SB3's schedules want floats.
+        fast_lr = fast_lr if callable(fast_lr) else float(fast_lr)
+        gamma, gae_lambda, max_kl, cg_damping, cg_subsample, ls_backtrack_ratio = map(
+            float, (gamma, gae_lambda, max_kl, cg_damping, cg_subsample, ls_backtrack_ratio)
+        )
         if isinstance(env, str):
-            n_envs = meta_batch_size * fast_batch_size if "CarmlNav" in env else fast_batch_size
+            n_envs = meta_batch_size * fast_batch_size if is_carml_nav_id(env) else fast_batch_size
             env = make_meta_vec_env(env, n_envs)
         if env is not None:
             check_meta_env(env)
@@ -191,6 +213,7 @@ class MAML(BaseAlgorithm):
         self.inner_loss = inner_loss
         self.normalize_advantages = normalize_advantages
         self._sampler: TaskSampler | None = None
+        self._seed_reset_pending: VecEnv | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -206,7 +229,21 @@ class MAML(BaseAlgorithm):
         self._sampler = None
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_sampler"]
+        return [*super()._excluded_save_params(), "_sampler", "_seed_reset_pending"]
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """Seed the RNGs and the env; the env's seeds take effect at its next reset (SB3's VecEnv)."""
+        super().set_random_seed(seed)
+        if seed is not None and self.env is not None:
+            self._seed_reset_pending = self.env
+
+    def _apply_pending_seed(self) -> None:
+        """Reset the env once if it was seeded and not reset since, so its sub-envs' generators are
+        seeded before tasks are drawn or episodes sampled outside ``learn``."""
+        env = getattr(self, "_seed_reset_pending", None)
+        self._seed_reset_pending = None
+        if env is not None and env is self.env:
+            env.reset()
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         check_meta_env(env)
@@ -217,6 +254,7 @@ class MAML(BaseAlgorithm):
     def _get_sampler(self) -> TaskSampler:
         if self.env is None:
             raise ValueError("this MAML model has no env: pass one to MAML.load(..., env=) or set_env()")
+        self._apply_pending_seed()
         if self._sampler is None or self._sampler.env is not self.env:
             self._sampler = TaskSampler(self.env, self.policy)
         return self._sampler
@@ -263,7 +301,7 @@ class MAML(BaseAlgorithm):
         )
         if result.accepted:
             self.policy.set_flat_actor_params(result.params)
-        elif "non-finite" in result.reason:
+        elif result.nonfinite:
             warnings.warn(f"MAML: TRPO step rejected ({result.reason}); parameters restored", stacklevel=2)
         self._n_updates += 1
         self.logger.record("train/kl", result.kl)
@@ -271,6 +309,7 @@ class MAML(BaseAlgorithm):
         self.logger.record("train/surrogate_after", result.loss_after if result.accepted else loss_before)
         self.logger.record("train/line_search_steps", result.line_search_steps)
         self.logger.record("train/step_accepted", int(result.accepted))
+        self.logger.record("train/nonfinite", int(result.nonfinite))
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if not result.accepted:
             self.logger.record("train/rejected_because", result.reason, exclude="tensorboard")
@@ -353,19 +392,26 @@ class MAML(BaseAlgorithm):
         :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
         :param progress_bar: display a progress bar using tqdm and rich
         """
+        threads_before = th.get_num_threads()
         if self.torch_threads is not None:
             th.set_num_threads(self.torch_threads)
-        total_timesteps, callback = self._setup_learn(
-            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
-        )
-        callback.on_training_start(locals(), globals())
-        while self.num_timesteps < total_timesteps:
-            if not self._meta_iteration(callback):
-                break
-            self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
-            if log_interval is not None and self._n_updates % log_interval == 0:
-                self.logger.dump(step=self.num_timesteps)
-        callback.on_training_end()
+        try:
+            resets = reset_num_timesteps or self._last_obs is None  # _setup_learn then resets the env
+            total_timesteps, callback = self._setup_learn(
+                total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+            )
+            if resets:
+                self._seed_reset_pending = None
+            callback.on_training_start(locals(), globals())
+            while self.num_timesteps < total_timesteps:
+                if not self._meta_iteration(callback):
+                    break
+                self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+                if log_interval is not None and self._n_updates % log_interval == 0:
+                    self.logger.dump(step=self.num_timesteps)
+            callback.on_training_end()
+        finally:
+            th.set_num_threads(threads_before)
         return self
 
     def adapt(
@@ -376,8 +422,11 @@ class MAML(BaseAlgorithm):
         fast_lr: float | None = None,
     ) -> AdaptedPolicy:
         """Adapt the meta-policy to one task: sample ``n_episodes`` fresh episodes, take an inner step,
-        ``num_steps`` times. A task object is set on this model's env; an env is used as it is.
-        Counts no timesteps and leaves the model's parameters unchanged.
+        ``num_steps`` times. A task object is set on this model's env; an env is used as it is, so it
+        must have a task set (``reset_task``): an env that offers ``get_task`` and returns None would
+        draw a fresh task at every reset, and adapting across random tasks raises ValueError. The env's
+        observation and action spaces must equal the model's. Counts no timesteps and leaves the
+        model's parameters unchanged.
 
         :param task_or_env: a task (as returned by ``sample_tasks``) or a gymnasium Env / VecEnv
         :param num_steps: number of inner steps (default ``num_inner_steps``; 0 gives the meta-policy)
@@ -392,21 +441,43 @@ class MAML(BaseAlgorithm):
 
     def _adaptation_env(self, task_or_env: Any) -> tuple[VecEnv, list[Any]]:
         if isinstance(task_or_env, (gym.Env, VecEnv)):
-            return self._wrap_env(task_or_env, self.verbose), [None]
+            env = self._wrap_env(task_or_env, self.verbose)
+            self._check_spaces(env)
+            if _vec_has(env, "get_task") and any(task is None for task in env.env_method("get_task")):
+                raise ValueError(
+                    "adapt(env): the env has no task set (get_task() is None), so every reset would "
+                    "draw a new task; set one first with env.reset_task(task), or pass the task itself"
+                )
+            return env, [None]
         return self._get_sampler().env, [task_or_env]
 
+    def _check_spaces(self, env: VecEnv) -> None:
+        for name in ("observation_space", "action_space"):
+            if getattr(env, name) != getattr(self, name):
+                raise ValueError(
+                    f"the env's {name} {getattr(env, name)} differs from the model's {getattr(self, name)}"
+                )
+
     def evaluation_env(self, tasks: Sequence[Any], env: GymEnv | None) -> VecEnv:
-        """The VecEnv used to evaluate ``tasks``: ``env`` wrapped if given, else the model's env."""
+        """The VecEnv used to evaluate ``tasks``: ``env`` wrapped if given (its spaces must equal the
+        model's), else the model's env."""
         if env is not None:
             check_meta_env(env)
-            return self._wrap_env(env, self.verbose)
+            vec_env = self._wrap_env(env, self.verbose)
+            self._check_spaces(vec_env)
+            return vec_env
         return self._get_sampler().env
+
+
+def _is_real(value: Any) -> bool:
+    """A real number (Python or numpy, e.g. np.float32), not a bool."""
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
 
 
 def _check_hyperparameters(args: dict[str, Any]) -> None:
     """ValueError/TypeError naming the first invalid constructor argument."""
     fast_lr = args["fast_lr"]
-    if not callable(fast_lr) and not (isinstance(fast_lr, (int, float)) and fast_lr > 0):
+    if not callable(fast_lr) and not (_is_real(fast_lr) and fast_lr > 0):
         raise ValueError(f"fast_lr must be a positive float or a schedule, got {fast_lr!r}")
     for name in ("num_inner_steps", "meta_batch_size", "fast_batch_size", "cg_iters", "ls_max_steps"):
         value = args[name]
@@ -422,7 +493,7 @@ def _check_hyperparameters(args: dict[str, Any]) -> None:
     }
     for name, ok in checks.items():
         value = args[name]
-        if not isinstance(value, (int, float)) or not ok(value):
+        if not _is_real(value) or not ok(value):
             raise ValueError(f"{name} has an invalid value {value!r}")
     threads = args["torch_threads"]
     if threads is not None and (

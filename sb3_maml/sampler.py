@@ -24,6 +24,25 @@ from sb3_maml.policies import MAMLPolicy
 # Called once per vectorized step with that step's locals; returning False stops sampling.
 StepHook = Callable[[dict[str, Any]], bool]
 
+# Steps per episode allowed when the env declares no limit (no spec.max_episode_steps, no horizon).
+DEFAULT_MAX_EPISODE_STEPS = 10_000
+
+
+def episode_step_limit(env: VecEnv) -> int:
+    """The most steps an episode of ``env`` can take: its ``spec.max_episode_steps``, its
+    ``config.horizon`` or ``horizon`` (batched envs), else ``DEFAULT_MAX_EPISODE_STEPS``."""
+    limits = []
+    try:
+        spec = env.get_attr("spec", indices=[0])[0]
+        limits.append(getattr(spec, "max_episode_steps", None))
+    except Exception:  # a VecEnv whose sub-envs have no spec
+        pass
+    base = env.unwrapped
+    limits.append(getattr(getattr(base, "config", None), "horizon", None))
+    limits.append(getattr(base, "horizon", None))
+    known = [int(n) for n in limits if isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n > 0]
+    return max(known) if known else DEFAULT_MAX_EPISODE_STEPS
+
 
 @dataclass
 class Episodes:
@@ -78,9 +97,11 @@ class TaskSampler:
 
     :param env: the VecEnv; its (unwrapped) envs offer ``reset_task`` (or ``set_task``)
     :param policy: the policy whose ``mean_log_std`` gives the action distribution
+    :param max_episode_steps: an episode still running after this many steps raises ValueError (the
+        env never ends it: sampling would hang); default ``episode_step_limit(env)``
     """
 
-    def __init__(self, env: VecEnv, policy: MAMLPolicy) -> None:
+    def __init__(self, env: VecEnv, policy: MAMLPolicy, max_episode_steps: int | None = None) -> None:
         if not isinstance(env.action_space, spaces.Box):
             raise TypeError(f"MAML needs a Box action space, got {env.action_space}")
         self.env = env
@@ -89,6 +110,7 @@ class TaskSampler:
         self._high = env.action_space.high
         self._set_task = "reset_task" if env.has_attr("reset_task") else "set_task"
         self._capacity = 128  # rows of the step buffers: the longest round seen so far
+        self.max_episode_steps = episode_step_limit(env) if max_episode_steps is None else max_episode_steps
 
     def sample(
         self,
@@ -137,6 +159,11 @@ class TaskSampler:
         clipped = np.empty((n_envs, *self._low.shape), dtype=np.float32)
         t = 0
         while active.any():
+            if t >= self.max_episode_steps:
+                raise ValueError(
+                    f"the env never ended an episode within {self.max_episode_steps} steps; give it a time "
+                    "limit (gymnasium's TimeLimit / max_episode_steps) so that every episode ends"
+                )
             obs_row, act_row, rew_row = buffers.row(t)
             obs_row[...] = obs.reshape(n_envs, -1)
             actions = act_fn(obs_row, act_row)

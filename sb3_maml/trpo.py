@@ -43,7 +43,12 @@ def conjugate_gradient(
 
 @dataclass
 class TRPOResult:
-    """What one step did; ``params`` is the new parameter vector (the old one if rejected)."""
+    """What one step did; ``params`` is the new parameter vector (the old one if rejected).
+
+    ``nonfinite_trials`` counts the line-search trial points whose loss or KL was NaN or inf;
+    ``nonfinite`` is True when a NaN or inf appeared anywhere in the step (loss, gradient, search
+    direction or a trial point).
+    """
 
     params: th.Tensor
     accepted: bool
@@ -52,6 +57,8 @@ class TRPOResult:
     kl: float
     line_search_steps: int
     reason: str
+    nonfinite_trials: int = 0
+    nonfinite: bool = False
 
 
 def trpo_step(
@@ -76,8 +83,11 @@ def trpo_step(
     """
     params = params.detach()
 
-    def reject(reason: str, steps: int = 0, loss: float = float("nan"), kl: float = float("nan")):
-        return TRPOResult(params, False, loss_before, loss, kl, steps, reason)
+    def reject(
+        reason: str, steps: int = 0, loss: float = float("nan"), kl: float = float("nan"), trials: int = 0
+    ) -> TRPOResult:
+        nonfinite = "non-finite" in reason or trials > 0
+        return TRPOResult(params, False, loss_before, loss, kl, steps, reason, trials, nonfinite)
 
     if not (th.isfinite(th.as_tensor(loss_before)) and th.isfinite(gradient).all()):
         return reject("non-finite loss or gradient")
@@ -90,17 +100,37 @@ def trpo_step(
     shs = 0.5 * (direction @ h_direction)
     if release_curvature is not None:
         release_curvature()
-    if not (th.isfinite(direction).all() and th.isfinite(shs)) or shs <= 0:
-        return reject("non-finite or degenerate search direction")
+    if not (th.isfinite(direction).all() and th.isfinite(shs)):
+        return reject("non-finite search direction")
+    if shs <= 0:
+        return reject("degenerate search direction")
     full_step = direction * th.sqrt(shs / max_kl).reciprocal()
 
     step_size = 1.0
     loss, kl = float("nan"), float("nan")
+    nonfinite_trials = 0
     for step in range(1, ls_max_steps + 1):
         candidate = params - step_size * full_step
         loss, kl = loss_and_kl(candidate)
-        finite = th.isfinite(th.tensor([loss, kl])).all()
+        finite = bool(th.isfinite(th.tensor([loss, kl])).all())
+        nonfinite_trials += not finite
         if finite and loss < loss_before and kl <= max_kl:
-            return TRPOResult(candidate, True, loss_before, loss, kl, step, "accepted")
+            return TRPOResult(
+                candidate,
+                True,
+                loss_before,
+                loss,
+                kl,
+                step,
+                "accepted",
+                nonfinite_trials,
+                nonfinite_trials > 0,
+            )
         step_size *= ls_backtrack_ratio
-    return reject("line search found no improving step within max_kl", ls_max_steps, loss, kl)
+    if nonfinite_trials == ls_max_steps:
+        reason = "line search: every trial point had a non-finite loss or KL"
+    elif nonfinite_trials:
+        reason = f"line search found no improving step within max_kl ({nonfinite_trials} non-finite trials)"
+    else:
+        reason = "line search found no improving step within max_kl"
+    return reject(reason, ls_max_steps, loss, kl, nonfinite_trials)

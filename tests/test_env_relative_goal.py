@@ -65,7 +65,7 @@ def test_relative_goal_equals_rotated_world_offset(normalize):
             got = got * [DIAG, DIAG, math.pi]
         np.testing.assert_allclose(got[:2], want[:2], atol=1e-5)
         assert wrapped_diff(got[2], want[2]) < 1e-5  # +pi and -pi are the same bearing
-        assert -math.pi <= got[2] <= math.pi
+        assert abs(obs[134]) <= (1 if normalize else np.float32(math.pi))  # float32 rounds up to pi
         # d cos b, d sin b, b: the offsets are consistent with the bearing and the distance
         d = math.hypot(goal[0] - start[0], goal[1] - start[1])
         np.testing.assert_allclose(got[:2], [d * math.cos(got[2]), d * math.sin(got[2])], atol=1e-4)

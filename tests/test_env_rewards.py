@@ -56,6 +56,25 @@ def test_r1_in_every_zone(kwargs, critical, safety, bonus):
         assert reward == pytest.approx(expected, abs=1e-12)
 
 
+@pytest.mark.parametrize(("critical", "safety"), [(0.25, 0.75), (1.0, 2.0)])
+def test_r1_zone_boundaries_follow_the_paper(critical, safety):
+    """At exactly d_obs = critical the safety zone applies (-0.2 (safety - d)), at d_obs = safety none."""
+    clearance = np.array([critical - 1e-9, critical, safety - 1e-9, safety])
+    reward = REWARDS["r1"].fn(
+        dist_to_goal=np.full(4, 3.0),
+        prev_dist_to_goal=np.full(4, 3.0),
+        clearance=clearance,
+        success=np.zeros(4, dtype=bool),
+        collision=np.zeros(4, dtype=bool),
+        goal_bonus=200.0,
+        critical_radius=critical,
+        safety_radius=safety,
+    )
+    expected = [paper_r1(3.0, d, False, 200.0, critical, safety) for d in clearance]
+    np.testing.assert_allclose(reward, expected, rtol=0, atol=1e-12)
+    assert reward[1] == pytest.approx(-0.6 - 0.2 * (safety - critical))  # not the critical -1.5
+
+
 @pytest.mark.parametrize("bonus", [0.0, 200.0])
 def test_r1_goal_bonus_paid_on_arrival(bonus):
     task = NavTask((), (2.0, 5.0, 0.0), (2.85, 5.0, 0.0))

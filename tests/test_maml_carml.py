@@ -4,6 +4,7 @@ adaptation and its evaluation run end to end."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch as th
 
 import carml_envs
@@ -33,3 +34,22 @@ def test_carmlnav_meta_iteration_and_adaptation_smoke():
 def test_module_qualified_id_builds_the_batched_env():
     model = MAML("MlpPolicy", "carml_envs:CarmlNav-v0", meta_batch_size=3, fast_batch_size=2)
     assert isinstance(model.env, carml_envs.CarmlNavVecEnv) and model.env.num_envs == 6
+
+
+def test_seeded_carmlnav_models_sample_the_same_tasks_before_learning():
+    def tasks(seed: int):
+        return MAML("MlpPolicy", "CarmlNav-v0", meta_batch_size=1, fast_batch_size=1, seed=seed).sample_tasks(
+            3
+        )
+
+    assert tasks(0) == tasks(0)
+    assert tasks(0) != tasks(1)
+
+
+def test_adapt_refuses_a_carmlnav_env_without_a_task_and_uses_the_env_horizon():
+    from sb3_maml.sampler import episode_step_limit
+
+    model = MAML("MlpPolicy", "CarmlNav-v0", meta_batch_size=1, fast_batch_size=1, seed=0)
+    assert episode_step_limit(model.env) == model.env.config.horizon
+    with pytest.raises(ValueError, match="no task set"):
+        model.adapt(carml_envs.CarmlNavEnv())

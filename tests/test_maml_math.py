@@ -205,6 +205,27 @@ def test_non_finite_values_are_rejected_with_parameters_unchanged(where):
     result = trpo_step(theta, loss, grad, objective.kl_hvp, loss_and_kl, 0.01)
     assert not result.accepted
     assert th.equal(result.params, theta)
+    # Flagged whatever the stage: a NaN/inf is never reported as "no improving step" alone.
+    assert result.nonfinite and "non-finite" in result.reason
+    if where == "line_search":
+        assert result.nonfinite_trials == 15
+
+
+def test_partly_non_finite_line_search_counts_the_non_finite_trials():
+    _, theta, objective = build_objective("lvc", first_order=False)
+    calls = []
+
+    def loss_and_kl(params):  # the two largest steps are NaN, the rest do not improve
+        calls.append(1)
+        return (float("nan"), 0.0) if len(calls) <= 2 else (objective.loss_old + 1.0, 0.0)
+
+    result = trpo_step(theta, objective.loss_old, objective.gradient(), objective.kl_hvp, loss_and_kl, 0.01)
+    assert not result.accepted and result.nonfinite and result.nonfinite_trials == 2
+    assert "2 non-finite" in result.reason
+    clean = trpo_step(
+        theta, objective.loss_old, objective.gradient(), objective.kl_hvp, objective.loss_and_kl, 0.01
+    )
+    assert clean.accepted and not clean.nonfinite and clean.nonfinite_trials == 0
 
 
 def test_lvc_and_reinforce_same_gradient_different_hessian_on_gaussian_bandit():
@@ -274,6 +295,13 @@ def test_linear_baseline_is_finite_on_degenerate_data(kind):
     features = baseline_features(obs, th.zeros(obs.shape[:2]))
     w = fit_linear_baseline(features, th.ones(obs.shape[:2]), th.ones(obs.shape[:2]))
     assert th.isfinite(w).all()
+
+
+@pytest.mark.skipif(not th.cuda.is_available(), reason="needs CUDA")
+def test_linear_baseline_runs_on_the_features_device():
+    features = th.randn(2, 50, 6, device="cuda")
+    w = fit_linear_baseline(features, th.randn(2, 50, device="cuda"), th.ones(2, 50, device="cuda"))
+    assert w.device == features.device and th.isfinite(w).all()
 
 
 def build_subsampled(kind: str, n_steps: int, fraction: float, seed: int = 0, rng_seed: int = 5):

@@ -13,6 +13,7 @@ import pytest
 import torch as th
 from point_env import HORIZON, PointNavEnv, PointNavVecEnv
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_maml import MAML, AdaptedPolicy, evaluate_adaptation
@@ -211,19 +212,22 @@ def test_a_nan_meta_loss_is_rejected_logged_and_leaves_parameters_unchanged():
     from stable_baselines3.common.logger import KVWriter, Logger
 
     class Capture(KVWriter):
-        rows: list = []
+        def __init__(self) -> None:
+            self.rows: list[dict] = []
 
         def write(self, key_values, key_excluded, step=0) -> None:
             self.rows.append(dict(key_values))
 
     model = NaNValidationMAML("MlpPolicy", PointNavVecEnv(4), seed=0, **TINY)
-    model.set_logger(Logger(folder=None, output_formats=[Capture()]))
+    capture = Capture()
+    model.set_logger(Logger(folder=None, output_formats=[capture]))
     params = model.policy.get_flat_actor_params()
     with pytest.warns(UserWarning, match="rejected"):
         model.learn(STEPS_PER_ITERATION)
     assert th.equal(model.policy.get_flat_actor_params(), params)
-    assert Capture.rows[-1]["train/step_accepted"] == 0
-    assert "non-finite" in Capture.rows[-1]["train/rejected_because"]
+    assert capture.rows[-1]["train/step_accepted"] == 0
+    assert capture.rows[-1]["train/nonfinite"] == 1
+    assert "non-finite" in capture.rows[-1]["train/rejected_because"]
 
 
 @pytest.mark.parametrize(("first_order", "inner_loss"), [(True, "lvc"), (False, "reinforce")])
@@ -247,16 +251,191 @@ def test_cg_subsample_is_validated_saved_and_trains(tmp_path):
     assert MAML.load(tmp_path / "maml.zip").cg_subsample == 0.5
 
 
-def test_torch_threads_is_validated_and_applied_by_learn():
+class ThreadsSeen(BaseCallback):
+    def __init__(self) -> None:
+        super().__init__()
+        self.threads: set[int] = set()
+
+    def _on_step(self) -> bool:
+        self.threads.add(th.get_num_threads())
+        return True
+
+
+def test_torch_threads_is_validated_applied_during_learn_and_restored():
     for bad in (0, 1.5, True):
         with pytest.raises(ValueError, match="torch_threads"):
             tiny_model(torch_threads=bad)
     before = th.get_num_threads()
     try:
         th.set_num_threads(2)
-        tiny_model(torch_threads=None).learn(STEPS_PER_ITERATION)
-        assert th.get_num_threads() == 2  # None leaves torch's setting alone
-        tiny_model().learn(STEPS_PER_ITERATION)
-        assert th.get_num_threads() == 1  # the library default: one thread
+        seen = ThreadsSeen()
+        tiny_model(torch_threads=None).learn(STEPS_PER_ITERATION, callback=seen)
+        assert seen.threads == {2} and th.get_num_threads() == 2  # None leaves torch's setting alone
+        seen = ThreadsSeen()
+        tiny_model().learn(STEPS_PER_ITERATION, callback=seen)
+        assert seen.threads == {1}  # the library default: one thread while training
+        assert th.get_num_threads() == 2  # and the caller's setting afterwards
+
+        class Boom(BaseCallback):
+            def _on_step(self) -> bool:
+                raise RuntimeError("boom")
+
+        with pytest.raises(RuntimeError, match="boom"):
+            tiny_model(torch_threads=1).learn(STEPS_PER_ITERATION, callback=Boom())
+        assert th.get_num_threads() == 2  # restored on errors too
     finally:
         th.set_num_threads(before)
+
+
+def test_seeded_models_sample_the_same_tasks_before_learning():
+    a, b = tiny_model(seed=7).sample_tasks(3), tiny_model(seed=7).sample_tasks(3)
+    np.testing.assert_array_equal([t["goal"] for t in a], [t["goal"] for t in b])
+    c = tiny_model(seed=8).sample_tasks(3)
+    assert not np.array_equal([t["goal"] for t in a], [t["goal"] for t in c])
+    # The same holds for adaptation: two fresh seeded models adapt identically.
+    adapted = [tiny_model(seed=7).adapt(a[0]).params for _ in range(2)]
+    assert th.equal(*adapted)
+
+
+def test_adapt_refuses_an_env_without_a_task():
+    model = tiny_model()
+    with pytest.raises(ValueError, match="no task set"):
+        model.adapt(PointNavEnv())  # get_task() is None: every reset would draw a new goal
+    with pytest.raises(ValueError, match="no task set"):
+        model.adapt(PointNavVecEnv(2))
+
+
+class WideObsEnv(PointNavEnv):
+    def __init__(self) -> None:
+        super().__init__()
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)
+
+
+class DiscreteObsEnv(PointNavEnv):
+    def __init__(self) -> None:
+        super().__init__()
+        self.observation_space = gym.spaces.Discrete(4)
+
+
+class WideActionEnv(PointNavEnv):
+    def __init__(self) -> None:
+        super().__init__()
+        self.action_space = gym.spaces.Box(-2.0, 2.0, (2,), np.float32)
+
+
+def test_observation_space_must_be_a_box_and_match_the_model():
+    with pytest.raises(TypeError, match="observation space"):
+        MAML("MlpPolicy", DiscreteObsEnv(), **TINY)
+    model = tiny_model()
+    task = model.sample_tasks(1)[0]
+    for env_class, name in ((WideObsEnv, "observation_space"), (WideActionEnv, "action_space")):
+        env = env_class()
+        env.reset_task(task)
+        with pytest.raises(ValueError, match=name):
+            model.adapt(env)
+        with pytest.raises(ValueError, match=name):
+            evaluate_adaptation(model, [task], env=env_class())
+
+
+class NeverEndingEnv(PointNavEnv):
+    """Claims a 20-step limit in its spec but never ends an episode (no TimeLimit)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.spec = gym.envs.registration.EnvSpec("NeverEnding-v0", max_episode_steps=20)
+
+    def step(self, action):
+        obs, reward, *_ = super().step(action)
+        return obs, reward, False, False, {}
+
+
+def test_sampling_an_env_that_never_ends_raises_instead_of_hanging():
+    from sb3_maml.sampler import DEFAULT_MAX_EPISODE_STEPS, episode_step_limit
+
+    assert episode_step_limit(PointNavVecEnv(2)) == DEFAULT_MAX_EPISODE_STEPS
+    model = MAML("MlpPolicy", DummyVecEnv([NeverEndingEnv] * 2), seed=0, **TINY)
+    with pytest.raises(ValueError, match="never ended an episode within 20 steps"):
+        model.learn(1)
+    model = MAML("MlpPolicy", NeverEndingEnv(), seed=0, **TINY)  # wrapped by SB3 (Monitor, DummyVecEnv)
+    with pytest.raises(ValueError, match="never ended"):
+        model.learn(1)
+
+
+def test_all_non_finite_line_search_is_warned_and_logged(monkeypatch):
+    from stable_baselines3.common.logger import KVWriter, Logger
+
+    import sb3_maml.maml
+
+    class Capture(KVWriter):
+        def __init__(self) -> None:
+            self.rows: list[dict] = []
+
+        def write(self, key_values, key_excluded, step=0) -> None:
+            self.rows.append(dict(key_values))
+
+    real_trpo_step = sb3_maml.maml.trpo_step
+
+    def nan_trials(theta, loss, grad, hvp, loss_and_kl, **kwargs):
+        return real_trpo_step(theta, loss, grad, hvp, lambda p: (float("nan"), float("nan")), **kwargs)
+
+    monkeypatch.setattr(sb3_maml.maml, "trpo_step", nan_trials)
+    model = tiny_model()
+    capture = Capture()
+    model.set_logger(Logger(folder=None, output_formats=[capture]))
+    params = model.policy.get_flat_actor_params()
+    with pytest.warns(UserWarning, match="non-finite"):
+        model.learn(STEPS_PER_ITERATION)
+    assert th.equal(model.policy.get_flat_actor_params(), params)
+    row = capture.rows[-1]
+    assert row["train/step_accepted"] == 0 and row["train/nonfinite"] == 1
+    assert "non-finite" in row["train/rejected_because"]
+
+
+def test_a_clean_step_logs_nonfinite_zero(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    model = tiny_model(tensorboard_log=str(tmp_path))
+    model.learn(STEPS_PER_ITERATION, tb_log_name="run")
+    (run_dir,) = tmp_path.iterdir()
+    events = EventAccumulator(str(run_dir)).Reload()
+    assert [e.value for e in events.Scalars("train/nonfinite")] == [0.0]
+
+
+def test_hyperparameters_accept_numpy_reals_but_not_bools():
+    model = tiny_model(gamma=np.float32(0.99), max_kl=np.float64(0.01), fast_lr=np.float32(0.1))
+    assert type(model.gamma) is float and type(model.fast_lr) is float
+    model.learn(1)
+    with pytest.raises(ValueError, match="gamma"):
+        tiny_model(gamma=True)
+    with pytest.raises(ValueError, match="fast_lr"):
+        tiny_model(fast_lr=np.bool_(True))
+
+
+def test_only_ids_whose_name_starts_with_carmlnav_get_the_meta_batch_of_envs():
+    from sb3_maml.maml import is_carml_nav_id
+
+    assert is_carml_nav_id("CarmlNav-v0") and is_carml_nav_id("carml_envs:CarmlNav-v0")
+    assert not is_carml_nav_id("PointNotCarmlNav-v0") and not is_carml_nav_id("carml:Point-v0")
+    if "PointNotCarmlNav-v0" not in gym.registry:
+        gym.register("PointNotCarmlNav-v0", entry_point=PointNavEnv, max_episode_steps=HORIZON)
+    model = MAML("MlpPolicy", "PointNotCarmlNav-v0", meta_batch_size=3, fast_batch_size=2)
+    assert model.env.num_envs == 2  # fast_batch_size copies, as for any non-CarmlNav id
+
+
+def test_progress_bar_and_stock_eval_callback_work(tmp_path):
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    model = MAML("MlpPolicy", DummyVecEnv([PointNavEnv] * 4), seed=0, **TINY)
+    eval_cb = EvalCallback(
+        DummyVecEnv([lambda: Monitor(PointNavEnv())]),
+        n_eval_episodes=2,
+        eval_freq=100,
+        log_path=str(tmp_path),
+        verbose=0,
+    )
+    model.learn(STEPS_PER_ITERATION, callback=eval_cb, progress_bar=True)
+    assert model.num_timesteps == STEPS_PER_ITERATION
+    assert eval_cb.n_calls == STEPS_PER_ITERATION // 4
+    results = np.load(tmp_path / "evaluations.npz")
+    assert results["results"].shape == (2, 2) and np.isfinite(results["results"]).all()
+    assert np.isfinite(eval_cb.best_mean_reward)
