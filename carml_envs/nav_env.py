@@ -62,8 +62,8 @@ class CarmlNavEnv(gym.Env):
 
     ## Rewards
 
-    `reward="progress"` (default, designed to learn): `10 (d_prev - d) + 50 [goal] - 50 [collision]
-    - 0.05` per step, d the distance to the goal. `reward="r1"` is the paper's R1: `-0.2 d (+goal_bonus
+    `reward="progress"` (default, designed to learn): `25 (d_prev - d) + 100 [goal] - 25 [collision]
+    - 0.01` per step, d the distance to the goal. `reward="r1"` is the paper's R1: `-0.2 d (+goal_bonus
     on the goal) + r_obstacle`, `r_obstacle = -1.5` if clearance < critical_radius, `-0.2 (safety_radius -
     clearance)` if below safety_radius, else 0 (defaults 200, 0.25, 0.75). `reward="r2"` is the paper's
     R2: +200 goal, -100 collision, -1 otherwise. All parameters are kwargs (see `NavConfig`).
@@ -80,7 +80,9 @@ class CarmlNavEnv(gym.Env):
     Terminated when the robot's disc touches an obstacle or a wall (`info["collision"]`, clearance <= 0)
     or its centre is within `goal_radius` of the goal (`info["is_success"]`); a collision wins if both
     happen in one step. Truncated after `horizon` (300) steps; the registered `CarmlNav-v0` also carries
-    a `TimeLimit(300)`. `info` holds `is_success`, `collision`, `dist_to_goal` and `clearance`.
+    a `TimeLimit(300)`, so a longer horizon through `gym.make` also needs `max_episode_steps=horizon`
+    (`CarmlNavVecEnv` and `gym.make_vec` follow `horizon` alone). `info` holds `is_success`,
+    `collision`, `dist_to_goal` and `clearance`.
 
     ## Arguments
 

@@ -110,7 +110,7 @@ def test_r2_goal_collision_and_step(box_task):
 
 
 def test_progress_reward_is_potential_based():
-    """The default pays progress: its return telescopes to 10 * (d_0 - d_T) + bonus - time cost."""
+    """The default pays progress: its return telescopes to 25 * (d_0 - d_T) + bonus - time cost."""
     task = NavTask((), (2.0, 5.0, 0.0), (6.0, 7.0, 0.0))
     env = CarmlNavEnv()
     _, info0 = env.reset(seed=0, options={"task": task})
@@ -122,8 +122,8 @@ def test_progress_reward_is_potential_based():
         steps += 1
         if terminated:
             break
-    expected = 10.0 * (info0["dist_to_goal"] - info["dist_to_goal"]) - 0.05 * steps
-    expected += 50.0 * info["is_success"] - 50.0 * info["collision"]
+    expected = 25.0 * (info0["dist_to_goal"] - info["dist_to_goal"]) - 0.01 * steps
+    expected += 100.0 * info["is_success"] - 25.0 * info["collision"]
     assert total == pytest.approx(expected, abs=1e-9)
 
 

@@ -26,3 +26,8 @@ CarmlNav-v0:
   callback:
     - sb3_maml.zoo.StopAfterMetaIterations:
         max_meta_iterations: 200
+  # Goal in the robot's frame and fixed scaling: from world-frame coordinates an MLP must first learn the
+  # bearing to the goal (TD3, no obstacles, 30k steps: 0% of goals reached without, 100% with).
+  env_kwargs:
+    normalize_obs: true
+    relative_goal: true
