@@ -1,7 +1,7 @@
 """rllab's linear feature baseline, fitted per task by ridge regression.
 
 V(s_t) = w . [s, s^2, t, t^2, t^3, 1] with t = step / 100 (Duan et al. 2016, as used by MAML and
-ProMP). The normal equations are solved in float64 with a ridge term that starts at 1e-5 and grows
+ProMP). The normal equations are solved in float64 (Cholesky) with a ridge term that starts at 1e-5 and grows
 tenfold until the solution is finite; a task whose system stays unsolvable gets the zero baseline.
 So degenerate data (all-zero observations, constant returns, a single one-step episode) never gives
 NaN or inf, the failure that made pytorch-maml-rl's least-squares baseline blow up.
@@ -34,7 +34,10 @@ def fit_linear_baseline(features: th.Tensor, targets: th.Tensor, mask: th.Tensor
     todo = th.ones(xtx.shape[0], dtype=th.bool, device=xtx.device)
     reg = _REG_START
     for _ in range(_REG_TRIES):
-        solution, info = th.linalg.solve_ex(xtx[todo] + reg * eye, xty[todo])
+        # Cholesky (the ridge system is symmetric positive definite): batched LU (solve_ex) through
+        # MKL hangs with more than one torch thread ("DLASWP parameter 6" errors), Cholesky does not.
+        chol, info = th.linalg.cholesky_ex(xtx[todo] + reg * eye)
+        solution = th.cholesky_solve(xty[todo].unsqueeze(-1), chol).squeeze(-1)
         ok = (info == 0) & th.isfinite(solution).all(-1)
         idx = th.nonzero(todo).squeeze(1)
         weights[idx[ok]] = solution[ok]
