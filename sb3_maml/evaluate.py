@@ -40,7 +40,8 @@ Predictor = Callable[[np.ndarray], np.ndarray]
 
 @dataclass(frozen=True)
 class Episode:
-    """One evaluation episode: which task, its return, how it ended and the robot's (x, y) path."""
+    """One evaluation episode: which task, its return, how it ended and the robot's observed (x, y) path
+    (``obs[129:131]``, so scaled to [-1, 1] when the env has ``normalize_obs=True``)."""
 
     task: int
     ret: float

@@ -117,17 +117,25 @@ def learning_curves(runs_root: str | Path, out_dir: str | Path) -> list[Path]:
 
 
 def draw_episode(
-    ax: Any, task: Any, episode: evaluate.Episode, arena_size: float, goal_radius: float
+    ax: Any,
+    task: Any,
+    episode: evaluate.Episode,
+    arena_size: float,
+    goal_radius: float,
+    normalized: bool = False,
 ) -> None:
-    """Obstacles grey, start green with its heading, goal red (its radius), path blue; title says the end."""
+    """Obstacles grey, start green with its heading, goal red (its radius), path blue; title says the end.
+    ``normalized``: the path was observed with ``normalize_obs=True`` (x -> 2 x / arena_size - 1)."""
     from matplotlib.patches import Circle, Polygon, Rectangle
+
+    path = (episode.path + 1.0) * arena_size / 2 if normalized else episode.path
 
     ax.add_patch(Rectangle((0, 0), arena_size, arena_size, fill=False, lw=1.5, color="k"))
     for obstacle in task.obstacles:
         ax.add_patch(Polygon(np.asarray(obstacle.exterior.coords), closed=True, color="0.55"))
     sx, sy, sth = task.start
     ax.add_patch(Circle(task.goal[:2], goal_radius, color="tab:red", alpha=0.6))
-    ax.plot(episode.path[:, 0], episode.path[:, 1], color="tab:blue", lw=1.5)
+    ax.plot(path[:, 0], path[:, 1], color="tab:blue", lw=1.5)
     ax.plot(sx, sy, "o", color="tab:green")
     ax.arrow(sx, sy, 0.8 * np.cos(sth), 0.8 * np.sin(sth), color="tab:green", width=0.05)
     ax.set_xlim(0, arena_size)
@@ -171,7 +179,7 @@ def plot_trajectories(
     rows = -(-n_layouts // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.8 * rows), dpi=100, squeeze=False)
     for ax, task, episode in zip(axes.flat, tasks, episodes, strict=False):
-        draw_episode(ax, task, episode, config.arena_size, config.goal_radius)
+        draw_episode(ax, task, episode, config.arena_size, config.goal_radius, config.normalize_obs)
     for ax in list(axes.flat)[len(tasks) :]:
         ax.axis("off")
     fig.suptitle(f"{model_stem(model_path)}: held-out test layouts", fontsize=9)

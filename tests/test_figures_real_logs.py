@@ -112,3 +112,26 @@ def test_running_mean_matches_a_plain_loop():
 def test_learning_curve_needs_return_scalars(tmp_path):
     with pytest.raises(ValueError, match="no return scalars"):
         plot_learning_curve({"train/kl": (np.arange(3), np.ones(3))}, "x", tmp_path / "x.png")
+
+
+def test_normalized_paths_are_drawn_in_world_metres():
+    """With normalize_obs the observed path is in [-1, 1]; the picture must show it in the arena."""
+    import gymnasium as gym
+    import matplotlib.pyplot as plt
+
+    from sb3_maml.evaluate import Episode
+    from sb3_maml.figures import draw_episode
+
+    env = gym.make("CarmlNav-v0", normalize_obs=True)
+    obs, _ = env.reset(seed=3)
+    task = env.unwrapped.get_task()
+    observed = [obs[129:131]]
+    for _ in range(5):
+        obs, *_ = env.step(np.array([1.0, 0.3], dtype=np.float32))
+        observed.append(obs[129:131])
+    episode = Episode(0, 0.0, "timeout", 5, np.array(observed, dtype=np.float64))
+    fig, ax = plt.subplots()
+    draw_episode(ax, task, episode, 10.0, 0.3, normalized=True)
+    (line,) = ax.lines[:1]
+    np.testing.assert_allclose(line.get_xydata()[0], task.start[:2], atol=1e-5)
+    plt.close(fig)
