@@ -148,32 +148,3 @@ def test_vec_env_equals_single_envs_with_relative_goal(normalize):
                 o, _ = env.reset()
             np.testing.assert_array_equal(obs[i], o)
     assert ended > 0
-
-
-@pytest.mark.parametrize("normalize", [False, True])
-def test_gym_vector_env_equals_single_envs_with_relative_goal(normalize):
-    """`gym.make_vec(..., vector_entry_point)` (next-step autoreset) against single envs."""
-    n, seed, kwargs = 4, 22, {"horizon": 30, "relative_goal": True, "normalize_obs": normalize}
-    vec = gym.make_vec("CarmlNav-v0", num_envs=n, vectorization_mode="vector_entry_point", **kwargs)
-    singles = [CarmlNavEnv(**kwargs) for _ in range(n)]
-    obs, _ = vec.reset(seed=seed)
-    np.testing.assert_array_equal(obs, np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(singles)]))
-    pending = [False] * n
-    rng = np.random.default_rng(1)
-    ended = 0
-    for _ in range(80):
-        actions = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
-        obs, rewards, terminated, truncated, _ = vec.step(actions)
-        for i, env in enumerate(singles):
-            if pending[i]:  # next-step autoreset: this step only resets sub-env i
-                o, _ = env.reset()
-                r, done = 0.0, False
-                pending[i] = False
-            else:
-                o, r, te, tr, _ = env.step(actions[i])
-                done = te or tr
-                pending[i] = done
-                ended += done
-            np.testing.assert_array_equal(obs[i], o)
-            assert rewards[i] == r and (terminated[i] or truncated[i]) == done
-    assert ended > 0

@@ -78,10 +78,15 @@ def test_sb3_ppo_runs_on_vec_env():
     assert model.num_timesteps == 256
 
 
-def test_gymnasium_vector_entry_point_equals_single_envs():
+@pytest.mark.parametrize(
+    "kwargs", [{}, {"relative_goal": True}, {"relative_goal": True, "normalize_obs": True}], ids=str
+)
+def test_gymnasium_vector_entry_point_equals_single_envs(kwargs):
     n = 4
-    vec = gym.make_vec("CarmlNav-v0", num_envs=n, vectorization_mode="vector_entry_point", horizon=30)
-    singles = [CarmlNavEnv(horizon=30) for _ in range(n)]
+    vec = gym.make_vec(
+        "CarmlNav-v0", num_envs=n, vectorization_mode="vector_entry_point", horizon=30, **kwargs
+    )
+    singles = [CarmlNavEnv(horizon=30, **kwargs) for _ in range(n)]
     obs, _ = vec.reset(seed=2)
     np.testing.assert_array_equal(obs, np.stack([e.reset(seed=2 + i)[0] for i, e in enumerate(singles)]))
     pending = [False] * n
