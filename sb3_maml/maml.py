@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import importlib
+import io
 import numbers
+import os
 import sys
+import tempfile
 import time
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
+from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
 import gymnasium as gym
@@ -227,6 +231,30 @@ class MAML(BaseAlgorithm):
             raise TypeError(f"MAML needs a MAMLPolicy (or subclass), got {type(self.policy).__name__}")
         self.policy = self.policy.to(self.device)
         self._sampler = None
+
+    def save(
+        self,
+        path: str | Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """SB3's zip save, atomic for paths: written beside the target, then renamed over it, so an
+        interrupted save (a full disk, a killed process) never destroys the previous checkpoint."""
+        if isinstance(path, io.BufferedIOBase):
+            super().save(path, exclude, include)
+            return
+        target = Path(path)
+        target = target if target.suffix else target.with_suffix(".zip")  # SB3's naming
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                super().save(f, exclude, include)
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, target)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_sampler", "_seed_reset_pending"]
