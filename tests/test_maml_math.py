@@ -73,15 +73,18 @@ def reference_adapt(objective: MetaObjective, theta: th.Tensor, create_graph: bo
     return params if create_graph else params.detach()
 
 
-def reference_mean_kl(objective: MetaObjective, theta: th.Tensor) -> th.Tensor:
-    v = objective.valid_batch
+def masked_mean_kl(policy: MAMLPolicy, old_params: th.Tensor, params: th.Tensor, batch: Batch) -> th.Tensor:
+    """Task mean of the masked state-mean KL(pi_old || pi_new); the old parameters are held constant."""
     with th.no_grad():
-        old_mean, old_log_std = objective.policy.mean_log_std(
-            reference_adapt(objective, theta.detach(), False), v.obs
-        )
-    mean, log_std = objective.policy.mean_log_std(reference_adapt(objective, theta, True), v.obs)
+        old_mean, old_log_std = policy.mean_log_std(old_params, batch.obs)
+    mean, log_std = policy.mean_log_std(params, batch.obs)
     kl = gaussian_kl(old_mean, old_log_std, mean, log_std)
-    return ((kl * v.mask).sum(1) / v.mask.sum(1)).mean()
+    return ((kl * batch.mask).sum(1) / batch.mask.sum(1)).mean()
+
+
+def central_difference(fn, x: th.Tensor, v: th.Tensor, eps: float = 1e-5) -> th.Tensor:
+    """(fn(x + eps v) - fn(x - eps v)) / (2 eps): a directional derivative independent of autograd."""
+    return (fn(x + eps * v) - fn(x - eps * v)) / (2 * eps)
 
 
 @pytest.mark.parametrize(("kind", "n_steps"), [("reinforce", 1), ("lvc", 1), ("lvc", 2)])
@@ -94,18 +97,10 @@ def test_kl_hvp_matches_finite_difference_of_the_gradient(kind, n_steps):
     def grad_kl(point: th.Tensor) -> th.Tensor:
         # KL relative to the adapted policy at theta_old, as a function of theta.
         point = point.clone().requires_grad_()
-        v_batch = objective.valid_batch
-        with th.no_grad():
-            old_mean, old_log_std = objective.policy.mean_log_std(
-                reference_adapt(objective, theta_old, False), v_batch.obs
-            )
-        mean, log_std = objective.policy.mean_log_std(reference_adapt(objective, point, True), v_batch.obs)
-        kl = gaussian_kl(old_mean, old_log_std, mean, log_std)
-        kl = ((kl * v_batch.mask).sum(1) / v_batch.mask.sum(1)).mean()
-        return th.autograd.grad(kl, point)[0]
+        old, new = reference_adapt(objective, theta_old, False), reference_adapt(objective, point, True)
+        return th.autograd.grad(masked_mean_kl(objective.policy, old, new, objective.valid_batch), point)[0]
 
-    eps = 1e-5
-    fd = (grad_kl(theta_old + eps * v) - grad_kl(theta_old - eps * v)) / (2 * eps)
+    fd = central_difference(grad_kl, theta_old, v)
     hvp = objective.kl_hvp(v)
     assert th.linalg.norm(hvp - fd) / th.linalg.norm(fd) < 1e-4
     # The second-order term matters: the Fisher alone (first-order curvature) is measurably different.
@@ -118,8 +113,7 @@ def test_meta_gradient_matches_finite_difference_of_the_loss(kind):
     _, theta, objective = build_objective(kind, first_order=False)
     g = th.Generator().manual_seed(2)
     v = th.randn(theta.shape, generator=g, dtype=th.float64)
-    eps = 1e-6
-    fd = (objective.loss_and_kl(theta + eps * v)[0] - objective.loss_and_kl(theta - eps * v)[0]) / (2 * eps)
+    fd = central_difference(lambda p: objective.loss_and_kl(p)[0], theta, v, eps=1e-6)
     assert objective.gradient() @ v == pytest.approx(fd, rel=1e-6)
 
 
@@ -186,7 +180,9 @@ def test_accepted_trpo_step_respects_the_trust_region_and_improves():
     # Re-evaluate independently of the line search's own numbers.
     new_loss, _ = objective.loss_and_kl(result.params)
     assert new_loss < objective.loss_old
-    assert float(reference_mean_kl(objective, result.params).detach()) <= max_kl
+    old, new = (reference_adapt(objective, p, False) for p in (theta.detach(), result.params))
+    kl = float(masked_mean_kl(policy, old, new, objective.valid_batch))
+    assert 0 < kl <= max_kl
     assert not th.equal(result.params, theta)
 
 
@@ -368,15 +364,9 @@ def test_subsampled_kl_hvp_is_the_kl_hessian_on_the_chosen_episodes(kind, n_step
         params = point.expand(N_TASKS, -1)
         for k in range(n_steps):
             params = params - ALPHA * (sub_grad(k, params) - offsets[k])
-        with th.no_grad():
-            old_mean, old_log_std = objective.policy.mean_log_std(points[-1], valid_sub.obs)
-        mean, log_std = objective.policy.mean_log_std(params, valid_sub.obs)
-        kl = gaussian_kl(old_mean, old_log_std, mean, log_std)
-        kl = ((kl * valid_sub.mask).sum(1) / valid_sub.mask.sum(1)).mean()
-        return th.autograd.grad(kl, point)[0]
+        return th.autograd.grad(masked_mean_kl(objective.policy, points[-1], params, valid_sub), point)[0]
 
-    eps = 1e-5
-    fd = (grad_kl(theta_old + eps * v) - grad_kl(theta_old - eps * v)) / (2 * eps)
+    fd = central_difference(grad_kl, theta_old, v)
     hvp = objective.kl_hvp(v)
     assert th.linalg.norm(hvp - fd) / th.linalg.norm(fd) < 1e-4
     assert th.linalg.norm(full.kl_hvp(v) - fd) / th.linalg.norm(fd) > 1e-3  # it is a different matrix
