@@ -17,6 +17,10 @@ product (Gauss-Newton form, exact at theta_old), on graphs built once at theta_o
 conjugate-gradient iteration; the inner HVPs are double backprop through the inner step's graph.
 With ``first_order`` the inner gradients are constants, J = I and F alone remains.
 
+The derivatives come from ``sb3_maml.curvature`` (closed form, on the layer outputs alone) when the
+policy is a plain MLP of ReLU / Tanh / Identity layers, and from autograd on kept graphs otherwise;
+the meta-gradient is J^T (d surrogate / d theta') with the same J in both cases.
+
 Subsampled curvature (``cg_subsample < 1``, as TRPO implementations commonly do for the Fisher): the
 H_k and F of the products are computed on a random fraction of each task's episodes (at the same
 theta^k and theta'_old), on graphs of their own; the gradient, the surrogate and the KL of the line
@@ -26,9 +30,13 @@ is then exactly the KL Hessian of the same meta-objective restricted to the chos
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from functools import partial
+
 import torch as th
 
-from sb3_maml.objectives import inner_loss, masked_mean, surrogate_loss
+from sb3_maml.curvature import MLPDerivatives
+from sb3_maml.objectives import INNER_LOSSES, inner_loss, masked_mean, surrogate_loss
 from sb3_maml.policies import MAMLPolicy, gaussian_kl, gaussian_log_prob
 from sb3_maml.returns import Batch
 
@@ -75,6 +83,8 @@ class MetaObjective:
     :param first_order: drop the second-order terms (inner gradients treated as constants)
     :param cg_subsample: fraction of each task's episodes on which the curvature (the KL-Hessian-vector
         products) is computed; 1.0 is exact, the subset is drawn with the global torch RNG
+    :param analytic: closed-form derivatives (``sb3_maml.curvature``); None: where the policy allows
+        them, False: autograd on kept graphs (any policy), True: required
     """
 
     def __init__(
@@ -85,110 +95,146 @@ class MetaObjective:
         inner_loss: str,
         first_order: bool,
         cg_subsample: float = 1.0,
+        analytic: bool | None = None,
     ) -> None:
         if not 0 < cg_subsample <= 1:
             raise ValueError(f"cg_subsample must be in (0, 1], got {cg_subsample!r}")
+        if inner_loss not in INNER_LOSSES:
+            raise ValueError(f"inner_loss must be one of {INNER_LOSSES}, got {inner_loss!r}")
+        self._derivatives = None if analytic is False else MLPDerivatives.for_policy(policy)
+        if analytic and self._derivatives is None:
+            raise ValueError("analytic derivatives need an MLP of Linear and ReLU / Tanh / Identity layers")
         self.cg_subsample = cg_subsample
         self.policy = policy
         self.fast_lr = fast_lr
         self.inner_loss = inner_loss
         self.first_order = first_order
-        self.theta_old = theta_old.detach().clone().requires_grad_()
+        self.theta_old = theta_old.detach().clone()
         self.train_batches: list[Batch] = []
         self.valid_batch: Batch | None = None
         self._inner_old_log_probs: list[th.Tensor] = []
-        # (theta^k, grad L_in(theta^k)) per inner step, with graphs for the inner HVPs.
-        self._steps: list[tuple[th.Tensor, th.Tensor]] = []
+        self._points: list[th.Tensor] = []  # theta^k at theta_old, [M, P]
+        self._curvatures: list[Callable[[th.Tensor], th.Tensor]] = []  # v -> H_k v per inner step
         self._adapted = self.theta_old
+
+    @property
+    def analytic(self) -> bool:
+        """Whether the closed-form derivatives are used."""
+        return self._derivatives is not None
 
     @property
     def adapted_params(self) -> th.Tensor:
         """The current adapted parameters at theta_old (detached), [P] before any step else [M, P]."""
-        return self._adapted.detach()
+        return self._adapted
+
+    # --- derivatives of the inner loss, either way -----------------------------------------------
+    def _inner_derivatives(self, batch: Batch, old: th.Tensor):
+        """(l', l'') of the inner loss sum_m L_in,m per step, for ``MLPDerivatives.gradient``."""
+        weight = batch.advantages * batch.mask / batch.mask.sum(1, keepdim=True).clamp(min=1)
+
+        def derivatives(log_prob: th.Tensor, tasks: slice) -> tuple[th.Tensor, th.Tensor | None]:
+            if self.inner_loss == "reinforce":
+                return -weight[tasks], None
+            d1 = -weight[tasks] * th.exp(log_prob - old[tasks])
+            return d1, d1
+
+        return derivatives
+
+    def _inner_gradient(
+        self, params: th.Tensor, batch: Batch, old: th.Tensor, curvature: bool
+    ) -> tuple[th.Tensor, Callable[[th.Tensor], th.Tensor] | None]:
+        """grad L_in at ``params`` per task [M, P], and (if asked) v -> H v there."""
+        if self._derivatives is not None:
+            grad, kept = self._derivatives.gradient(
+                params, batch.obs, batch.actions, self._inner_derivatives(batch, old), keep=curvature
+            )
+            return grad, (partial(self._derivatives.hvp, kept) if curvature else None)
+        leaf = params.detach().requires_grad_()
+        _, grad = inner_step(self.policy, leaf, batch, 1.0, self.inner_loss, old, create_graph=curvature)
+        if not curvature:
+            return grad.detach(), None
+
+        def hvp(vectors: th.Tensor) -> th.Tensor:
+            return th.autograd.grad(grad, leaf, grad_outputs=vectors, retain_graph=True)[0]
+
+        return grad.detach(), hvp
 
     def add_inner_batch(self, batch: Batch) -> None:
-        """Take the next inner step on ``batch`` (sampled with ``adapted_params``), keeping its graph."""
+        """Take the next inner step on ``batch`` (sampled with ``adapted_params``), keeping what its
+        Hessian-vector products need."""
         params = self._adapted
         if params.dim() == 1:
             params = params.expand(batch.obs.shape[0], -1)
         with th.no_grad():  # the sampler's log-probabilities, the constants of the LVC ratio
-            self._inner_old_log_probs.append(log_prob(self.policy, params.detach(), batch))
-        new_params, grad = inner_step(
-            self.policy,
-            params,
-            batch,
-            self.fast_lr,
-            self.inner_loss,
-            self._inner_old_log_probs[-1],
-            create_graph=not self.first_order,
-        )
-        if self.first_order:
-            new_params = params - self.fast_lr * grad.detach()
+            old = log_prob(self.policy, params, batch)
+        grad, curvature = self._inner_gradient(params, batch, old, curvature=not self.first_order)
+        self._inner_old_log_probs.append(old)
         self.train_batches.append(batch)
-        self._steps.append((params, grad))
-        self._adapted = new_params
+        self._points.append(params)
+        self._curvatures.append(curvature)
+        self._adapted = (params - self.fast_lr * grad).detach()
 
     def set_valid_batch(self, batch: Batch) -> None:
-        """Build the outer loss and the Fisher's graph on the batch sampled with ``adapted_params``."""
-        if not self._steps:
+        """The surrogate, its meta-gradient and the Fisher's data on the batch sampled with
+        ``adapted_params``."""
+        if not self._points:
             raise ValueError("add at least one inner batch before the validation batch")
         self.valid_batch = batch
         adapted = self._adapted
         with th.no_grad():
-            self._old_mean, self._old_log_std = self.policy.mean_log_std(adapted.detach(), batch.obs)
+            self._old_mean, self._old_log_std = self.policy.mean_log_std(adapted, batch.obs)
             self._old_log_prob = gaussian_log_prob(self._old_mean, self._old_log_std, batch.actions)
-        # The meta-gradient right away, so that the outer loss's graph is freed before the Fisher's.
-        loss = self._surrogate(adapted)
-        self.loss_old = float(loss.detach())
-        (self._gradient,) = th.autograd.grad(loss, self.theta_old, retain_graph=True)
-        del loss
-        old_log_std = self._old_log_std
+        self.loss_old = float(self._surrogate(adapted))
+        # The meta-gradient J^T (d surrogate / d theta'), on the full batches.
+        self._gradient = self._jacobian_vp(self._surrogate_gradient(adapted), transpose=True).sum(0)
         if self.cg_subsample < 1:
             batch = self._subsample_curvature(batch)
-        # Gauss-Newton form of the Fisher at theta'_old (the KL's exact Hessian there, see fisher_vp).
-        self._adapted_leaf = adapted.detach().requires_grad_()
-        self._fisher_mean, _ = self.policy.mean_log_std(self._adapted_leaf, batch.obs)
-        # J_mu^T w as a differentiable function of a dummy w: its backward gives J_mu u (the
-        # "double-vjp" forward-mode product), reusing this graph (twice as fast as torch.func.jvp here).
-        self._fisher_dummy = th.zeros_like(self._fisher_mean, requires_grad=True)
-        (self._fisher_vjp,) = th.autograd.grad(
-            self._fisher_mean, self._adapted_leaf, grad_outputs=self._fisher_dummy, create_graph=True
-        )
-        step_weight = batch.mask / batch.mask.sum(1, keepdim=True).clamp(min=1)
-        self._fisher_weight = step_weight.unsqueeze(-1) * th.exp(-2 * old_log_std).unsqueeze(-2)
+        weight = batch.mask / batch.mask.sum(1, keepdim=True).clamp(min=1)
+        if self._derivatives is not None:
+            self._fisher = partial(
+                self._derivatives.fisher_vp, self._derivatives.fisher(adapted, batch.obs, weight)
+            )
+        else:
+            self._fisher = _AutogradFisher(self.policy, adapted, batch.obs, weight, self._old_log_std)
+
+    def _surrogate_gradient(self, adapted: th.Tensor) -> th.Tensor:
+        """d surrogate / d theta' per task, [M, P]."""
+        v = self.valid_batch
+        if self._derivatives is not None:
+            n_tasks = v.mask.shape[0]
+            weight = v.advantages * v.mask / v.mask.sum(1, keepdim=True).clamp(min=1) / n_tasks
+
+            def derivatives(lp: th.Tensor, tasks: slice) -> tuple[th.Tensor, None]:
+                return -weight[tasks] * th.exp(lp - self._old_log_prob[tasks]), None
+
+            return self._derivatives.gradient(adapted, v.obs, v.actions, derivatives)[0]
+        leaf = adapted.detach().requires_grad_()
+        with th.enable_grad():
+            return th.autograd.grad(self._surrogate(leaf), leaf)[0]
 
     def _subsample_curvature(self, valid_batch: Batch) -> Batch:
-        """Rebuild the inner HVP graphs on episode subsets (freeing the full-batch graphs, whose only
-        other use, the gradient, is done) and return the validation subset for the Fisher."""
-        steps = []
-        for (params, _), batch, old in zip(
-            self._steps, self.train_batches, self._inner_old_log_probs, strict=True
-        ):
-            if self.first_order:  # J = I: no inner curvature to subsample
-                steps.append((params.detach(), None))
-                continue
-            sub, index = batch.subsample_episodes(self.cg_subsample)
-            leaf = params.detach().requires_grad_()
-            _, grad = inner_step(
-                self.policy,
-                leaf,
-                sub,
-                self.fast_lr,
-                self.inner_loss,
-                th.gather(old, 1, index),
-                create_graph=True,
-            )
-            steps.append((leaf, grad))
-        self._steps = steps
-        self._adapted = self._adapted.detach()
+        """Rebuild the inner Hessian products on episode subsets (at the same theta^k; the full-batch
+        ones, whose only other use, the gradient, is done, are freed) and return the validation
+        subset for the Fisher."""
+        if not self.first_order:  # J = I otherwise: no inner curvature to subsample
+            curvatures = []
+            for params, batch, old in zip(
+                self._points, self.train_batches, self._inner_old_log_probs, strict=True
+            ):
+                self._curvatures.pop(0)
+                sub, index = batch.subsample_episodes(self.cg_subsample)
+                curvatures.append(
+                    self._inner_gradient(params, sub, th.gather(old, 1, index), curvature=True)[1]
+                )
+            self._curvatures = curvatures
         return valid_batch.subsample_episodes(self.cg_subsample)[0]
 
     # --- values ----------------------------------------------------------------------------------
     def _adapt(self, theta: th.Tensor) -> th.Tensor:
-        """The adapted parameters [M, P] at any theta, on the stored inner batches (no graph kept)."""
+        """The adapted parameters [M, P] at any theta, on the stored inner batches."""
         params = theta.expand(self.valid_batch.obs.shape[0], -1)
         for batch, old in zip(self.train_batches, self._inner_old_log_probs, strict=True):
-            params = inner_step(self.policy, params, batch, self.fast_lr, self.inner_loss, old)[0].detach()
+            params = params - self.fast_lr * self._inner_gradient(params, batch, old, curvature=False)[0]
         return params
 
     def _surrogate(self, adapted: th.Tensor) -> th.Tensor:
@@ -212,45 +258,56 @@ class MetaObjective:
         return float(loss), float(kl.mean())
 
     # --- curvature -------------------------------------------------------------------------------
-    def _inner_hvp(self, k: int, vectors: th.Tensor) -> th.Tensor:
-        params, grad = self._steps[k]
-        (hv,) = th.autograd.grad(grad, params, grad_outputs=vectors, retain_graph=True)
-        return hv
-
     def _jacobian_vp(self, vectors: th.Tensor, transpose: bool) -> th.Tensor:
         """J v (or J^T v) per task with J = prod_k (I - alpha H_k); each factor is symmetric."""
         if self.first_order:
             return vectors
-        order = range(len(self._steps) - 1, -1, -1) if transpose else range(len(self._steps))
+        order = range(len(self._curvatures) - 1, -1, -1) if transpose else range(len(self._curvatures))
         for k in order:
-            vectors = vectors - self.fast_lr * self._inner_hvp(k, vectors)
+            vectors = vectors - self.fast_lr * self._curvatures[k](vectors)
         return vectors
 
     def fisher_vp(self, vectors: th.Tensor) -> th.Tensor:
-        """Per-task Hessian of the KL at theta'_old times vectors [M, P].
-
-        For KL(N(mu_old, s_old) || N(mu(theta'), s)) at mu = mu_old, s = s_old it is exactly
-        E_s[J_mu^T diag(s^-2) J_mu] on the network's parameters, and 2 I on the log-stds (no cross
-        terms): one forward-mode product J_mu u and one backward J_mu^T y on the kept graphs.
-        """
-        (jmu,) = th.autograd.grad(
-            self._fisher_vjp, self._fisher_dummy, grad_outputs=vectors, retain_graph=True
-        )
-        (fv,) = th.autograd.grad(
-            self._fisher_mean, self._adapted_leaf, grad_outputs=jmu * self._fisher_weight, retain_graph=True
-        )
-        log_std = self.policy.log_std_slice
-        fv[:, log_std] += 2.0 * vectors[:, log_std]
-        return fv
+        """Per-task Hessian of the KL at theta'_old times vectors [M, P] (see ``_AutogradFisher``)."""
+        return self._fisher(vectors)
 
     def release_curvature(self) -> None:
-        """Free the graphs of the HVPs (inner steps, Fisher); values and line search still work."""
-        self._steps = [(p.detach(), None if g is None else g.detach()) for p, g in self._steps]
-        self._adapted = self._adapted.detach()
-        del self._fisher_mean, self._fisher_dummy, self._fisher_vjp
+        """Free what the Hessian products read (inner steps, Fisher); values and line search still work."""
+        self._curvatures = []
+        self._fisher = None
 
     def kl_hvp(self, vector: th.Tensor) -> th.Tensor:
         """Hessian of the mean KL with respect to theta at theta_old, times a vector [P]."""
         per_task = vector.detach().expand(self._adapted.shape[0], -1)
         jv = self._jacobian_vp(per_task, transpose=False)
         return self._jacobian_vp(self.fisher_vp(jv), transpose=True).mean(0)
+
+
+class _AutogradFisher:
+    """Per-task Hessian of the KL at theta'_old by autograd, for policies ``MLPDerivatives`` cannot take.
+
+    For KL(N(mu_old, s_old) || N(mu(theta'), s)) at mu = mu_old, s = s_old it is exactly
+    E_s[J_mu^T diag(s^-2) J_mu] on the network's parameters, and 2 I on the log-stds (no cross
+    terms), per unit of step weight: one forward-mode product J_mu u and one backward J_mu^T y on kept
+    graphs.
+    """
+
+    def __init__(
+        self, policy: MAMLPolicy, adapted: th.Tensor, obs: th.Tensor, weight: th.Tensor, log_std: th.Tensor
+    ) -> None:
+        self.log_std = policy.log_std_slice
+        with th.enable_grad():
+            self.leaf = adapted.detach().requires_grad_()
+            self.mean, _ = policy.mean_log_std(self.leaf, obs)
+            # J_mu^T w as a differentiable function of a dummy w: its backward gives J_mu u (the
+            # "double-vjp" forward-mode product), reusing this graph (twice as fast as torch.func.jvp).
+            self.dummy = th.zeros_like(self.mean, requires_grad=True)
+            (self.vjp,) = th.autograd.grad(self.mean, self.leaf, grad_outputs=self.dummy, create_graph=True)
+        self.weight = weight.unsqueeze(-1) * th.exp(-2 * log_std).unsqueeze(-2)
+        self.weight_sum = weight.sum(1, keepdim=True)  # 1 per task (0 for a task without steps)
+
+    def __call__(self, vectors: th.Tensor) -> th.Tensor:
+        (jmu,) = th.autograd.grad(self.vjp, self.dummy, grad_outputs=vectors, retain_graph=True)
+        (fv,) = th.autograd.grad(self.mean, self.leaf, grad_outputs=jmu * self.weight, retain_graph=True)
+        fv[:, self.log_std] += 2.0 * self.weight_sum * vectors[:, self.log_std]
+        return fv

@@ -38,6 +38,21 @@ _ELEMENTWISE = (
 )
 
 
+class NoOptimizer:
+    """Stands in for SB3's optimizer: MAML moves theta with its own TRPO step, so an optimizer is never
+    stepped, and constructing any ``torch.optim.Optimizer`` imports ``torch._dynamo`` (+70 MB of
+    resident memory, measured). Keeps SB3's ``param_groups`` so that SB3 code reading the learning rate
+    still works."""
+
+    def __init__(self, params: Any, lr: float, **kwargs: Any) -> None:
+        self.param_groups = [{"params": list(params), "lr": lr, **kwargs}]
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        for group in self.param_groups:
+            for p in group["params"]:
+                p.grad = None
+
+
 class MAMLPolicy(ActorCriticPolicy):
     """Gaussian MLP policy of the CARML paper: 2x100 ReLU, tanh on the action mean, state-independent
     log-std (the value head is unused: MAML fits a linear baseline per task).
@@ -48,6 +63,7 @@ class MAMLPolicy(ActorCriticPolicy):
     :param net_arch: SB3 ``net_arch``; default ``dict(pi=[100, 100], vf=[])``
     :param activation_fn: hidden activation; default ``nn.ReLU``
     :param log_std_init: initial log standard deviation (0: std 1, as in pytorch-maml-rl)
+    :param optimizer_class: never stepped by MAML; default ``NoOptimizer``
     :param kwargs: passed to ``ActorCriticPolicy``
     """
 
@@ -59,6 +75,7 @@ class MAMLPolicy(ActorCriticPolicy):
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
         log_std_init: float = 0.0,
+        optimizer_class: type = NoOptimizer,
         **kwargs: Any,
     ) -> None:
         if not isinstance(action_space, spaces.Box):
@@ -72,6 +89,7 @@ class MAMLPolicy(ActorCriticPolicy):
             net_arch=net_arch,
             activation_fn=activation_fn,
             log_std_init=log_std_init,
+            optimizer_class=optimizer_class,
             **kwargs,
         )
 

@@ -1,0 +1,311 @@
+"""Exact gradients, Hessian-vector and Fisher-vector products of the batched MLP Gaussian policy, by hand.
+
+Why: the outer TRPO step runs ``cg_iters`` conjugate-gradient iterations, each needing two inner-loss
+Hessian-vector products (through the adaptation) and a Fisher-vector product over every state of the
+meta-batch. Through autograd these are double-backward passes on graphs kept from the inner step: the
+graphs hold every intermediate (most of a meta-iteration's memory) and the double backward spends a
+third of its time on elementwise bookkeeping. For an MLP of ``Linear`` layers and ReLU / Tanh /
+Identity activations (the paper's policy), the same products follow in closed form from Pearlmutter's
+R-operator (forward-over-reverse differentiation) applied to the per-task batched forward, on the
+layer outputs alone; ``MetaObjective`` uses this where the policy allows it and autograd otherwise,
+and the tests check one against the other and against finite differences.
+
+Notation, per task (row-vector convention, x_0 = observations): linear layers z = x W^T + b,
+activations x = phi(z), mean mu = last output; log-stds s; z_a = (a - mu_a) / sigma_a. A loss
+sum_t l_t(log pi(a_t | s_t)) enters through l'_t and l''_t, with
+
+    d lp / d mu = e = (a - mu) / sigma^2,        d lp / d s = q = z^2 - 1,
+    R{e} = -R{mu} / sigma^2 - 2 e v_s,           R{q} = -2 e R{mu} - 2 (q + 1) v_s,
+
+for a direction v (R{.} the directional derivative). The gradient is the usual backward pass from
+d mu = l' e; the Hessian-vector product runs R through the forward pass, then through that backward
+pass (R{d mu} = l'' R{lp} e + l' R{e}), using the backward signals kept from the gradient pass.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch as th
+from torch import nn
+
+from sb3_maml.policies import MAMLPolicy
+
+# Activations whose first and second derivatives are functions of their output y.
+_ACTIVATIONS = {nn.ReLU: "relu", nn.Tanh: "tanh", nn.Identity: "identity"}
+# Rows (tasks x steps) processed at once: bounds the temporaries of a product to ~26 MB per
+# 100-unit layer without making the batched matrix products small.
+_CHUNK_ROWS = 1 << 14
+
+# (l'_t, l''_t) [M, N] of a loss from the log-probabilities [m, N] of the tasks in a chunk.
+DerivativeFn = Callable[[th.Tensor, slice], tuple[th.Tensor, th.Tensor | None]]
+_LOG_2PI = math.log(2 * math.pi)
+
+
+def _slope(kind: str, x: th.Tensor, slope: th.Tensor) -> th.Tensor:
+    """phi'(z) * x, in place where it can be: for ReLU ``slope`` is its output y and this is ATen's
+    ReLU backward (x where y > 0), one pass without a stored mask; for tanh it is 1 - y^2."""
+    if kind == "relu":
+        return th.ops.aten.threshold_backward(x, slope, 0.0)
+    return x.mul_(slope)
+
+
+@dataclass
+class _Op:
+    kind: str  # "linear" or an activation name
+    weight: int = -1  # indices of a linear op's parameters in the flat layout
+    bias: int = -1
+
+
+@dataclass
+class Linearization:
+    """One chunk of tasks at given parameters: what the products read.
+
+    ``inputs[j]``: the input of linear op j; ``slopes[j]``: what gives phi' of activation op j (see
+    ``_slope``; None for the identity); for the Hessian also ``deltas[j]``, the backward signal at
+    the output of linear op j > 0, and ``bends[j]``, that at the output of a tanh times its phi'';
+    then the Gaussian's per-step quantities and the loss derivatives l', l'' (the Fisher's per-step
+    ``weight`` instead).
+    """
+
+    tasks: slice
+    params: list[th.Tensor]
+    inputs: list[th.Tensor | None]
+    slopes: list[th.Tensor | None]
+    inv_var: th.Tensor
+    weight: th.Tensor | None = None
+    deltas: list[th.Tensor | None] | None = None
+    bends: list[th.Tensor | None] | None = None
+    e: th.Tensor | None = None
+    q: th.Tensor | None = None
+    d1: th.Tensor | None = None
+    d2: th.Tensor | None = None
+
+
+class MLPDerivatives:
+    """Derivatives of ``sum_t l_t(log pi_theta_m(a_t | s_t))`` per task m, and Gauss-Newton Fisher
+    products, for a ``MAMLPolicy`` whose actor is an MLP of ``Linear`` layers and ReLU / Tanh /
+    Identity activations. ``for_policy`` returns None for any other policy. Parameters are the flat
+    per-task layout of ``MAMLPolicy``, [M, P]; observations [M, N, ...], actions [M, N, A].
+
+    Only the layer inputs and activation slopes are kept between products (no autograd graph); every
+    product runs over chunks of tasks, so its temporaries stay bounded, with in-place updates.
+    """
+
+    def __init__(self, policy: MAMLPolicy, ops: list[_Op]) -> None:
+        self.sizes = list(policy.actor_sizes)
+        self.shapes = [tuple(s) for s in policy.actor_shapes]
+        self.log_std = policy.actor_names.index("log_std")
+        self.ops = ops
+
+    @classmethod
+    def for_policy(cls, policy: MAMLPolicy) -> MLPDerivatives | None:
+        plan = getattr(policy, "_batched_layers", None)
+        if plan is None:
+            return None
+        ops = []
+        for kind, item in plan:
+            if kind == "linear":
+                ops.append(_Op("linear", *item))
+            elif type(item) in _ACTIVATIONS:
+                ops.append(_Op(_ACTIVATIONS[type(item)]))
+            else:
+                return None
+        if not ops or ops[0].kind != "linear":
+            return None
+        return cls(policy, ops)
+
+    # --- layout ----------------------------------------------------------------------------------
+    def _split(self, flat: th.Tensor) -> list[th.Tensor]:
+        m = flat.shape[0]
+        flat = flat.contiguous()  # an expanded vector (stride 0) would slow the batched products
+        return [p.reshape(m, *s) for p, s in zip(flat.split(self.sizes, dim=1), self.shapes, strict=True)]
+
+    @staticmethod
+    def _join(parts: list[th.Tensor]) -> th.Tensor:
+        return th.cat([p.reshape(p.shape[0], -1) for p in parts], dim=1)
+
+    @staticmethod
+    def _chunks(n_tasks: int, n_rows: int) -> list[slice]:
+        size = max(1, _CHUNK_ROWS // max(n_rows, 1))
+        return [slice(i, min(i + size, n_tasks)) for i in range(0, n_tasks, size)]
+
+    # --- the passes ------------------------------------------------------------------------------
+    def _forward(
+        self, params: list[th.Tensor], obs: th.Tensor, hessian: bool
+    ) -> tuple[th.Tensor, list[th.Tensor | None], list[th.Tensor | None], list[th.Tensor | None]]:
+        """The mean, the linear ops' inputs, the activations' slopes and (for the Hessian) phi''."""
+        n = len(self.ops)
+        inputs: list[th.Tensor | None] = [None] * n
+        slopes: list[th.Tensor | None] = [None] * n
+        second: list[th.Tensor | None] = [None] * n
+        x = obs
+        for j, op in enumerate(self.ops):
+            if op.kind == "linear":
+                inputs[j] = x
+                x = th.baddbmm(params[op.bias].unsqueeze(1), x, params[op.weight].transpose(1, 2))
+            elif op.kind == "relu":
+                x = th.relu(x)
+                slopes[j] = x  # phi' = [x > 0], applied by _slope; x is the next op's input anyway
+            elif op.kind == "tanh":
+                x = th.tanh(x)
+                slopes[j] = 1 - x * x
+                if hessian:
+                    second[j] = -2 * x * slopes[j]
+        return x, inputs, slopes, second
+
+    def _backward(
+        self,
+        lin: Linearization,
+        delta: th.Tensor,
+        out: list[th.Tensor],
+        second: list[th.Tensor | None] | None = None,
+    ) -> None:
+        """Write d/d(weights, biases) of sum_t <delta_t, mu_t> into ``out`` (``delta`` is consumed);
+        with ``second`` (phi''), keep in ``lin`` the signals the Hessian product reads."""
+        for j in range(len(self.ops) - 1, -1, -1):
+            op = self.ops[j]
+            if op.kind == "linear":
+                if second is not None and j > 0:
+                    lin.deltas[j] = delta
+                out[op.weight] = th.bmm(delta.transpose(1, 2), lin.inputs[j])
+                out[op.bias] = delta.sum(1)
+                if j > 0:
+                    delta = th.bmm(delta, lin.params[op.weight])
+            elif lin.slopes[j] is not None:
+                if second is not None and second[j] is not None:
+                    lin.bends[j] = delta * second[j]
+                delta = _slope(op.kind, delta, lin.slopes[j])
+
+    def _r_forward(
+        self, lin: Linearization, direction: list[th.Tensor], keep: bool
+    ) -> tuple[th.Tensor, list[th.Tensor | None]]:
+        """R{mu} along ``direction`` (R{obs} = 0) and, with ``keep``, R of the inputs of the linear
+        ops after the first and of the tanh activations (what the R-backward pass reads)."""
+        kept: list[th.Tensor | None] = [None] * len(self.ops)
+        r: th.Tensor | None = None
+        for j, op in enumerate(self.ops):
+            if op.kind == "linear":
+                if keep:
+                    kept[j] = r
+                out = th.baddbmm(
+                    direction[op.bias].unsqueeze(1), lin.inputs[j], direction[op.weight].transpose(1, 2)
+                )
+                r = out if r is None else out.baddbmm_(r, lin.params[op.weight].transpose(1, 2))
+            elif lin.slopes[j] is not None:
+                if keep and op.kind == "tanh":
+                    kept[j] = r
+                    r = r * lin.slopes[j]
+                else:
+                    r = _slope(op.kind, r, lin.slopes[j])
+        return r, kept
+
+    def _r_backward(
+        self,
+        lin: Linearization,
+        direction: list[th.Tensor],
+        r_inputs: list[th.Tensor | None],
+        r_delta: th.Tensor,
+    ) -> list[th.Tensor]:
+        """R of the gradient pass: the parameter gradients' derivatives along ``direction``."""
+        out: list[th.Tensor] = [th.empty(0)] * len(self.sizes)
+        for j in range(len(self.ops) - 1, -1, -1):
+            op = self.ops[j]
+            if op.kind == "linear":
+                grad_w = th.bmm(r_delta.transpose(1, 2), lin.inputs[j])
+                out[op.bias] = r_delta.sum(1)
+                if j > 0:
+                    out[op.weight] = grad_w.baddbmm_(lin.deltas[j].transpose(1, 2), r_inputs[j])
+                    r_delta = th.bmm(lin.deltas[j], direction[op.weight]).baddbmm_(
+                        r_delta, lin.params[op.weight]
+                    )
+                else:
+                    out[op.weight] = grad_w
+            elif lin.slopes[j] is not None:
+                r_delta = _slope(op.kind, r_delta, lin.slopes[j])
+                if lin.bends[j] is not None:
+                    r_delta = r_delta.addcmul_(lin.bends[j], r_inputs[j])
+        return out
+
+    def _log_std(self, params: list[th.Tensor]) -> th.Tensor:
+        return params[self.log_std].unsqueeze(1)  # [m, 1, A]
+
+    # --- public ----------------------------------------------------------------------------------
+    def gradient(
+        self,
+        flat: th.Tensor,
+        obs: th.Tensor,
+        actions: th.Tensor,
+        derivatives: DerivativeFn,
+        keep: bool = False,
+    ) -> tuple[th.Tensor, list[Linearization]]:
+        """Per-task gradient [M, P] of sum_t l_t(log pi(a_t | s_t)), with (l', l'') =
+        ``derivatives(log_prob, tasks)`` per step; with ``keep`` also what ``hvp`` reads, per chunk."""
+        grads, kept = [], []
+        obs = obs.reshape(obs.shape[0], obs.shape[1], -1).to(flat.dtype)
+        for tasks in self._chunks(flat.shape[0], obs.shape[1]):
+            params = self._split(flat[tasks])
+            mean, inputs, slopes, second = self._forward(params, obs[tasks], hessian=keep)
+            log_std = self._log_std(params)
+            inv_var = th.exp(-2 * log_std)
+            e = (actions[tasks] - mean) * inv_var
+            q = (actions[tasks] - mean) * e - 1
+            log_prob = (-0.5 * (q + 1) - log_std).sum(-1) - 0.5 * e.shape[-1] * _LOG_2PI
+            d1, d2 = derivatives(log_prob, tasks)
+            n = len(self.ops)
+            lin = Linearization(
+                tasks, params, inputs, slopes, inv_var, None, [None] * n, [None] * n, e, q, d1, d2
+            )
+            out: list[th.Tensor] = [th.empty(0)] * len(self.sizes)
+            self._backward(lin, d1.unsqueeze(-1) * e, out, second if keep else None)
+            out[self.log_std] = (d1.unsqueeze(-1) * q).sum(1)
+            grads.append(self._join(out))
+            if keep:
+                kept.append(lin)
+        return th.cat(grads), kept
+
+    def hvp(self, linearizations: list[Linearization], vectors: th.Tensor) -> th.Tensor:
+        """Per-task Hessian of the ``gradient``'s loss at its parameters times vectors [M, P]."""
+        chunks = []
+        for lin in linearizations:
+            direction = self._split(vectors[lin.tasks])
+            r_mu, r_inputs = self._r_forward(lin, direction, keep=True)
+            v_s = self._log_std(direction)
+            e, q, d1 = lin.e, lin.q, lin.d1.unsqueeze(-1)
+            r_delta = d1 * (-r_mu * lin.inv_var - 2 * e * v_s)  # l' R{e}
+            hv_s = (d1 * (-2 * e * r_mu - 2 * (q + 1) * v_s)).sum(1)  # sum_t l' R{q}
+            if lin.d2 is not None:
+                r_lp = (lin.d2 * ((e * r_mu).sum(-1) + (q * v_s).sum(-1))).unsqueeze(-1)  # l'' R{lp}
+                r_delta = r_delta + r_lp * e
+                hv_s = hv_s + (r_lp * q).sum(1)
+            out = self._r_backward(lin, direction, r_inputs, r_delta)
+            out[self.log_std] = hv_s
+            chunks.append(self._join(out))
+        return th.cat(chunks)
+
+    def fisher(self, flat: th.Tensor, obs: th.Tensor, weight: th.Tensor) -> list[Linearization]:
+        """What ``fisher_vp`` reads at ``flat``: the Fisher sum_t weight_t J_t^T diag(sigma^-2) J_t on the
+        network (J_t = d mu_t / d theta) and 2 sum_t weight_t on the log-stds, which is the Hessian of
+        sum_t weight_t KL(pi_flat || pi_theta)(s_t) at theta = flat."""
+        kept = []
+        obs = obs.reshape(obs.shape[0], obs.shape[1], -1).to(flat.dtype)
+        for tasks in self._chunks(flat.shape[0], obs.shape[1]):
+            params = self._split(flat[tasks])
+            _, inputs, slopes, _ = self._forward(params, obs[tasks], hessian=False)
+            inv_var = th.exp(-2 * self._log_std(params))
+            kept.append(Linearization(tasks, params, inputs, slopes, inv_var, weight[tasks]))
+        return kept
+
+    def fisher_vp(self, linearizations: list[Linearization], vectors: th.Tensor) -> th.Tensor:
+        """Per-task Fisher (see ``fisher``) times vectors [M, P]."""
+        chunks = []
+        for lin in linearizations:
+            direction = self._split(vectors[lin.tasks])
+            r_mu, _ = self._r_forward(lin, direction, keep=False)
+            out: list[th.Tensor] = [th.empty(0)] * len(self.sizes)
+            self._backward(lin, r_mu.mul_(lin.weight.unsqueeze(-1) * lin.inv_var), out)
+            out[self.log_std] = 2 * lin.weight.sum(1, keepdim=True) * direction[self.log_std]
+            chunks.append(self._join(out))
+        return th.cat(chunks)
