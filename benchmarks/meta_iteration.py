@@ -62,7 +62,7 @@ def run_case(case: str, iterations: int, threads: int, malloc_tuning: bool, cg_s
             self.rows.append(dict(key_values))
 
     capture = Capture()
-    model = MAML("MlpPolicy", env, seed=0, cg_subsample=cg_subsample)
+    model = MAML("MlpPolicy", env, seed=0, cg_subsample=cg_subsample, torch_threads=threads)
     model.set_logger(Logger(folder=None, output_formats=[capture]))
     start = time.perf_counter()
     model.learn(1)  # warm-up iteration (allocator, first-call overheads): not reported

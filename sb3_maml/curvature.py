@@ -35,7 +35,7 @@ from sb3_maml.policies import MAMLPolicy
 
 # Activations whose first and second derivatives are functions of their output y.
 _ACTIVATIONS = {nn.ReLU: "relu", nn.Tanh: "tanh", nn.Identity: "identity"}
-# Rows (tasks x steps) processed at once: bounds the temporaries of a product to ~26 MB per
+# Rows (tasks x steps) processed at once: bounds the temporaries of a product to ~6.5 MB per
 # 100-unit layer without making the batched matrix products small.
 _CHUNK_ROWS = 1 << 14
 

@@ -184,7 +184,9 @@ class MetaObjective:
         with th.no_grad():
             self._old_mean, self._old_log_std = self.policy.mean_log_std(adapted, batch.obs)
             self._old_log_prob = gaussian_log_prob(self._old_mean, self._old_log_std, batch.actions)
-        self.loss_old = float(self._surrogate(adapted))
+        # At theta_old the adapted policy is the sampling policy: the ratio is 1, no forward needed.
+        ones = th.ones_like(self._old_log_prob)
+        self.loss_old = float(surrogate_loss(ones, ones, batch.advantages, batch.mask).mean())
         # The meta-gradient J^T (d surrogate / d theta'), on the full batches.
         self._gradient = self._jacobian_vp(self._surrogate_gradient(adapted), transpose=True).sum(0)
         if self.cg_subsample < 1:

@@ -123,6 +123,10 @@ def test_meta_objective_is_the_same_either_way(activation, kind, n_steps, first_
     v = th.randn(theta.shape, generator=th.Generator().manual_seed(6), dtype=th.float64)
     th.testing.assert_close(closed.adapted_params, auto.adapted_params, rtol=1e-12, atol=1e-12)
     assert closed.loss_old == pytest.approx(auto.loss_old, rel=1e-12)
+    loss_at_old, kl_at_old = closed.loss_and_kl(theta)  # theta_old: the sampling policies themselves
+    assert loss_at_old == pytest.approx(closed.loss_old, rel=1e-12) and kl_at_old == pytest.approx(
+        0, abs=1e-14
+    )
     th.testing.assert_close(closed.gradient(), auto.gradient(), rtol=1e-9, atol=1e-12)
     th.testing.assert_close(closed.kl_hvp(v), auto.kl_hvp(v), rtol=1e-9, atol=1e-12)
     for a, b in zip(closed.loss_and_kl(theta + 1e-2 * v), auto.loss_and_kl(theta + 1e-2 * v), strict=True):
