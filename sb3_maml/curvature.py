@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
+from typing import Any
 
 import torch as th
 from torch import nn
@@ -82,6 +83,18 @@ class Linearization:
     q: th.Tensor | None = None
     d1: th.Tensor | None = None
     d2: th.Tensor | None = None
+
+    def to(self, dtype: th.dtype | None) -> Linearization:
+        """A copy in ``dtype`` (products then run in it), or this one for None."""
+        if dtype is None or dtype == self.inv_var.dtype:
+            return self
+
+        def cast(x: Any) -> Any:
+            if isinstance(x, th.Tensor):
+                return x.to(dtype)
+            return [cast(v) for v in x] if isinstance(x, list) else x
+
+        return Linearization(**{f.name: cast(getattr(self, f.name)) for f in fields(self)})
 
 
 class MLPDerivatives:
@@ -267,10 +280,11 @@ class MLPDerivatives:
         return th.cat(grads), kept
 
     def hvp(self, linearizations: list[Linearization], vectors: th.Tensor) -> th.Tensor:
-        """Per-task Hessian of the ``gradient``'s loss at its parameters times vectors [M, P]."""
+        """Per-task Hessian of the ``gradient``'s loss at its parameters times vectors [M, P], computed
+        in the linearizations' dtype (see ``Linearization.to``) and returned in the vectors'."""
         chunks = []
         for lin in linearizations:
-            direction = self._split(vectors[lin.tasks])
+            direction = self._split(vectors[lin.tasks].to(lin.inv_var.dtype))
             r_mu, r_inputs = self._r_forward(lin, direction, keep=True)
             v_s = self._log_std(direction)
             e, q, d1 = lin.e, lin.q, lin.d1.unsqueeze(-1)
@@ -283,9 +297,11 @@ class MLPDerivatives:
             out = self._r_backward(lin, direction, r_inputs, r_delta)
             out[self.log_std] = hv_s
             chunks.append(self._join(out))
-        return th.cat(chunks)
+        return th.cat(chunks).to(vectors.dtype)
 
-    def fisher(self, flat: th.Tensor, obs: th.Tensor, weight: th.Tensor) -> list[Linearization]:
+    def fisher(
+        self, flat: th.Tensor, obs: th.Tensor, weight: th.Tensor, dtype: th.dtype | None = None
+    ) -> list[Linearization]:
         """What ``fisher_vp`` reads at ``flat``: the Fisher sum_t weight_t J_t^T diag(sigma^-2) J_t on the
         network (J_t = d mu_t / d theta) and 2 sum_t weight_t on the log-stds, which is the Hessian of
         sum_t weight_t KL(pi_flat || pi_theta)(s_t) at theta = flat."""
@@ -295,17 +311,31 @@ class MLPDerivatives:
             params = self._split(flat[tasks])
             _, inputs, slopes, _ = self._forward(params, obs[tasks], hessian=False)
             inv_var = th.exp(-2 * self._log_std(params))
-            kept.append(Linearization(tasks, params, inputs, slopes, inv_var, weight[tasks]))
+            kept.append(Linearization(tasks, params, inputs, slopes, inv_var, weight[tasks]).to(dtype))
         return kept
 
     def fisher_vp(self, linearizations: list[Linearization], vectors: th.Tensor) -> th.Tensor:
-        """Per-task Fisher (see ``fisher``) times vectors [M, P]."""
+        """Per-task Fisher (see ``fisher``) times vectors [M, P], as ``hvp`` for dtypes."""
         chunks = []
         for lin in linearizations:
-            direction = self._split(vectors[lin.tasks])
+            direction = self._split(vectors[lin.tasks].to(lin.inv_var.dtype))
             r_mu, _ = self._r_forward(lin, direction, keep=False)
             out: list[th.Tensor] = [th.empty(0)] * len(self.sizes)
             self._backward(lin, r_mu.mul_(lin.weight.unsqueeze(-1) * lin.inv_var), out)
             out[self.log_std] = 2 * lin.weight.sum(1, keepdim=True) * direction[self.log_std]
             chunks.append(self._join(out))
-        return th.cat(chunks)
+        return th.cat(chunks).to(vectors.dtype)
+
+
+@dataclass
+class HessianProduct:
+    """v -> H v of one inner loss at its kept linearizations (``MLPDerivatives.hvp`` as a callable)."""
+
+    derivatives: MLPDerivatives
+    linearizations: list[Linearization]
+
+    def __call__(self, vectors: th.Tensor) -> th.Tensor:
+        return self.derivatives.hvp(self.linearizations, vectors)
+
+    def to(self, dtype: th.dtype | None) -> HessianProduct:
+        return HessianProduct(self.derivatives, [lin.to(dtype) for lin in self.linearizations])

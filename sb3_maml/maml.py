@@ -26,6 +26,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_maml.adaptation import AdaptedPolicy, adaptation_path
+from sb3_maml.curvature import MLPDerivatives
 from sb3_maml.meta_objective import MetaObjective
 from sb3_maml.objectives import INNER_LOSSES
 from sb3_maml.policies import MAMLPolicy
@@ -140,6 +141,12 @@ class MAML(BaseAlgorithm):
         implementations do for the Fisher; 1.0 (default) is exact. The gradient, the surrogate and the
         line search's KL always use all episodes, so an accepted step still has KL <= max_kl; smaller
         values make the outer step about proportionally cheaper and the search direction noisier
+    :param curvature_dtype: floating dtype (name or ``torch.dtype``) in which the KL-Hessian-vector
+        products run, e.g. ``"bfloat16"``, which CPUs with AMX multiply several times faster; None
+        (default) is the policy's dtype. Only the conjugate gradient's direction is affected: the
+        gradient, the surrogate and the line search's KL stay in the policy's dtype, so an accepted step
+        still has KL <= max_kl. Needs the closed-form derivatives (an MLP of Linear and ReLU / Tanh /
+        Identity layers, as ``MlpPolicy``)
     :param torch_threads: torch intra-op threads used during ``learn`` (``th.set_num_threads``; the
         previous setting is restored when ``learn`` returns or raises); 1 by default because one thread
         was fastest on a 2-core machine (extra threads fight numpy and each other); None leaves torch's
@@ -174,10 +181,12 @@ class MAML(BaseAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         cg_subsample: float = 1.0,
+        curvature_dtype: str | th.dtype | None = None,
         torch_threads: int | None = 1,
         _init_setup_model: bool = True,
     ) -> None:
         _check_hyperparameters(locals())
+        curvature_dtype = _dtype_name(curvature_dtype)
         # numpy reals (np.float32 from a YAML or a sweep) become floats: SB3's schedules want floats.
         fast_lr = fast_lr if callable(fast_lr) else float(fast_lr)
         gamma, gae_lambda, max_kl, cg_damping, cg_subsample, ls_backtrack_ratio = map(
@@ -210,6 +219,7 @@ class MAML(BaseAlgorithm):
         self.cg_iters = cg_iters
         self.cg_damping = cg_damping
         self.cg_subsample = cg_subsample
+        self.curvature_dtype = curvature_dtype
         self.torch_threads = torch_threads
         self.ls_max_steps = ls_max_steps
         self.ls_backtrack_ratio = ls_backtrack_ratio
@@ -230,6 +240,14 @@ class MAML(BaseAlgorithm):
         if not isinstance(self.policy, MAMLPolicy):
             raise TypeError(f"MAML needs a MAMLPolicy (or subclass), got {type(self.policy).__name__}")
         self.policy = self.policy.to(self.device)
+        if (
+            getattr(self, "curvature_dtype", None) is not None
+            and MLPDerivatives.for_policy(self.policy) is None
+        ):
+            raise ValueError(
+                f"curvature_dtype={self.curvature_dtype!r} needs the closed-form derivatives: an actor "
+                "MLP of Linear and ReLU / Tanh / Identity layers"
+            )
         self._sampler = None
 
     def save(
@@ -351,7 +369,13 @@ class MAML(BaseAlgorithm):
         fast_lr = float(self.lr_schedule(self._current_progress_remaining))
         theta = self.policy.get_flat_actor_params()
         objective = MetaObjective(
-            self.policy, theta, fast_lr, self.inner_loss, self.first_order, getattr(self, "cg_subsample", 1.0)
+            self.policy,
+            theta,
+            fast_lr,
+            self.inner_loss,
+            self.first_order,
+            getattr(self, "cg_subsample", 1.0),
+            curvature_dtype=_as_dtype(getattr(self, "curvature_dtype", None)),
         )
         timings = {"sample": 0.0, "inner": 0.0, "outer": 0.0}
         first_episodes = None
@@ -500,6 +524,22 @@ class MAML(BaseAlgorithm):
 def _is_real(value: Any) -> bool:
     """A real number (Python or numpy, e.g. np.float32), not a bool."""
     return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
+def _dtype_name(dtype: str | th.dtype | None) -> str | None:
+    """The name of a floating torch dtype ("bfloat16"), kept as a string so that it saves as one."""
+    if dtype is None:
+        return None
+    candidate = getattr(th, dtype, None) if isinstance(dtype, str) else dtype
+    if not isinstance(candidate, th.dtype) or not candidate.is_floating_point:
+        raise ValueError(
+            f"curvature_dtype must be None or a floating torch dtype (or its name), got {dtype!r}"
+        )
+    return str(candidate).removeprefix("torch.")
+
+
+def _as_dtype(name: str | None) -> th.dtype | None:
+    return None if name is None else getattr(th, name)
 
 
 def _check_hyperparameters(args: dict[str, Any]) -> None:

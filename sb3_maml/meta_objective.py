@@ -35,7 +35,7 @@ from functools import partial
 
 import torch as th
 
-from sb3_maml.curvature import MLPDerivatives
+from sb3_maml.curvature import HessianProduct, MLPDerivatives
 from sb3_maml.objectives import INNER_LOSSES, inner_loss, masked_mean, surrogate_loss
 from sb3_maml.policies import MAMLPolicy, gaussian_kl, gaussian_log_prob
 from sb3_maml.returns import Batch
@@ -85,6 +85,8 @@ class MetaObjective:
         products) is computed; 1.0 is exact, the subset is drawn with the global torch RNG
     :param analytic: closed-form derivatives (``sb3_maml.curvature``); None: where the policy allows
         them, False: autograd on kept graphs (any policy), True: required
+    :param curvature_dtype: dtype of the KL-Hessian-vector products (closed-form path only), e.g.
+        ``th.bfloat16``; None: the policy's. Gradient, surrogate and line search keep the policy's
     """
 
     def __init__(
@@ -96,6 +98,7 @@ class MetaObjective:
         first_order: bool,
         cg_subsample: float = 1.0,
         analytic: bool | None = None,
+        curvature_dtype: th.dtype | None = None,
     ) -> None:
         if not 0 < cg_subsample <= 1:
             raise ValueError(f"cg_subsample must be in (0, 1], got {cg_subsample!r}")
@@ -104,6 +107,12 @@ class MetaObjective:
         self._derivatives = None if analytic is False else MLPDerivatives.for_policy(policy)
         if analytic and self._derivatives is None:
             raise ValueError("analytic derivatives need an MLP of Linear and ReLU / Tanh / Identity layers")
+        if curvature_dtype is not None and self._derivatives is None:
+            raise ValueError(
+                "curvature_dtype needs the closed-form derivatives (an MLP of Linear and ReLU / Tanh / "
+                f"Identity layers), got a {type(policy).__name__} with other modules"
+            )
+        self.curvature_dtype = curvature_dtype
         self.cg_subsample = cg_subsample
         self.policy = policy
         self.fast_lr = fast_lr
@@ -146,9 +155,13 @@ class MetaObjective:
         """grad L_in at ``params`` per task [M, P], and (if asked) v -> H v there."""
         if self._derivatives is not None:
             grad, kept = self._derivatives.gradient(
-                params, batch.obs, batch.actions, self._inner_derivatives(batch, old), keep=curvature
+                params,
+                batch.obs,
+                batch.actions,
+                self._inner_derivatives(batch, old),
+                keep=curvature,
             )
-            return grad, (partial(self._derivatives.hvp, kept) if curvature else None)
+            return grad, (HessianProduct(self._derivatives, kept) if curvature else None)
         leaf = params.detach().requires_grad_()
         _, grad = inner_step(self.policy, leaf, batch, 1.0, self.inner_loss, old, create_graph=curvature)
         if not curvature:
@@ -191,10 +204,13 @@ class MetaObjective:
         self._gradient = self._jacobian_vp(self._surrogate_gradient(adapted), transpose=True).sum(0)
         if self.cg_subsample < 1:
             batch = self._subsample_curvature(batch)
+        if self.curvature_dtype is not None:  # the products of the conjugate gradient only
+            self._curvatures = [c if c is None else c.to(self.curvature_dtype) for c in self._curvatures]
         weight = batch.mask / batch.mask.sum(1, keepdim=True).clamp(min=1)
         if self._derivatives is not None:
             self._fisher = partial(
-                self._derivatives.fisher_vp, self._derivatives.fisher(adapted, batch.obs, weight)
+                self._derivatives.fisher_vp,
+                self._derivatives.fisher(adapted, batch.obs, weight, self.curvature_dtype),
             )
         else:
             self._fisher = _AutogradFisher(self.policy, adapted, batch.obs, weight, self._old_log_std)

@@ -140,3 +140,29 @@ def test_other_activations_fall_back_to_autograd():
     assert not MetaObjective(policy, theta, 0.1, "lvc", False).analytic
     with pytest.raises(ValueError, match="analytic derivatives need"):
         MetaObjective(policy, theta, 0.1, "lvc", False, analytic=True)
+
+
+@pytest.mark.parametrize("activation", [nn.ReLU, nn.Tanh])
+def test_bfloat16_products_are_close_to_the_exact_ones(activation):
+    policy = policy_with(activation)
+    theta = policy.get_flat_actor_params()
+    objectives = []
+    for dtype in (None, th.bfloat16):
+        objective = MetaObjective(policy, theta, 0.3, "lvc", False, curvature_dtype=dtype)
+        objective.add_inner_batch(random_batch(10))
+        objective.set_valid_batch(random_batch(99))
+        objectives.append(objective)
+    exact, low = objectives
+    assert th.equal(low.gradient(), exact.gradient())  # only the products change precision
+    for seed in range(3):
+        v = th.randn(theta.shape, generator=th.Generator().manual_seed(seed), dtype=th.float64)
+        hv, hv_low = exact.kl_hvp(v), low.kl_hvp(v)
+        assert hv_low.dtype == th.float64
+        error = float(th.linalg.norm(hv_low - hv) / th.linalg.norm(hv))
+        assert 1e-5 < error < 2e-2  # bfloat16 rounding (8-bit mantissa), not exact, not wrong
+
+
+def test_curvature_dtype_needs_the_closed_form_path():
+    policy = policy_with(nn.ELU)
+    with pytest.raises(ValueError, match="curvature_dtype needs"):
+        MetaObjective(policy, policy.get_flat_actor_params(), 0.1, "lvc", False, curvature_dtype=th.bfloat16)

@@ -251,6 +251,21 @@ def test_cg_subsample_is_validated_saved_and_trains(tmp_path):
     assert MAML.load(tmp_path / "maml.zip").cg_subsample == 0.5
 
 
+def test_curvature_dtype_is_validated_saved_and_trains(tmp_path):
+    for bad in ("int32", "no_such_dtype", 3):
+        with pytest.raises(ValueError, match="curvature_dtype"):
+            tiny_model(curvature_dtype=bad)
+    with pytest.raises(ValueError, match="closed-form derivatives"):
+        tiny_model(curvature_dtype="bfloat16", policy_kwargs=dict(activation_fn=th.nn.ELU))
+    model = tiny_model(curvature_dtype=th.bfloat16)
+    assert model.curvature_dtype == "bfloat16"
+    params = model.policy.get_flat_actor_params()
+    model.learn(STEPS_PER_ITERATION)
+    assert not th.equal(model.policy.get_flat_actor_params(), params)
+    model.save(tmp_path / "maml.zip")
+    assert MAML.load(tmp_path / "maml.zip").curvature_dtype == "bfloat16"
+
+
 class ThreadsSeen(BaseCallback):
     def __init__(self) -> None:
         super().__init__()
