@@ -11,7 +11,7 @@ Cases: ``point`` (the MAML paper's 2-D point navigation, ``tests/point_env.py``,
 ``carml`` (CarmlNav-v0 with ``normalize_obs`` and ``relative_goal``, 20 x 20 x up to 300).
 
 Usage: ``python benchmarks/learning_maml.py --case point --iterations 20 --seeds 0 1 2
---cg-subsample 1.0 0.2`` (one torch thread).
+--cg-subsample 1.0 0.2 [--curvature-dtype bfloat16]`` (one torch thread).
 """
 
 from __future__ import annotations
@@ -49,11 +49,15 @@ def make_env(case: str):
     return carml_envs.CarmlNavVecEnv(400, normalize_obs=True, relative_goal=True)
 
 
-def run(case: str, cg_subsample: float, seed: int, iterations: int, window: int) -> None:
+def run(
+    case: str, cg_subsample: float, seed: int, iterations: int, window: int, curvature_dtype: str | None
+) -> None:
     from sb3_maml import MAML
     from sb3_maml.zoo import StopAfterMetaIterations
 
-    model = MAML("MlpPolicy", make_env(case), seed=seed, cg_subsample=cg_subsample)
+    model = MAML(
+        "MlpPolicy", make_env(case), seed=seed, cg_subsample=cg_subsample, curvature_dtype=curvature_dtype
+    )
     capture = Capture()
     model.set_logger(Logger(folder=None, output_formats=[capture]))
     start = time.perf_counter()
@@ -63,7 +67,8 @@ def run(case: str, cg_subsample: float, seed: int, iterations: int, window: int)
     before = np.array([r["meta/return_before"] for r in capture.rows])
     curve = " ".join(f"{x:.1f}" for x in after)
     print(
-        f"{case} cg_subsample={cg_subsample} seed={seed}: after first {window} {after[:window].mean():.2f}, "
+        f"{case} cg_subsample={cg_subsample} curvature_dtype={curvature_dtype} seed={seed}: "
+        f"after first {window} {after[:window].mean():.2f}, "
         f"after last {window} {after[-window:].mean():.2f}, before last {window} "
         f"{before[-window:].mean():.2f}, {seconds:.2f} s/iter\n  return_after per iteration: {curve}",
         flush=True,
@@ -79,11 +84,13 @@ def main() -> None:
     parser.add_argument("--window", type=int, default=5, help="iterations averaged at each end")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--cg-subsample", type=float, nargs="+", default=[1.0, 0.2])
+    parser.add_argument("--curvature-dtype", default=None, help="e.g. bfloat16 (default: the policy's)")
     args = parser.parse_args()
     th.set_num_threads(1)
     for seed in args.seeds:
         for fraction in args.cg_subsample:
-            run(args.case, fraction, seed, args.iterations, min(args.window, args.iterations))
+            window = min(args.window, args.iterations)
+            run(args.case, fraction, seed, args.iterations, window, args.curvature_dtype)
 
 
 if __name__ == "__main__":

@@ -10,13 +10,13 @@ Cases (second-order, LVC inner loss, TRPO max_kl 0.01, cg_iters 10, cg_damping 1
 meta-iteration time / bare time, "sampling_ratio" the sampling part (collection, baseline, GAE) / bare.
 The sampling part is split further into the env's own step time inside the sampler ("env"), the
 sampler's overhead around it ("collect", policy forward and bookkeeping) and "process" (linear
-baseline fit, GAE, packing). Every case runs twice: with the default (exact) settings and with
-``cg_subsample=0.2`` (curvature of the conjugate gradient on 20% of each task's episodes; gradient and
-line search on all of them). Process CPU seconds are printed too: on a shared machine they are less
-disturbed by other load than wall-clock seconds. Each run is its own process so that its peak RSS is
-its own.
+baseline fit, GAE, packing). Every case runs with exact curvature and with ``cg_subsample=0.2``
+(curvature of the conjugate gradient on 20% of each task's episodes; gradient and line search on all of
+them), each with the products in float32 and in bfloat16 (``curvature_dtype``). Process CPU seconds
+are printed too: on a shared machine they are less disturbed by other load than wall-clock seconds.
+Each run is its own process so that its peak RSS is its own.
 Usage: ``OMP_NUM_THREADS=1 python benchmarks/meta_iteration.py [--case point|carml] [--cg-subsample F]
-[--iterations N] [--no-malloc-tuning]`` (by default the benchmark calls
+[--curvature-dtype float32|bfloat16] [--iterations N] [--no-malloc-tuning]`` (by default the benchmark calls
 ``sb3_maml.malloc.keep_freed_memory``).
 """
 
@@ -35,7 +35,14 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_case(case: str, iterations: int, threads: int, malloc_tuning: bool, cg_subsample: float) -> None:
+def run_case(
+    case: str,
+    iterations: int,
+    threads: int,
+    malloc_tuning: bool,
+    cg_subsample: float,
+    curvature_dtype: str | None,
+) -> None:
     import torch as th
     from stable_baselines3.common.logger import KVWriter, Logger
 
@@ -62,7 +69,14 @@ def run_case(case: str, iterations: int, threads: int, malloc_tuning: bool, cg_s
             self.rows.append(dict(key_values))
 
     capture = Capture()
-    model = MAML("MlpPolicy", env, seed=0, cg_subsample=cg_subsample, torch_threads=threads)
+    model = MAML(
+        "MlpPolicy",
+        env,
+        seed=0,
+        cg_subsample=cg_subsample,
+        curvature_dtype=curvature_dtype,
+        torch_threads=threads,
+    )
     model.set_logger(Logger(folder=None, output_formats=[capture]))
     start = time.perf_counter()
     model.learn(1)  # warm-up iteration (allocator, first-call overheads): not reported
@@ -101,7 +115,8 @@ def run_case(case: str, iterations: int, threads: int, malloc_tuning: bool, cg_s
     split = {k: float(np.mean([r[f"time/{k}_s"] for r in rows])) for k in ("sample", "inner", "outer")}
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     collect_s = split["sample"] - env_s - process_s
-    label = "default (exact curvature)" if cg_subsample == 1.0 else f"cg_subsample={cg_subsample}"
+    label = "exact curvature" if cg_subsample == 1.0 else f"cg_subsample={cg_subsample}"
+    label += f", curvature_dtype={curvature_dtype}" if curvature_dtype else ""
     print(
         f"{case:5s} [{label}] threads={threads} malloc_tuning={tuned} iterations={iterations} "
         f"(+1 warm-up, {warm:.2f} s) "
@@ -127,20 +142,35 @@ def main() -> None:
         "--cg-subsample", type=float, help="run only this cg_subsample (default: 1.0 and 0.2)"
     )
     parser.add_argument(
+        "--curvature-dtype", help="run only this curvature_dtype (default: float32 and bfloat16)"
+    )
+    parser.add_argument(
         "--no-malloc-tuning", action="store_true", help="leave glibc's thresholds (see sb3_maml.malloc)"
     )
     args = parser.parse_args()
-    if args.case and args.cg_subsample is not None:
-        run_case(args.case, args.iterations, args.threads, not args.no_malloc_tuning, args.cg_subsample)
+    dtype = None if args.curvature_dtype in (None, "float32") else args.curvature_dtype
+    if args.case and args.cg_subsample is not None and args.curvature_dtype is not None:
+        run_case(
+            args.case, args.iterations, args.threads, not args.no_malloc_tuning, args.cg_subsample, dtype
+        )
         return
     cases = [args.case] if args.case else ["point", "carml"]
     fractions = [args.cg_subsample] if args.cg_subsample is not None else [1.0, 0.2]
+    dtypes = [args.curvature_dtype] if args.curvature_dtype is not None else ["float32", "bfloat16"]
     for case in cases:
         for fraction in fractions:
-            cmd = [sys.executable, __file__, "--case", case, "--iterations", str(args.iterations)]
-            cmd += ["--threads", str(args.threads), "--cg-subsample", str(fraction)]
-            cmd += ["--no-malloc-tuning"] if args.no_malloc_tuning else []
-            subprocess.run(cmd, check=True, cwd=ROOT)
+            for name in dtypes:
+                cmd = [sys.executable, __file__, "--case", case, "--iterations", str(args.iterations)]
+                cmd += [
+                    "--threads",
+                    str(args.threads),
+                    "--cg-subsample",
+                    str(fraction),
+                    "--curvature-dtype",
+                    name,
+                ]
+                cmd += ["--no-malloc-tuning"] if args.no_malloc_tuning else []
+                subprocess.run(cmd, check=True, cwd=ROOT)
 
 
 if __name__ == "__main__":
