@@ -46,10 +46,10 @@ _LOG_2PI = math.log(2 * math.pi)
 
 
 def _slope(kind: str, x: th.Tensor, slope: th.Tensor) -> th.Tensor:
-    """phi'(z) * x, in place where it can be: for ReLU ``slope`` is its output y and this is ATen's
-    ReLU backward (x where y > 0), one pass without a stored mask; for tanh it is 1 - y^2."""
+    """phi'(z) * x, in place (every caller owns x). For ReLU ``slope`` is the activation's output y
+    and this is ATen's ReLU backward (x where y > 0): one pass, no stored mask; for tanh, 1 - y^2."""
     if kind == "relu":
-        return th.ops.aten.threshold_backward(x, slope, 0.0)
+        return th.ops.aten.threshold_backward.grad_input(x, slope, 0.0, grad_input=x)
     return x.mul_(slope)
 
 

@@ -127,15 +127,13 @@ class TaskSampler:
         if n_episodes < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
         n_envs = self.env.num_envs
-        job_task = np.repeat(np.arange(len(tasks)), n_episodes)
-        job_episode = np.tile(np.arange(n_episodes), len(tasks))
+        job_task = np.repeat(np.arange(len(tasks)), n_episodes)  # job j: episode j % n_episodes
         rounds = []
         for start in range(0, len(job_task), n_envs):
-            jobs = slice(start, min(start + n_envs, len(job_task)))
-            result = self._run_round(tasks, job_task[jobs], params, on_step)
+            result = self._run_round(tasks, job_task[start : start + n_envs], params, on_step)
             if result is None:
                 return None
-            rounds.append((job_task[jobs], job_episode[jobs], *result))
+            rounds.append((start, *result))
         return self._assemble(rounds, len(tasks), n_episodes)
 
     def _run_round(
@@ -203,45 +201,59 @@ class TaskSampler:
                 group_params, group_size = params[slot_task], 1
         else:
             group_params, group_size = params, None
-        on_cpu = th.device(policy.device).type == "cpu"
+        device = policy.device  # a property that walks the parameters: read once, not per step
+        on_cpu = th.device(device).type == "cpu"
+        # The log-stds depend on the parameters only: their std (exp, repeat_interleave) is computed on
+        # the first step and kept for the round, as is the noise buffer.
+        std: th.Tensor | None = None
+        noise = th.empty(len(slot_task), *self._low.shape, dtype=dtype, device=device)
 
         @th.no_grad()
         def act(obs: np.ndarray, out: np.ndarray) -> np.ndarray:
-            n = len(obs)
-            obs_t = th.from_numpy(obs).to(device=policy.device, dtype=dtype)
+            nonlocal std
+            obs_t = th.from_numpy(obs).to(device=device, dtype=dtype)
             if group_size is not None:
                 obs_t = obs_t.view(-1, group_size, obs_t.shape[-1])
             mean, log_std = policy.mean_log_std(group_params, obs_t)
-            if group_size is not None:
-                mean, log_std = mean.reshape(n, -1), log_std.repeat_interleave(group_size, 0)
-            actions = mean + th.exp(log_std) * th.randn_like(mean)
-            if on_cpu and actions.dtype == th.float32:
-                th.from_numpy(out).copy_(actions)
+            if std is None:
+                std = th.exp(log_std)
+                if group_size is not None:
+                    std = std.repeat_interleave(group_size, 0)
+            th.randn(noise.shape, out=noise).mul_(std)
+            if on_cpu and dtype == th.float32:
+                th.add(mean.reshape(noise.shape), noise, out=th.from_numpy(out))
             else:
-                out[...] = actions.cpu().numpy()
+                out[...] = (mean.reshape(noise.shape) + noise).cpu().numpy()
             return out
 
         return act
 
     @staticmethod
-    def _assemble(rounds: list[tuple[np.ndarray, ...]], n_tasks: int, n_episodes: int) -> Episodes:
-        horizon = max(r[2].shape[0] for r in rounds)
-        obs_dim, act_dim = rounds[0][2].shape[2:], rounds[0][3].shape[2:]
-        obs = np.zeros((n_tasks, horizon, n_episodes, *obs_dim), dtype=np.float32)
-        actions = np.zeros((n_tasks, horizon, n_episodes, *act_dim), dtype=np.float32)
-        rewards = np.zeros((n_tasks, horizon, n_episodes), dtype=np.float32)
-        mask = np.zeros((n_tasks, horizon, n_episodes), dtype=np.float32)
+    def _assemble(rounds: list[tuple[Any, ...]], n_tasks: int, n_episodes: int) -> Episodes:
+        """The padded [task, t, episode] arrays of rounds (first job, [t, slot] buffers, lengths, flags)."""
+        horizon = max(r[1].shape[0] for r in rounds)
+        obs_dim, act_dim = rounds[0][1].shape[2:], rounds[0][2].shape[2:]
+        # Every (task, episode) column is written below, its steps past the round's end as zeros.
+        obs = np.empty((n_tasks, horizon, n_episodes, *obs_dim), dtype=np.float32)
+        actions = np.empty((n_tasks, horizon, n_episodes, *act_dim), dtype=np.float32)
+        rewards = np.empty((n_tasks, horizon, n_episodes), dtype=np.float32)
+        mask = np.empty((n_tasks, horizon, n_episodes), dtype=np.float32)
         success = np.full((n_tasks, n_episodes), np.nan)
         collision = np.full((n_tasks, n_episodes), np.nan)
         # Steps after an episode's end hold the next (discarded) episode's data: masked, never used.
-        for task, episode, r_obs, r_act, r_rew, lengths, r_succ, r_coll in rounds:
-            n, t_round = len(task), r_obs.shape[0]
-            lengths = lengths[:n]
-            valid = (np.arange(t_round)[:, None] < lengths[None, :]).astype(np.float32)  # [t, n]
-            obs[task, :t_round, episode] = np.swapaxes(r_obs[:, :n], 0, 1)
-            actions[task, :t_round, episode] = np.swapaxes(r_act[:, :n], 0, 1)
-            rewards[task, :t_round, episode] = (r_rew[:, :n] * valid).T
-            mask[task, :t_round, episode] = valid.T
-            success[task, episode] = r_succ[:n]
-            collision[task, episode] = r_coll[:n]
+        for start, r_obs, r_act, r_rew, lengths, r_succ, r_coll in rounds:
+            t_round, n_jobs = r_obs.shape[0], min(len(lengths), n_tasks * n_episodes - start)
+            valid = (np.arange(t_round)[:, None] < lengths[None, :n_jobs]).astype(np.float32)  # [t, slot]
+            columns = ((obs, r_obs), (actions, r_act), (rewards, r_rew[:, :n_jobs] * valid), (mask, valid))
+            # The round's jobs are consecutive: per task, a run of slots is a run of episodes.
+            for task in range(start // n_episodes, (start + n_jobs - 1) // n_episodes + 1):
+                first = max(start, task * n_episodes)
+                last = min(start + n_jobs, (task + 1) * n_episodes)
+                slots = slice(first - start, last - start)
+                episodes = slice(first - task * n_episodes, last - task * n_episodes)
+                for out, row in columns:
+                    out[task, :t_round, episodes] = row[:, slots]
+                    out[task, t_round:, episodes] = 0.0
+                success[task, episodes] = r_succ[slots]
+                collision[task, episodes] = r_coll[slots]
         return Episodes(obs, actions, rewards, mask, success, collision)
