@@ -253,14 +253,18 @@ class MLPDerivatives:
         actions: th.Tensor,
         derivatives: DerivativeFn,
         keep: bool = False,
+        means: list[th.Tensor] | None = None,
     ) -> tuple[th.Tensor, list[Linearization]]:
         """Per-task gradient [M, P] of sum_t l_t(log pi(a_t | s_t)), with (l', l'') =
-        ``derivatives(log_prob, tasks)`` per step; with ``keep`` also what ``hvp`` reads, per chunk."""
+        ``derivatives(log_prob, tasks)`` per step; with ``keep`` also what ``hvp`` reads, per chunk;
+        each chunk's means are appended to ``means`` if given."""
         grads, kept = [], []
         obs = obs.reshape(obs.shape[0], obs.shape[1], -1).to(flat.dtype)
         for tasks in self._chunks(flat.shape[0], obs.shape[1]):
             params = self._split(flat[tasks])
             mean, inputs, slopes, second = self._forward(params, obs[tasks], hessian=keep)
+            if means is not None:
+                means.append(mean)
             log_std = self._log_std(params)
             inv_var = th.exp(-2 * log_std)
             e = (actions[tasks] - mean) * inv_var
@@ -278,6 +282,12 @@ class MLPDerivatives:
             if keep:
                 kept.append(lin)
         return th.cat(grads), kept
+
+    def mean(self, flat: th.Tensor, obs: th.Tensor) -> th.Tensor:
+        """The action means [M, N, A] under ``flat``, chunk by chunk (bounded temporaries)."""
+        obs = obs.reshape(obs.shape[0], obs.shape[1], -1).to(flat.dtype)
+        chunks = self._chunks(flat.shape[0], obs.shape[1])
+        return th.cat([self._forward(self._split(flat[t]), obs[t], hessian=False)[0] for t in chunks])
 
     def hvp(self, linearizations: list[Linearization], vectors: th.Tensor) -> th.Tensor:
         """Per-task Hessian of the ``gradient``'s loss at its parameters times vectors [M, P], computed

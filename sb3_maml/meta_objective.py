@@ -137,40 +137,50 @@ class MetaObjective:
         return self._adapted
 
     # --- derivatives of the inner loss, either way -----------------------------------------------
-    def _inner_derivatives(self, batch: Batch, old: th.Tensor):
-        """(l', l'') of the inner loss sum_m L_in,m per step, for ``MLPDerivatives.gradient``."""
+    def _inner_derivatives(self, batch: Batch, old: th.Tensor | list[th.Tensor]):
+        """(l', l'') of the inner loss sum_m L_in,m per step, for ``MLPDerivatives.gradient``. ``old``
+        as a list: the batch was sampled at these very parameters, so the ratio is 1 and the pass's
+        log-probabilities, appended to the list, are the sampler's."""
         weight = batch.advantages * batch.mask / batch.mask.sum(1, keepdim=True).clamp(min=1)
 
         def derivatives(log_prob: th.Tensor, tasks: slice) -> tuple[th.Tensor, th.Tensor | None]:
+            if isinstance(old, list):
+                old.append(log_prob)
+                ratio = None
+            else:
+                ratio = th.exp(log_prob - old[tasks])
             if self.inner_loss == "reinforce":
                 return -weight[tasks], None
-            d1 = -weight[tasks] * th.exp(log_prob - old[tasks])
+            d1 = -weight[tasks] if ratio is None else -weight[tasks] * ratio
             return d1, d1
 
         return derivatives
 
     def _inner_gradient(
-        self, params: th.Tensor, batch: Batch, old: th.Tensor, curvature: bool
-    ) -> tuple[th.Tensor, Callable[[th.Tensor], th.Tensor] | None]:
-        """grad L_in at ``params`` per task [M, P], and (if asked) v -> H v there."""
+        self, params: th.Tensor, batch: Batch, old: th.Tensor | None, curvature: bool
+    ) -> tuple[th.Tensor, Callable[[th.Tensor], th.Tensor] | None, th.Tensor]:
+        """grad L_in at ``params`` per task [M, P], (if asked) v -> H v there, and the sampler's
+        log-probabilities ``old`` (for None: those at ``params``, where the batch was sampled)."""
         if self._derivatives is not None:
+            record: list[th.Tensor] = []
+            derivatives = self._inner_derivatives(batch, record if old is None else old)
             grad, kept = self._derivatives.gradient(
-                params,
-                batch.obs,
-                batch.actions,
-                self._inner_derivatives(batch, old),
-                keep=curvature,
+                params, batch.obs, batch.actions, derivatives, keep=curvature
             )
-            return grad, (HessianProduct(self._derivatives, kept) if curvature else None)
+            old = th.cat(record) if old is None else old
+            return grad, (HessianProduct(self._derivatives, kept) if curvature else None), old
+        if old is None:
+            with th.no_grad():
+                old = log_prob(self.policy, params, batch)
         leaf = params.detach().requires_grad_()
         _, grad = inner_step(self.policy, leaf, batch, 1.0, self.inner_loss, old, create_graph=curvature)
         if not curvature:
-            return grad.detach(), None
+            return grad.detach(), None, old
 
         def hvp(vectors: th.Tensor) -> th.Tensor:
             return th.autograd.grad(grad, leaf, grad_outputs=vectors, retain_graph=True)[0]
 
-        return grad.detach(), hvp
+        return grad.detach(), hvp, old
 
     def add_inner_batch(self, batch: Batch) -> None:
         """Take the next inner step on ``batch`` (sampled with ``adapted_params``), keeping what its
@@ -178,9 +188,7 @@ class MetaObjective:
         params = self._adapted
         if params.dim() == 1:
             params = params.expand(batch.obs.shape[0], -1)
-        with th.no_grad():  # the sampler's log-probabilities, the constants of the LVC ratio
-            old = log_prob(self.policy, params, batch)
-        grad, curvature = self._inner_gradient(params, batch, old, curvature=not self.first_order)
+        grad, curvature, old = self._inner_gradient(params, batch, None, curvature=not self.first_order)
         self._inner_old_log_probs.append(old)
         self.train_batches.append(batch)
         self._points.append(params)
@@ -194,18 +202,17 @@ class MetaObjective:
             raise ValueError("add at least one inner batch before the validation batch")
         self.valid_batch = batch
         adapted = self._adapted
-        with th.no_grad():
-            self._old_mean, self._old_log_std = self.policy.mean_log_std(adapted, batch.obs)
-            self._old_log_prob = gaussian_log_prob(self._old_mean, self._old_log_std, batch.actions)
-        # At theta_old the adapted policy is the sampling policy: the ratio is 1, no forward needed.
+        # The meta-gradient J^T (d surrogate / d theta'), on the full batches; and the sampling policies'
+        # means and log-probabilities, which the surrogate's ratio and the line search's KL compare to.
+        self._gradient = self._jacobian_vp(self._surrogate_gradient(adapted), transpose=True).sum(0)
+        # At theta_old the adapted policy is the sampling policy: the ratio is 1.
         ones = th.ones_like(self._old_log_prob)
         self.loss_old = float(surrogate_loss(ones, ones, batch.advantages, batch.mask).mean())
-        # The meta-gradient J^T (d surrogate / d theta'), on the full batches.
-        self._gradient = self._jacobian_vp(self._surrogate_gradient(adapted), transpose=True).sum(0)
         if self.cg_subsample < 1:
             batch = self._subsample_curvature(batch)
         if self.curvature_dtype is not None:  # the products of the conjugate gradient only
-            self._curvatures = [c if c is None else c.to(self.curvature_dtype) for c in self._curvatures]
+            for k, c in enumerate(self._curvatures):  # one at a time: both copies never all coexist
+                self._curvatures[k] = None if c is None else c.to(self.curvature_dtype)
         weight = batch.mask / batch.mask.sum(1, keepdim=True).clamp(min=1)
         if self._derivatives is not None:
             self._fisher = partial(
@@ -216,16 +223,24 @@ class MetaObjective:
             self._fisher = _AutogradFisher(self.policy, adapted, batch.obs, weight, self._old_log_std)
 
     def _surrogate_gradient(self, adapted: th.Tensor) -> th.Tensor:
-        """d surrogate / d theta' per task, [M, P]."""
+        """d surrogate / d theta' per task at theta'_old, [M, P]; sets the sampling policies' means,
+        log-stds and log-probabilities on the validation batch (the surrogate's constants)."""
         v = self.valid_batch
         if self._derivatives is not None:
-            n_tasks = v.mask.shape[0]
-            weight = v.advantages * v.mask / v.mask.sum(1, keepdim=True).clamp(min=1) / n_tasks
+            weight = v.advantages * v.mask / v.mask.sum(1, keepdim=True).clamp(min=1) / v.mask.shape[0]
+            means, log_probs = [], []
 
             def derivatives(lp: th.Tensor, tasks: slice) -> tuple[th.Tensor, None]:
-                return -weight[tasks] * th.exp(lp - self._old_log_prob[tasks]), None
+                log_probs.append(lp)  # the sampler's: the ratio is 1 here
+                return -weight[tasks], None
 
-            return self._derivatives.gradient(adapted, v.obs, v.actions, derivatives)[0]
+            grad = self._derivatives.gradient(adapted, v.obs, v.actions, derivatives, means=means)[0]
+            self._old_mean, self._old_log_prob = th.cat(means), th.cat(log_probs)
+            self._old_log_std = adapted[:, self.policy.log_std_slice]
+            return grad
+        with th.no_grad():
+            self._old_mean, self._old_log_std = self.policy.mean_log_std(adapted, v.obs)
+            self._old_log_prob = gaussian_log_prob(self._old_mean, self._old_log_std, v.actions)
         leaf = adapted.detach().requires_grad_()
         with th.enable_grad():
             return th.autograd.grad(self._surrogate(leaf), leaf)[0]
@@ -269,7 +284,11 @@ class MetaObjective:
     def loss_and_kl(self, theta: th.Tensor) -> tuple[float, float]:
         """Surrogate loss and mean KL at any theta (adaptation redone on the same inner batches)."""
         v = self.valid_batch
-        mean, log_std = self.policy.mean_log_std(self._adapt(theta.detach()), v.obs)
+        adapted = self._adapt(theta.detach())
+        if self._derivatives is not None:
+            mean, log_std = self._derivatives.mean(adapted, v.obs), adapted[:, self.policy.log_std_slice]
+        else:
+            mean, log_std = self.policy.mean_log_std(adapted, v.obs)
         lp = gaussian_log_prob(mean, log_std, v.actions)
         loss = surrogate_loss(lp, self._old_log_prob, v.advantages, v.mask).mean()
         kl = masked_mean(gaussian_kl(self._old_mean, self._old_log_std, mean, log_std), v.mask)
