@@ -6,27 +6,44 @@ back to the OS; a meta-iteration allocates thousands of 16-64 MB temporaries (ac
 x 6000 steps), each then zero-filled page by page on first touch. Measured on the 2-D point benchmark:
 ~75,000 minor page faults per KL-Hessian-vector product and 22% more CPU time than with the thresholds
 raised. This is process-wide, so it is opt-in: ``python -m sb3_maml.train`` and the benchmark call it.
+
+``release_freed_memory`` (``malloc_trim``) hands the free pages back, holes included; MAML calls it after
+every meta-iteration, so that a kept heap does not grow by fragmentation from one iteration to the next
+(point-nav benchmark: peak RSS 547 -> 504 MB, no measurable time).
 """
 
 from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 _MMAP_THRESHOLD = 1 << 30  # 1 GiB: larger requests still get their own mapping
 _TRIM_THRESHOLD = 1 << 31  # return heap memory to the OS only above 2 GiB of free space
 
 
-def keep_freed_memory() -> bool:
-    """Raise glibc's mmap and trim thresholds for this process; False where glibc is not the libc."""
+@functools.cache
+def _libc() -> ctypes.CDLL | None:
     name = ctypes.util.find_library("c")
     if name is None:
-        return False
+        return None
     try:
-        libc = ctypes.CDLL(name)
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
+        return ctypes.CDLL(name)
+    except OSError:
+        return None
+
+
+def release_freed_memory() -> bool:
+    """Return the heap's free pages to the OS (glibc ``malloc_trim(0)``); False where unavailable."""
+    trim = getattr(_libc(), "malloc_trim", None)
+    return bool(trim(0)) if trim is not None else False
+
+
+def keep_freed_memory() -> bool:
+    """Raise glibc's mmap and trim thresholds for this process; False where glibc is not the libc."""
+    mallopt = getattr(_libc(), "mallopt", None)
+    if mallopt is None:
         return False
     return bool(mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD)) and bool(
         mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD)

@@ -27,6 +27,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_maml.adaptation import AdaptedPolicy, adaptation_path
 from sb3_maml.curvature import MLPDerivatives
+from sb3_maml.malloc import release_freed_memory
 from sb3_maml.meta_objective import MetaObjective
 from sb3_maml.objectives import INNER_LOSSES
 from sb3_maml.policies import MAMLPolicy
@@ -401,6 +402,7 @@ class MAML(BaseAlgorithm):
         objective.set_valid_batch(valid_batch)
         self._objective = objective
         self.train()
+        release_freed_memory()  # the iteration's batches and curvature data are freed now
         timings["outer"] += time.perf_counter() - start
         self._record_iteration(first_episodes, valid_episodes, timings)
         return True

@@ -266,6 +266,17 @@ def test_curvature_dtype_is_validated_saved_and_trains(tmp_path):
     assert MAML.load(tmp_path / "maml.zip").curvature_dtype == "bfloat16"
 
 
+def test_freed_memory_is_released_after_every_meta_iteration(monkeypatch):
+    import sb3_maml.maml as maml_module
+    from sb3_maml.malloc import release_freed_memory
+
+    assert isinstance(release_freed_memory(), bool)
+    calls = []
+    monkeypatch.setattr(maml_module, "release_freed_memory", lambda: calls.append(1))
+    tiny_model().learn(2 * STEPS_PER_ITERATION)
+    assert len(calls) == 2
+
+
 class ThreadsSeen(BaseCallback):
     def __init__(self) -> None:
         super().__init__()
