@@ -11,6 +11,7 @@ task dimension is handled by ``torch.func.vmap``, so all tasks of a meta-batch r
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Any
 
 import torch as th
@@ -164,21 +165,41 @@ class MAMLPolicy(ActorCriticPolicy):
 
     def _batched_mean_log_std(self, flat: th.Tensor, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """``vmap(_mean_log_std)`` for plain MLPs, as batched matrix products: [M, P], [M, N, ...]."""
+        log_std = flat[:, self.log_std_slice].view(
+            flat.shape[0], *self.actor_shapes[self.actor_names.index("log_std")]
+        )
+        return self._batched_mean(flat)(obs), log_std
+
+    def _batched_mean(self, flat: th.Tensor) -> Callable[[th.Tensor], th.Tensor]:
+        """obs [M, N, ...] (or [M, ...], one per task) -> means under ``flat`` [M, P], with the layers'
+        weights sliced and transposed once: the sampler calls it at every vector step."""
         n_tasks = flat.shape[0]
         parts = flat.split(self.actor_sizes, dim=1)
-        single = obs.dim() - 1 == len(self.observation_space.shape)  # one observation per task
-        x = obs.reshape(n_tasks, 1 if single else obs.shape[1], -1).to(flat.dtype)
+        layers: list[Any] = []
         for kind, item in self._batched_layers:
             if kind == "linear":
                 w_index, b_index = item
                 weight = parts[w_index].view(n_tasks, *self.actor_shapes[w_index])  # [M, out, in]
-                x = th.baddbmm(parts[b_index].unsqueeze(1), x, weight.transpose(1, 2))
+                layers.append((parts[b_index].unsqueeze(1), weight.transpose(1, 2)))
             else:
-                x = item(x)
-        log_std = parts[self.actor_names.index("log_std")].view(
-            n_tasks, *self.actor_shapes[self.actor_names.index("log_std")]
-        )
-        return (x.squeeze(1) if single else x), log_std
+                layers.append(item)
+        obs_dims = len(self.observation_space.shape)
+
+        def mean(obs: th.Tensor) -> th.Tensor:
+            single = obs.dim() - 1 == obs_dims  # one observation per task
+            x = obs.reshape(n_tasks, 1 if single else obs.shape[1], -1).to(flat.dtype)
+            for layer in layers:
+                x = th.baddbmm(layer[0], x, layer[1]) if isinstance(layer, tuple) else layer(x)
+            return x.squeeze(1) if single else x
+
+        return mean
+
+    def mean_function(self, flat: th.Tensor) -> Callable[[th.Tensor], th.Tensor]:
+        """obs -> ``mean_log_std(flat, obs)[0]``, prepared once for repeated calls under the same
+        parameters."""
+        if flat.dim() == 2 and getattr(self, "_batched_layers", None) is not None:
+            return self._batched_mean(flat)
+        return lambda obs: self.mean_log_std(flat, obs)[0]
 
     def mean_log_std(self, flat: th.Tensor, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         """Mean [..., N, A] and log-std [..., A] under flat parameters [..., P] for observations

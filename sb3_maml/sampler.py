@@ -203,22 +203,21 @@ class TaskSampler:
             group_params, group_size = params, None
         device = policy.device  # a property that walks the parameters: read once, not per step
         on_cpu = th.device(device).type == "cpu"
-        # The log-stds depend on the parameters only: their std (exp, repeat_interleave) is computed on
-        # the first step and kept for the round, as is the noise buffer.
-        std: th.Tensor | None = None
+        # The parameters are fixed for the round: the mean function (weights sliced once), the std
+        # and the noise buffer are prepared here, not at every step.
+        mean_of = policy.mean_function(group_params)
+        std = th.exp(group_params[..., policy.log_std_slice])
+        if group_size is not None:
+            std = std.repeat_interleave(group_size, 0)
+        std = std.reshape(*std.shape[:-1], *self._low.shape)
         noise = th.empty(len(slot_task), *self._low.shape, dtype=dtype, device=device)
 
         @th.no_grad()
         def act(obs: np.ndarray, out: np.ndarray) -> np.ndarray:
-            nonlocal std
             obs_t = th.from_numpy(obs).to(device=device, dtype=dtype)
             if group_size is not None:
                 obs_t = obs_t.view(-1, group_size, obs_t.shape[-1])
-            mean, log_std = policy.mean_log_std(group_params, obs_t)
-            if std is None:
-                std = th.exp(log_std)
-                if group_size is not None:
-                    std = std.repeat_interleave(group_size, 0)
+            mean = mean_of(obs_t)
             th.randn(noise.shape, out=noise).mul_(std)
             if on_cpu and dtype == th.float32:
                 th.add(mean.reshape(noise.shape), noise, out=th.from_numpy(out))
