@@ -89,9 +89,13 @@ class Linearization:
         if dtype is None or dtype == self.inv_var.dtype:
             return self
 
+        copies: dict[int, th.Tensor] = {}  # one copy per tensor: a ReLU's slope is also an input
+
         def cast(x: Any) -> Any:
             if isinstance(x, th.Tensor):
-                return x.to(dtype)
+                if id(x) not in copies:
+                    copies[id(x)] = x.to(dtype)
+                return copies[id(x)]
             return [cast(v) for v in x] if isinstance(x, list) else x
 
         return Linearization(**{f.name: cast(getattr(self, f.name)) for f in fields(self)})

@@ -233,6 +233,8 @@ class MAML(BaseAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
+        # Again here: MAML.load(..., curvature_dtype=...) sets the attribute without the constructor.
+        self.curvature_dtype = _dtype_name(getattr(self, "curvature_dtype", None))
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self.policy = self.policy_class(  # type: ignore[assignment]
@@ -402,7 +404,6 @@ class MAML(BaseAlgorithm):
         objective.set_valid_batch(valid_batch)
         self._objective = objective
         self.train()
-        release_freed_memory()  # the iteration's batches and curvature data are freed now
         timings["outer"] += time.perf_counter() - start
         self._record_iteration(first_episodes, valid_episodes, timings)
         return True
@@ -460,6 +461,7 @@ class MAML(BaseAlgorithm):
             while self.num_timesteps < total_timesteps:
                 if not self._meta_iteration(callback):
                     break
+                release_freed_memory()  # the iteration's batches and curvature data are freed now
                 self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
                 if log_interval is not None and self._n_updates % log_interval == 0:
                     self.logger.dump(step=self.num_timesteps)

@@ -166,3 +166,38 @@ def test_curvature_dtype_needs_the_closed_form_path():
     policy = policy_with(nn.ELU)
     with pytest.raises(ValueError, match="curvature_dtype needs"):
         MetaObjective(policy, policy.get_flat_actor_params(), 0.1, "lvc", False, curvature_dtype=th.bfloat16)
+
+
+@pytest.mark.parametrize("activation", ACTIVATIONS)
+@pytest.mark.parametrize("kind", ["lvc", "reinforce"])
+def test_line_search_at_theta_old_is_exactly_the_sampling_policy_in_float32(activation, kind):
+    # The pass's log-probabilities round differently from gaussian_log_prob (~1e-7 in float32): the
+    # surrogate's constants must come from the line search's own formula, so that at theta_old the
+    # ratio is exactly 1 (else a step that does not improve can pass "loss < loss_old").
+    policy = policy_with(activation).float()
+    theta = policy.get_flat_actor_params()
+    objective = MetaObjective(policy, theta, 0.3, kind, False)
+    assert objective.analytic
+
+    def single(batch: Batch) -> Batch:
+        return Batch(*(x.float() for x in (batch.obs, batch.actions, batch.advantages, batch.mask)))
+
+    for k in range(2):
+        objective.add_inner_batch(single(random_batch(10 + k)))
+    objective.set_valid_batch(single(random_batch(99)))
+    assert objective.loss_and_kl(theta) == (objective.loss_old, 0.0)
+
+
+def test_a_bfloat16_copy_keeps_one_tensor_for_a_relu_slope_and_the_next_input():
+    policy = policy_with(nn.ReLU)
+    derivatives = MLPDerivatives.for_policy(policy)
+    params, batch = perturbed_params(policy), random_batch(1)
+    old = log_prob(policy, params, batch).detach()
+    objective = MetaObjective(policy, params[0], 0.1, "lvc", False)
+    _, kept = derivatives.gradient(
+        params, batch.obs, batch.actions, objective._inner_derivatives(batch, old), keep=True
+    )
+    low = kept[0].to(th.bfloat16)
+    relus = [j for j, op in enumerate(derivatives.ops) if op.kind == "relu"]
+    assert relus and all(kept[0].slopes[j] is kept[0].inputs[j + 1] for j in relus)
+    assert all(low.slopes[j] is low.inputs[j + 1] and low.inputs[j + 1].dtype == th.bfloat16 for j in relus)

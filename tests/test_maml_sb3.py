@@ -264,6 +264,10 @@ def test_curvature_dtype_is_validated_saved_and_trains(tmp_path):
     assert not th.equal(model.policy.get_flat_actor_params(), params)
     model.save(tmp_path / "maml.zip")
     assert MAML.load(tmp_path / "maml.zip").curvature_dtype == "bfloat16"
+    # Keyword overrides at load time are validated and normalized too (SB3 sets them directly).
+    assert MAML.load(tmp_path / "maml.zip", curvature_dtype=th.float32).curvature_dtype == "float32"
+    with pytest.raises(ValueError, match="curvature_dtype"):
+        MAML.load(tmp_path / "maml.zip", curvature_dtype="bf16")
 
 
 def test_freed_memory_is_released_after_every_meta_iteration(monkeypatch):
