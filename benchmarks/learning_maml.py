@@ -23,19 +23,10 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.logger import KVWriter, Logger
+from meta_iteration import Capture  # benchmarks/ is this script's directory, so on sys.path
+from stable_baselines3.common.logger import Logger
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-class Capture(KVWriter):
-    """Keeps every logged row in memory."""
-
-    def __init__(self) -> None:
-        self.rows: list[dict] = []
-
-    def write(self, key_values, key_excluded, step=0) -> None:
-        self.rows.append(dict(key_values))
 
 
 def make_env(case: str):

@@ -31,8 +31,19 @@ import time
 from pathlib import Path
 
 import numpy as np
+from stable_baselines3.common.logger import KVWriter
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+class Capture(KVWriter):
+    """Keeps every logged row in memory."""
+
+    def __init__(self) -> None:
+        self.rows: list[dict] = []
+
+    def write(self, key_values, key_excluded, step=0) -> None:
+        self.rows.append(dict(key_values))
 
 
 def run_case(
@@ -44,7 +55,7 @@ def run_case(
     curvature_dtype: str | None,
 ) -> None:
     import torch as th
-    from stable_baselines3.common.logger import KVWriter, Logger
+    from stable_baselines3.common.logger import Logger
 
     from sb3_maml import MAML
     from sb3_maml.malloc import keep_freed_memory
@@ -60,13 +71,6 @@ def run_case(
         import carml_envs
 
         env = carml_envs.CarmlNavVecEnv(400)
-
-    class Capture(KVWriter):
-        def __init__(self) -> None:
-            self.rows: list[dict] = []
-
-        def write(self, key_values, key_excluded, step=0) -> None:
-            self.rows.append(dict(key_values))
 
     capture = Capture()
     model = MAML(
@@ -114,6 +118,7 @@ def run_case(
     bare, cpu_bare = time.perf_counter() - start, time.process_time() - cpu_bare_start
     split = {k: float(np.mean([r[f"time/{k}_s"] for r in rows])) for k in ("sample", "inner", "outer")}
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    line_search = ", ".join(str(r["train/line_search_steps"]) for r in rows)
     collect_s = split["sample"] - env_s - process_s
     label = "exact curvature" if cg_subsample == 1.0 else f"cg_subsample={cg_subsample}"
     label += f", curvature_dtype={curvature_dtype}" if curvature_dtype else ""
@@ -126,7 +131,8 @@ def run_case(
         f"sampling_ratio={split['sample'] / bare:.2f}  peak_rss={rss:.0f} MB\n"
         f"      sample = env {env_s:.2f} + collect {collect_s:.2f} + process {process_s:.2f}  "
         f"(env+collect)/bare={(env_s + collect_s) / bare:.2f}\n"
-        f"      process CPU s/iter={cpu:.2f}  bare_env CPU={cpu_bare:.2f}  CPU ratio={cpu / cpu_bare:.1f}",
+        f"      process CPU s/iter={cpu:.2f}  bare_env CPU={cpu_bare:.2f}  CPU ratio={cpu / cpu_bare:.1f}  "
+        f"line-search steps per iteration: {line_search}",
         flush=True,
     )
 

@@ -24,7 +24,6 @@ pass (R{d mu} = l'' R{lp} e + l' R{e}), using the backward signals kept from the
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any
@@ -32,7 +31,7 @@ from typing import Any
 import torch as th
 from torch import nn
 
-from sb3_maml.policies import MAMLPolicy
+from sb3_maml.policies import MAMLPolicy, gaussian_log_prob
 
 # Activations whose first and second derivatives are functions of their output y.
 _ACTIVATIONS = {nn.ReLU: "relu", nn.Tanh: "tanh", nn.Identity: "identity"}
@@ -42,7 +41,6 @@ _CHUNK_ROWS = 1 << 14
 
 # (l'_t, l''_t) [M, N] of a loss from the log-probabilities [m, N] of the tasks in a chunk.
 DerivativeFn = Callable[[th.Tensor, slice], tuple[th.Tensor, th.Tensor | None]]
-_LOG_2PI = math.log(2 * math.pi)
 
 
 def _slope(kind: str, x: th.Tensor, slope: th.Tensor) -> th.Tensor:
@@ -273,7 +271,9 @@ class MLPDerivatives:
             inv_var = th.exp(-2 * log_std)
             e = (actions[tasks] - mean) * inv_var
             q = (actions[tasks] - mean) * e - 1
-            log_prob = (-0.5 * (q + 1) - log_std).sum(-1) - 0.5 * e.shape[-1] * _LOG_2PI
+            # The policy's own formula, so that a ratio against log-probabilities computed elsewhere
+            # (the line search's) is exactly 1 at the same parameters.
+            log_prob = gaussian_log_prob(mean, log_std.squeeze(1), actions[tasks])
             d1, d2 = derivatives(log_prob, tasks)
             n = len(self.ops)
             lin = Linearization(

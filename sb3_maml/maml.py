@@ -243,10 +243,7 @@ class MAML(BaseAlgorithm):
         if not isinstance(self.policy, MAMLPolicy):
             raise TypeError(f"MAML needs a MAMLPolicy (or subclass), got {type(self.policy).__name__}")
         self.policy = self.policy.to(self.device)
-        if (
-            getattr(self, "curvature_dtype", None) is not None
-            and MLPDerivatives.for_policy(self.policy) is None
-        ):
+        if self.curvature_dtype is not None and MLPDerivatives.for_policy(self.policy) is None:
             raise ValueError(
                 f"curvature_dtype={self.curvature_dtype!r} needs the closed-form derivatives: an actor "
                 "MLP of Linear and ReLU / Tanh / Identity layers"

@@ -229,15 +229,15 @@ class MetaObjective:
         if self._derivatives is not None:
             weight = v.advantages * v.mask / v.mask.sum(1, keepdim=True).clamp(min=1) / v.mask.shape[0]
             means: list[th.Tensor] = []
+            log_probs: list[th.Tensor] = []
 
             def derivatives(lp: th.Tensor, tasks: slice) -> tuple[th.Tensor, None]:
-                return -weight[tasks], None  # at the sampler's parameters: the ratio is 1
+                log_probs.append(lp)  # at the sampler's parameters: the sampler's, the ratio is 1
+                return -weight[tasks], None
 
             grad = self._derivatives.gradient(adapted, v.obs, v.actions, derivatives, means=means)[0]
-            self._old_mean, self._old_log_std = th.cat(means), adapted[:, self.policy.log_std_slice]
-            # From the means by the line search's own formula (not the pass's log-probabilities, which
-            # round differently): at theta_old its ratio is then exactly 1 and its loss exactly loss_old.
-            self._old_log_prob = gaussian_log_prob(self._old_mean, self._old_log_std, v.actions)
+            self._old_mean, self._old_log_prob = th.cat(means), th.cat(log_probs)
+            self._old_log_std = adapted[:, self.policy.log_std_slice]
             return grad
         with th.no_grad():
             self._old_mean, self._old_log_std = self.policy.mean_log_std(adapted, v.obs)
