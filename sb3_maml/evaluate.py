@@ -252,26 +252,51 @@ def maml_episodes(episodes: Any) -> list[Episode]:
 def evaluate_maml(
     model: Any, name: str, tasks: Sequence[Any], env_kwargs: dict[str, Any], args: argparse.Namespace
 ) -> list[Row]:
-    """MAML's test protocol, as ``sb3_maml.evaluate_adaptation``: per task, episodes of the meta-policy
-    (0 steps), an inner step on them, episodes of the adapted policy (1 step), and so on; one row per
-    requested step count. The per-episode records give the intervals (evaluate_adaptation reports means).
+    """MAML's test protocol, one row per requested step count k. Per task, the meta-policy samples
+    ``fast_batch_size`` episodes (``--adaptation-episodes``), an inner step on them gives theta^1, which
+    samples as many for the next step, and so on (the adaptation of ``sb3_maml.adaptation_path``, seeded
+    alike). Row k scores theta^k: with deterministic actions (the default) one episode per task; with
+    ``--stochastic`` the sampled episodes themselves (what ``evaluate_adaptation`` averages).
     """
     import torch as th
 
     from sb3_maml.adaptation import adaptation_path
 
-    n_episodes = args.episodes_per_task or model.fast_batch_size
+    n_episodes = args.adaptation_episodes or model.fast_batch_size
     steps = sorted(set(args.num_steps))
     if not steps or steps[0] < 0:
         raise ValueError(f"--num-steps must be integers >= 0, got {args.num_steps}")
     venv = make_eval_env(len(tasks) * n_episodes, env_kwargs, args.seed)
     th.manual_seed(args.seed)
     rows = []
-    for k, _, episodes in adaptation_path(model, venv, list(tasks), steps[-1], n_episodes):
-        if k in steps:
-            rows.append(summarize(maml_episodes(episodes), name, "maml", str(k)))
+    path = adaptation_path(model, venv, list(tasks), steps[-1], n_episodes, sample_last=args.stochastic)
+    for k, params, episodes in path:
+        if k not in steps:
+            continue
+        if args.stochastic:
+            records = maml_episodes(episodes)
+        else:
+            predictors = [per_task_predictor(model.policy, params)] * len(tasks)
+            records = episodes_on_tasks(predictors, tasks, env_kwargs, args.seed)
+        rows.append(summarize(records, name, "maml", str(k)))
     venv.close()
     return rows
+
+
+def per_task_predictor(policy: Any, params: Any) -> Predictor:
+    """obs [M, D] -> the deterministic action of task m's parameters ``params[m]`` on ``obs[m]``, in one
+    batched forward (sub-env m of the evaluation env holds task m)."""
+    import torch as th
+
+    low, high = policy.action_space.low, policy.action_space.high
+
+    def predict(obs: np.ndarray) -> np.ndarray:
+        obs_t = th.as_tensor(np.asarray(obs, dtype=np.float32), dtype=params.dtype).unsqueeze(1)
+        with th.no_grad():
+            mean, _ = policy.mean_log_std(params, obs_t)
+        return np.clip(mean[:, 0].cpu().numpy(), low, high)
+
+    return predict
 
 
 def adapted_predictors(
@@ -302,18 +327,27 @@ def task_predictors(
     return [lambda obs: model.predict(obs, deterministic=True)[0]] * len(tasks)
 
 
+# Stock SB3 algorithms the table can score with their own ``predict``; MAML is the one that adapts.
+SB3_ALGOS = ("td3", "ppo", "trpo")
+
+
 def detect_algo(model_path: str | Path) -> str:
-    """``"maml"`` if the zip's policy class is sb3_maml's, ``"td3"`` if it is SB3's TD3 policy."""
+    """The zip's algorithm from its policy class: ``"maml"`` for sb3_maml's policies, ``"td3"`` for
+    SB3's TD3 policy, ``"ppo"`` for SB3's ActorCriticPolicy (PPO, A2C or sb3-contrib's TRPO, which act
+    alike: pass ``--algo trpo`` for TRPO zips)."""
+    from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.td3.policies import TD3Policy
 
     data, _, _ = load_from_zip_file(model_path, load_data=True, device="cpu")
     policy_class = data.get("policy_class") if data else None
     if not isinstance(policy_class, type):
-        raise ValueError(f"{model_path}: no policy class in the zip; pass --algo (td3 or maml)")
+        raise ValueError(f"{model_path}: no policy class in the zip; pass --algo (td3, ppo or maml)")
     if policy_class.__module__.startswith("sb3_maml"):
         return "maml"
     if issubclass(policy_class, TD3Policy):
         return "td3"
+    if issubclass(policy_class, ActorCriticPolicy):
+        return "ppo"
     raise ValueError(
         f"{model_path}: cannot tell the algorithm of policy {policy_class.__name__}; pass --algo"
     )
@@ -325,11 +359,19 @@ def load_model(model_path: str | Path, algo: str) -> BaseAlgorithm:
         from stable_baselines3 import TD3
 
         return TD3.load(model_path, device="cpu")
+    if algo == "ppo":
+        from stable_baselines3 import PPO
+
+        return PPO.load(model_path, device="cpu")
+    if algo == "trpo":
+        from sb3_contrib import TRPO
+
+        return TRPO.load(model_path, device="cpu")
     if algo == "maml":
         from sb3_maml import MAML
 
         return MAML.load(model_path, device="cpu")
-    raise ValueError(f"unknown algo {algo!r}; valid: td3, maml")
+    raise ValueError(f"unknown algo {algo!r}; valid: {', '.join((*SB3_ALGOS, 'maml'))}")
 
 
 def _load_yaml(path: Path) -> dict[str, Any]:
@@ -425,7 +467,7 @@ def write_csv(rows: Sequence[Row], path: Path) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m sb3_maml.evaluate", description=__doc__.split("\n")[0])
     parser.add_argument("models", nargs="+", help="model zips (rl_zoo3's logs/<algo>/<env>_<n>/<env>.zip)")
-    parser.add_argument("--algo", choices=["auto", "td3", "maml"], default="auto")
+    parser.add_argument("--algo", choices=["auto", *SB3_ALGOS, "maml"], default="auto")
     parser.add_argument("--n-tasks", type=int, default=100, help="held-out test tasks (default 100)")
     parser.add_argument(
         "--episodes-per-task",
@@ -435,7 +477,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--num-steps", type=int, nargs="+", default=[0, 1], help="MAML adaptation steps")
     parser.add_argument(
-        "--stochastic", action="store_true", help="TD3: sample actions (MAML's protocol always samples)"
+        "--adaptation-episodes",
+        type=int,
+        default=None,
+        help="MAML: sampled episodes per task and inner step (default: the model's fast_batch_size)",
+    )
+    parser.add_argument(
+        "--stochastic",
+        action="store_true",
+        help="sample actions: TD3/PPO one episode per task, MAML its adaptation episodes at every step",
     )
     parser.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE")
     parser.add_argument("--seed", type=int, default=0, help="seed of the test tasks and the rollouts")

@@ -118,7 +118,9 @@ class MAML(BaseAlgorithm):
         ``CarmlNavVecEnv(meta_batch_size * fast_batch_size)`` for CarmlNav ids, otherwise
         ``make_vec_env(id, fast_batch_size)``
     :param fast_lr: inner-loop step size alpha; a float or a schedule of the remaining progress
-    :param num_inner_steps: number of inner policy-gradient steps (each on freshly sampled episodes)
+    :param num_inner_steps: number of inner policy-gradient steps (each on freshly sampled episodes);
+        0 trains the meta-policy itself with TRPO on the task distribution, the MAML paper's
+        "pretrained" baseline (evaluate it with ``adapt(task, num_steps=1)``: the same inner step)
     :param meta_batch_size: number of tasks per meta-iteration
     :param fast_batch_size: number of episodes per task and per step (inner and validation)
     :param gamma: discount factor
@@ -402,7 +404,9 @@ class MAML(BaseAlgorithm):
         self._objective = objective
         self.train()
         timings["outer"] += time.perf_counter() - start
-        self._record_iteration(first_episodes, valid_episodes, timings)
+        # With no inner step the validation episodes are the meta-policy's own: before = after.
+        before = valid_episodes if first_episodes is None else first_episodes
+        self._record_iteration(before, valid_episodes, timings)
         return True
 
     def _record_iteration(self, before: Episodes, after: Episodes, timings: dict[str, float]) -> None:
@@ -549,9 +553,9 @@ def _check_hyperparameters(args: dict[str, Any]) -> None:
     if not callable(fast_lr) and not (_is_real(fast_lr) and fast_lr > 0):
         raise ValueError(f"fast_lr must be a positive float or a schedule, got {fast_lr!r}")
     for name in ("num_inner_steps", "meta_batch_size", "fast_batch_size", "cg_iters", "ls_max_steps"):
-        value = args[name]
-        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        value, low = args[name], 0 if name == "num_inner_steps" else 1
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
     checks = {
         "gamma": lambda v: 0 < v <= 1,
         "gae_lambda": lambda v: 0 <= v <= 1,

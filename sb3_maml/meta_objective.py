@@ -74,7 +74,8 @@ class MetaObjective:
     """Surrogate loss, mean KL, meta-gradient and KL-Hessian-vector products at ``theta_old``.
 
     Built as the meta-iteration runs: ``add_inner_batch`` once per inner step (with the batch sampled
-    under ``adapted_params``), then ``set_valid_batch``.
+    under ``adapted_params``), then ``set_valid_batch``. With no inner batch the objective is
+    multi-task TRPO's (theta' = theta): the MAML paper's "pretrained" baseline.
 
     :param policy: the meta-policy (its parameters are not touched; theta is passed explicitly)
     :param theta_old: current meta-parameters [P]
@@ -198,9 +199,9 @@ class MetaObjective:
     def set_valid_batch(self, batch: Batch) -> None:
         """The surrogate, its meta-gradient and the Fisher's data on the batch sampled with
         ``adapted_params``."""
-        if not self._points:
-            raise ValueError("add at least one inner batch before the validation batch")
         self.valid_batch = batch
+        if self._adapted.dim() == 1:  # no inner step (num_inner_steps=0): theta' = theta for every task
+            self._adapted = self._adapted.expand(batch.obs.shape[0], -1)
         adapted = self._adapted
         # The meta-gradient J^T (d surrogate / d theta'), on the full batches; and the sampling policies'
         # means and log-probabilities, which the surrogate's ratio and the line search's KL compare to.

@@ -6,11 +6,15 @@ of rl_zoo3's guide for external SBX algorithms, docs/guide/sbx). Everything afte
 rl_zoo3's: same flags, same ``logs/<algo>/<env>_<n>/`` folders, same ``<env>.zip`` checkpoints, same
 TensorBoard layout.
 
-One thing is added for training ``--algo maml`` on CarmlNav: rl_zoo3 builds a ``DummyVecEnv`` of
-Monitor-wrapped single envs, a Python loop per step. Through rl_zoo3's own hook for special vector envs
+Two algorithm names are added: ``maml`` and ``pretrained``, the same ``MAML`` class under a second name
+so that the MAML paper's pretrained baseline (``num_inner_steps: 0``, ``zoo_hparams/pretrained.yml``)
+gets its own ``logs/pretrained/`` and ``trained_agents/pretrained/`` folders.
+
+One thing is added for training on CarmlNav (any algorithm, e.g. ``--algo ppo``): rl_zoo3 builds a
+``DummyVecEnv`` of Monitor-wrapped single envs, a Python loop per step. Through rl_zoo3's own hook for special vector envs
 (``ExperimentManager.default_vec_env_cls``) the same envs become one batched ``CarmlNavVecEnv`` (same
 transitions, same env kwargs and seed, episodes still written to rl_zoo3's monitor file), which is what
-MAML's sampler is built for. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's default.
+MAML's sampler is built for and what makes an on-policy baseline with hundreds of envs affordable. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's default.
 """
 
 from __future__ import annotations
@@ -27,17 +31,18 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor
 
 SCRIPTS = ("train", "enjoy")
-ALGO_NAME = "maml"
+ALGO_NAMES = ("maml", "pretrained")
 
 
 def register_maml() -> None:
-    """Add MAML to rl_zoo3's algorithm table (idempotent) and register CarmlNav-v0."""
+    """Add MAML to rl_zoo3's algorithm table under ``ALGO_NAMES`` (idempotent) and register CarmlNav-v0."""
     from rl_zoo3.utils import ALGOS
 
     import carml_envs  # noqa: F401  (registers CarmlNav-v0, so --gym-packages is optional)
     from sb3_maml import MAML
 
-    ALGOS[ALGO_NAME] = MAML
+    for name in ALGO_NAMES:
+        ALGOS[name] = MAML
 
 
 class EpisodeReturnLogger(BaseCallback):
@@ -125,13 +130,6 @@ def carml_vec_env(env_fns: Sequence[Callable[[], gym.Env]], **vec_env_kwargs: An
     return VecMonitor(venv, filename=filename, info_keywords=info_keywords)
 
 
-def _requested_algo(argv: Sequence[str]) -> str | None:
-    parser = argparse.ArgumentParser(add_help=False)
-    parser.add_argument("--algo", default=None)
-    known, _ = parser.parse_known_args(list(argv))
-    return known.algo
-
-
 def main(argv: Sequence[str] | None = None) -> None:
     """Register MAML, then run rl_zoo3's ``train`` or ``enjoy`` on the remaining arguments."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -146,7 +144,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     from rl_zoo3.exp_manager import ExperimentManager
     from rl_zoo3.train import train
 
-    if script == "train" and _requested_algo(zoo_args) == ALGO_NAME:
+    if script == "train":
         ExperimentManager.default_vec_env_cls = staticmethod(carml_vec_env)  # type: ignore[assignment]
     sys.argv = [f"sb3_maml.zoo {script}", *zoo_args]
     {"train": train, "enjoy": enjoy}[script]()

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 import torch as th
 import yaml
-from stable_baselines3 import PPO, TD3
+from stable_baselines3 import PPO, SAC, TD3
 
 import carml_envs
-from sb3_maml import MAML, evaluate_adaptation
+from sb3_maml import MAML, AdaptedPolicy, evaluate_adaptation
+from sb3_maml.adaptation import adaptation_path
 from sb3_maml.evaluate import (
     detect_algo,
     evaluate_maml,
@@ -77,10 +78,10 @@ def test_held_out_tasks_are_the_test_split_and_reproducible():
         held_out_tasks(0, ENV_KWARGS, seed=0)
 
 
-def test_maml_rows_match_evaluate_adaptation(models):
+def test_stochastic_maml_rows_match_evaluate_adaptation(models):
     _, _, maml = models
     tasks = held_out_tasks(3, ENV_KWARGS, seed=1)
-    args = SimpleNamespace(episodes_per_task=2, num_steps=[0, 1], seed=1)
+    args = SimpleNamespace(adaptation_episodes=2, num_steps=[0, 1], seed=1, stochastic=True)
     rows = evaluate_maml(maml, "m", tasks, ENV_KWARGS, args)
     th.manual_seed(1)
     reference = evaluate_adaptation(
@@ -96,13 +97,33 @@ def test_maml_rows_match_evaluate_adaptation(models):
         assert row.rates["timeout"][0] == pytest.approx(1 - ref["success_rate"] - ref["collision_rate"])
 
 
+def test_deterministic_maml_rows_score_the_adapted_policies_one_episode_per_task(models):
+    _, _, maml = models
+    tasks = held_out_tasks(3, ENV_KWARGS, seed=2)
+    args = SimpleNamespace(adaptation_episodes=2, num_steps=[0, 1], seed=2, stochastic=False)
+    rows = evaluate_maml(maml, "m", tasks, ENV_KWARGS, args)
+    assert [(r.adaptation_steps, r.n_episodes) for r in rows] == [("0", 3), ("1", 3)]
+    # Reference: the same seeded adaptation through MAML.adapt's parameters, each task in a plain env.
+    th.manual_seed(2)
+    venv = make_eval_env(6, ENV_KWARGS, seed=2)
+    path = list(adaptation_path(maml, venv, tasks, 1, 2, sample_last=False))
+    for row, (_, params, _) in zip(rows, path, strict=True):
+        outcomes = [single_env_episode(AdaptedPolicy(maml.policy, params[m]), t) for m, t in enumerate(tasks)]
+        assert row.mean_return[0] == pytest.approx(np.mean([o[0] for o in outcomes]), rel=1e-5, abs=1e-4)
+        assert row.rates["success"][0] == np.mean([o[1] == "success" for o in outcomes])
+        assert row.rates["collision"][0] == np.mean([o[1] == "collision" for o in outcomes])
+    assert not th.equal(path[0][1][0], path[1][1][0])  # the inner step moved the parameters
+
+
 def test_detect_algo(models, tmp_path):
     root = models[0]
     assert detect_algo(root / "td3.zip") == "td3"
     assert detect_algo(root / "maml.zip") == "maml"
     PPO("MlpPolicy", "Pendulum-v1", n_steps=8, batch_size=8).save(tmp_path / "ppo.zip")
+    assert detect_algo(tmp_path / "ppo.zip") == "ppo"
+    SAC("MlpPolicy", "Pendulum-v1", buffer_size=10).save(tmp_path / "sac.zip")
     with pytest.raises(ValueError, match="pass --algo"):
-        detect_algo(tmp_path / "ppo.zip")
+        detect_algo(tmp_path / "sac.zip")
 
 
 def test_saved_env_kwargs_reads_rl_zoo3_files(tmp_path):

@@ -117,6 +117,28 @@ def test_meta_gradient_matches_finite_difference_of_the_loss(kind):
     assert objective.gradient() @ v == pytest.approx(fd, rel=1e-6)
 
 
+@pytest.mark.parametrize("analytic", [True, False])
+def test_no_inner_step_is_multi_task_trpo(analytic):
+    # num_inner_steps=0 (the pretrained baseline): theta' = theta, so the gradient and the KL Hessian are
+    # those of the plain surrogate and KL at theta, checked by finite differences.
+    policy = small_policy(0)
+    theta = policy.get_flat_actor_params()
+    objective = MetaObjective(policy, theta, ALPHA, "lvc", False, analytic=analytic)
+    objective.set_valid_batch(random_batch(99))
+    v = th.randn(theta.shape, generator=th.Generator().manual_seed(3), dtype=th.float64)
+    fd = central_difference(lambda p: objective.loss_and_kl(p)[0], theta, v, eps=1e-6)
+    assert objective.gradient() @ v == pytest.approx(fd, rel=1e-6)
+    batch, theta_old = objective.valid_batch, theta.detach().expand(N_TASKS, -1)
+
+    def grad_kl(point: th.Tensor) -> th.Tensor:
+        point = point.clone().requires_grad_()
+        kl = masked_mean_kl(policy, theta_old, point.expand(N_TASKS, -1), batch)
+        return th.autograd.grad(kl, point)[0]
+
+    fd_hvp = central_difference(grad_kl, theta.detach(), v)
+    assert th.linalg.norm(objective.kl_hvp(v) - fd_hvp) / th.linalg.norm(fd_hvp) < 1e-4
+
+
 def test_first_order_drops_exactly_the_second_order_term():
     policy, theta, second = build_objective("lvc", first_order=False)
     _, _, first = build_objective("lvc", first_order=True)

@@ -156,7 +156,7 @@ def test_bad_envs_raise_clear_errors():
     with pytest.raises(ValueError, match="inner_loss"):
         MAML("MlpPolicy", PointNavEnv(), inner_loss="dice")
     with pytest.raises(ValueError, match="num_inner_steps"):
-        MAML("MlpPolicy", PointNavEnv(), num_inner_steps=0)
+        MAML("MlpPolicy", PointNavEnv(), num_inner_steps=-1)
 
 
 def test_works_with_a_plain_gym_env_and_dummy_vec_env_and_schedules():
@@ -167,6 +167,19 @@ def test_works_with_a_plain_gym_env_and_dummy_vec_env_and_schedules():
     model = MAML("MlpPolicy", DummyVecEnv([PointNavEnv] * 3), seed=0, **TINY)
     model.learn(1)
     assert model.num_timesteps == 2 * 2 * 3 * HORIZON  # 4 jobs on 3 envs: 2 rounds, twice
+
+
+def test_no_inner_step_trains_the_meta_policy_on_one_batch_per_iteration():
+    # The pretrained baseline: one sampling round per iteration, before = after, a TRPO step that moves
+    # the parameters, and adaptation at test time by the same inner step.
+    model = tiny_model(num_inner_steps=0)
+    params = model.policy.get_flat_actor_params()
+    model.learn(1)
+    assert model.num_timesteps == STEPS_PER_ITERATION // 2
+    assert model.logger.name_to_value["meta/return_before"] == model.logger.name_to_value["meta/return_after"]
+    assert not th.equal(model.policy.get_flat_actor_params(), params)
+    adapted = model.adapt(model.sample_tasks(1)[0], num_steps=1)
+    assert not th.equal(adapted.params, model.policy.get_flat_actor_params())
 
 
 def test_adapt_changes_the_policy_but_not_the_model():

@@ -1,31 +1,38 @@
 # Recommended MAML on CarmlNav's default reward (progress toward the goal, collision penalty, goal bonus;
-# see carml_envs.rewards): the paper's MAML settings (20 tasks x 20 trajectories, 2x100 ReLU, second
-# order, TRPO outer step) with a random start per task, for the paper's budget of 200 meta-iterations
-# (n_timesteps = 200 x 240,000, the most transitions one meta-iteration can step; see maml_exp1.yml).
+# see carml_envs.rewards): the paper's MAML structure (20 tasks x 20 trajectories, 2x100 ReLU, second
+# order, policy-gradient inner step, TRPO outer step) with a random start per task, for 400
+# meta-iterations (n_timesteps = 400 x 240,000, the most transitions one meta-iteration can step, and the
+# callback that stops at exactly 400). What differs from the paper's settings, and why (README, Results):
+# - log_std_init -0.5 (action std 0.61, not SB3's 1 on actions in [-1, 1]); fast_lr 0.05, since the
+#   inner gradient of a Gaussian mean scales with 1 / std^2 (0.05 / 0.61^2 ~ 0.1 / 1^2: the same step);
+# - max_kl 0.05 and GAE lambda 0.95 (lower-variance advantages over a 300-step horizon);
+# - the conjugate gradient's curvature on 20 % of the episodes, in bfloat16 (2x faster, same curves).
 # python -m sb3_maml.zoo train --algo maml --env CarmlNav-v0 --conf-file zoo_hparams/maml.yml
 CarmlNav-v0:
-  n_timesteps: !!float 4.8e7
+  n_timesteps: !!float 9.6e7
   policy: "MlpPolicy"
   # 2x100 ReLU actor, tanh on the action mean (MAMLPolicy); no value net: MAML fits a linear baseline.
-  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU)"
+  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU, log_std_init=-0.5)"
   # One CarmlNavVecEnv slot per (task, episode): a meta-batch is sampled in one batched round.
   n_envs: 400
   meta_batch_size: 20
   fast_batch_size: 20
   num_inner_steps: 1
-  fast_lr: 0.1
+  fast_lr: 0.05
   gamma: 0.99
-  gae_lambda: 1.0
-  max_kl: 0.01
+  gae_lambda: 0.95
+  max_kl: 0.05
   cg_iters: 10
   cg_damping: !!float 1e-5
   ls_max_steps: 15
   ls_backtrack_ratio: 0.8
   first_order: false
-  # Ends the run at exactly 200 meta-iterations when episodes are shorter than the horizon.
+  cg_subsample: 0.2
+  curvature_dtype: "bfloat16"
+  # Ends the run at exactly 400 meta-iterations when episodes are shorter than the horizon.
   callback:
     - sb3_maml.zoo.StopAfterMetaIterations:
-        max_meta_iterations: 200
+        max_meta_iterations: 400
   # Goal in the robot's frame and fixed scaling: from world-frame coordinates an MLP must first learn the
   # bearing to the goal (TD3, no obstacles, 30k steps: 0% of goals reached without, 100% with).
   env_kwargs:

@@ -1,12 +1,12 @@
 # Recommended TD3 on CarmlNav's default reward (progress toward the goal, collision penalty, goal bonus;
 # see carml_envs.rewards). The paper's network and TD3 settings, with a replay buffer that keeps the
-# whole run (300k transitions) and a shorter warm-up, so that early successes stay in memory.
+# whole run (350k transitions) and a shorter warm-up, so that early successes stay in memory.
 # python -m rl_zoo3.train --algo td3 --env CarmlNav-v0 --gym-packages carml_envs --conf-file zoo_hparams/td3.yml
 CarmlNav-v0:
-  n_timesteps: !!float 3e5
+  n_timesteps: !!float 3.5e5
   policy: "MlpPolicy"
   policy_kwargs: "dict(net_arch=[256, 256])"
-  buffer_size: 300000
+  buffer_size: 350000
   learning_starts: 5000
   batch_size: 256
   learning_rate: !!float 3e-4
