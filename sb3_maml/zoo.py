@@ -11,15 +11,15 @@ so that the MAML paper's pretrained baseline (``num_inner_steps: 0``, ``zoo_hpar
 gets its own ``logs/pretrained/`` and ``trained_agents/pretrained/`` folders.
 
 One thing is added for training on CarmlNav (any algorithm, e.g. ``--algo ppo``): rl_zoo3 builds a
-``DummyVecEnv`` of Monitor-wrapped single envs, a Python loop per step. Through rl_zoo3's own hook for special vector envs
-(``ExperimentManager.default_vec_env_cls``) the same envs become one batched ``CarmlNavVecEnv`` (same
-transitions, same env kwargs and seed, episodes still written to rl_zoo3's monitor file), which is what
-MAML's sampler is built for and what makes an on-policy baseline with hundreds of envs affordable. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's default.
+``DummyVecEnv`` of Monitor-wrapped single envs, a Python loop per step. Through rl_zoo3's own hook for
+special vector envs (``ExperimentManager.default_vec_env_cls``) the same envs become one batched
+``CarmlNavVecEnv`` (same transitions, same env kwargs and seed, episodes still written to rl_zoo3's
+monitor file), which is what MAML's sampler is built for and what makes an on-policy baseline with
+hundreds of envs affordable. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's default.
 """
 
 from __future__ import annotations
 
-import argparse
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
