@@ -32,8 +32,9 @@ GIF_FRAME_SKIP, GIF_PX = 4, 200  # a full 300-step episode in under 1 MB
 RUNNING_MEAN_EPISODES = 100  # SB3's ep_info_buffer length, so the curve matches rollout/ep_rew_mean
 
 
-def read_scalars(run_dir: str | Path) -> Scalars:
-    """Every scalar series of one TensorBoard run folder, sorted by step."""
+def read_scalars(run_dir: str | Path, wall_times: Scalars | None = None) -> Scalars:
+    """Every scalar series of one TensorBoard run folder, sorted by step; ``wall_times``, if given, gets
+    each tag's (steps, seconds since the run's first event)."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     acc = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
@@ -41,7 +42,14 @@ def read_scalars(run_dir: str | Path) -> Scalars:
     out: Scalars = {}
     for tag in acc.Tags()["scalars"]:
         events = sorted(acc.Scalars(tag), key=lambda e: e.step)
-        out[tag] = (np.array([e.step for e in events]), np.array([e.value for e in events], dtype=np.float64))
+        steps = np.array([e.step for e in events])
+        out[tag] = (steps, np.array([e.value for e in events], dtype=np.float64))
+        if wall_times is not None:
+            wall_times[tag] = (steps, np.array([e.wall_time for e in events], dtype=np.float64))
+    if wall_times:
+        start = min(w[0] for _, w in wall_times.values() if w.size)
+        for tag, (steps, wall) in wall_times.items():
+            wall_times[tag] = (steps, wall - start)
     return out
 
 
@@ -114,6 +122,38 @@ def learning_curves(runs_root: str | Path, out_dir: str | Path) -> list[Path]:
         per = "meta-iteration" if kind == "MAML" else "episode"
         written.append(plot_learning_curve(scalars, f"{name}: average return per {per}", out / f"{name}.png"))
     return written
+
+
+# Success per method, in the order tried: MAML after adaptation, SB3's rolling rate of finished episodes.
+SUCCESS_TAGS = ("meta/success_after", "rollout/success_rate")
+
+
+def compare_runs(runs: dict[str, str | Path], out_png: Path) -> Path:
+    """One figure, two panels: each run's training success rate against env transitions and against
+    wall-clock hours (MAML: its post-adaptation episodes, ``meta/success_after``; SB3 algorithms: the
+    rate over the last 100 episodes, ``rollout/success_rate``)."""
+    fig, (by_steps, by_time) = plt.subplots(1, 2, figsize=(11, 3.8), dpi=100, sharey=True)
+    for label, run in runs.items():
+        wall: Scalars = {}
+        scalars = read_scalars(run, wall)
+        tag = next((t for t in SUCCESS_TAGS if t in scalars), None)
+        if tag is None:
+            plt.close(fig)
+            raise ValueError(f"{run}: no success scalars; need one of {SUCCESS_TAGS}")
+        steps, values = scalars[tag]
+        by_steps.plot(steps, values, lw=1.2, label=label)
+        by_time.plot(wall[tag][1] / 3600, values, lw=1.2, label=label)
+    by_steps.set_xlabel("env transitions (as each algorithm counts them)")
+    by_time.set_xlabel("wall-clock hours")
+    by_steps.set_ylabel("training success rate")
+    for ax in (by_steps, by_time):
+        ax.grid(alpha=0.3)
+    by_time.legend(loc="lower right")
+    fig.tight_layout()
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png)
+    plt.close(fig)
+    return out_png
 
 
 def draw_episode(
@@ -250,6 +290,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE", help="override saved ones"
     )
+    parser.add_argument(
+        "--compare",
+        nargs="+",
+        default=[],
+        metavar="LABEL=RUN_DIR",
+        help="TensorBoard run folders drawn together in OUT/comparison.png (success vs transitions and time)",
+    )
     return parser
 
 
@@ -258,7 +305,15 @@ def main(argv: Sequence[str] | None = None) -> list[Path]:
     args = build_parser().parse_args(argv)
     out = Path(args.out)
     env_kwargs = evaluate.parse_kwargs(args.env_kwargs)
-    written = learning_curves(args.runs, out) if Path(args.runs).is_dir() or not args.model else []
+    pairs = [item.partition("=") for item in args.compare]
+    compare = {label: run for label, eq, run in pairs if eq and label and run}
+    if len(compare) != len(args.compare):
+        raise ValueError(f"--compare takes LABEL=RUN_DIR items with distinct labels, got {args.compare}")
+    written = []
+    if compare:
+        written.append(compare_runs(compare, out / "comparison.png"))
+    if (Path(args.runs).is_dir() or not args.model) and not compare:
+        written += learning_curves(args.runs, out)
     for model_path in args.model:
         stem = model_stem(model_path)
         png = out / f"{stem}-trajectories.png"

@@ -135,3 +135,18 @@ def test_normalized_paths_are_drawn_in_world_metres():
     (line,) = ax.lines[:1]
     np.testing.assert_allclose(line.get_xydata()[0], task.start[:2], atol=1e-5)
     plt.close(fig)
+
+
+def test_comparison_figure_plots_success_against_transitions_and_wall_time(runs, tmp_path):
+    root = runs[0]
+    (td3_run,) = (root / "runs" / "td3_exp2" / "CarmlNav-v0").iterdir()
+    (maml_run,) = (root / "runs" / "maml_exp3" / "CarmlNav-v0").iterdir()
+    wall: dict = {}
+    scalars = read_scalars(maml_run, wall)
+    steps, seconds = wall["meta/success_after"]
+    np.testing.assert_array_equal(steps, scalars["meta/success_after"][0])
+    assert seconds.min() >= 0 and np.all(np.diff(seconds) >= 0)
+    (written,) = main(["--out", str(tmp_path), "--compare", f"TD3={td3_run}", f"MAML={maml_run}"])
+    assert written == tmp_path / "comparison.png" and mpimg.imread(written).shape[1] == 1100
+    with pytest.raises(ValueError, match="LABEL=RUN_DIR"):
+        main(["--out", str(tmp_path), "--compare", str(td3_run)])

@@ -1,0 +1,23 @@
+# Stock SB3 PPO on randomized layouts (no task is set, so every episode draws a fresh training layout):
+# what a practitioner would train instead of meta-learning. The same 2x100 ReLU actor and initial action
+# std as zoo_hparams/maml.yml (plus a 2x100 value net, PPO's critic), the same observation, about MAML's
+# budget of real transitions (maml.yml steps ~5e7 real transitions in its 400 iterations).
+# Through sb3_maml.zoo so that the 400 envs are one batched CarmlNavVecEnv:
+# python -m sb3_maml.zoo train --algo ppo --env CarmlNav-v0 --conf-file zoo_hparams/ppo.yml
+CarmlNav-v0:
+  n_timesteps: !!float 5e7
+  policy: "MlpPolicy"
+  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[100, 100]), activation_fn=nn.ReLU, log_std_init=-0.5)"
+  n_envs: 400
+  n_steps: 150
+  batch_size: 6000
+  n_epochs: 5
+  learning_rate: !!float 3e-4
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  callback: sb3_maml.zoo.EpisodeReturnLogger
+  env_kwargs:
+    normalize_obs: true
+    relative_goal: true

@@ -1,0 +1,32 @@
+# The MAML paper's "pretrained" baseline (Finn et al. 2017, Sec. 5.3): the same network and the same TRPO
+# outer step as zoo_hparams/maml.yml, trained on the task distribution with no inner step
+# (num_inner_steps: 0, so each iteration's 20 x 20 episodes are the meta-policy's own), then fine-tuned on
+# a new layout at test time with MAML's inner step on as many episodes (python -m sb3_maml.evaluate, steps
+# 0 and 1). Same transition budget as maml.yml (9.6e7 counted env steps): an iteration samples once, not
+# twice, so 800 iterations.
+# python -m sb3_maml.zoo train --algo pretrained --env CarmlNav-v0 --conf-file zoo_hparams/pretrained.yml
+CarmlNav-v0:
+  n_timesteps: !!float 9.6e7
+  policy: "MlpPolicy"
+  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU, log_std_init=-0.5)"
+  n_envs: 400
+  meta_batch_size: 20
+  fast_batch_size: 20
+  num_inner_steps: 0
+  # The inner step used at test time (the same as maml.yml's).
+  fast_lr: 0.05
+  gamma: 0.99
+  gae_lambda: 0.95
+  max_kl: 0.05
+  cg_iters: 10
+  cg_damping: !!float 1e-5
+  ls_max_steps: 15
+  ls_backtrack_ratio: 0.8
+  cg_subsample: 0.2
+  curvature_dtype: "bfloat16"
+  callback:
+    - sb3_maml.zoo.StopAfterMetaIterations:
+        max_meta_iterations: 800
+  env_kwargs:
+    normalize_obs: true
+    relative_goal: true
