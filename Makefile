@@ -50,7 +50,7 @@ ZOO_TRAIN = $(if $(filter td3,$(EXP_ALGO)),-m rl_zoo3.train,-m sb3_maml.zoo trai
 # rl_zoo3's periodic EvalCallback would score MAML's unadapted meta-policy ~10 times per meta-iteration;
 # MAML is evaluated before and after adaptation by `make evaluate` instead. The others are scored on 50
 # episodes of fresh training layouts every 20k steps (rl_zoo3 keeps the best as best_model.zip).
-ZOO_EVAL = $(if $(filter maml,$(EXP_ALGO)),--eval-freq -1,--eval-freq 20000 --eval-episodes 50)
+ZOO_EVAL = $(if $(filter maml pretrained,$(EXP_ALGO)),--eval-freq -1,--eval-freq 20000 --eval-episodes 50)
 # Every trained model under logs/ unless MODELS=... is given.
 MODELS ?= $(wildcard logs/*/*/CarmlNav-v0_*/CarmlNav-v0.zip)
 

@@ -35,7 +35,9 @@ ALGO_NAMES = ("maml", "pretrained")
 
 
 def register_maml() -> None:
-    """Add MAML to rl_zoo3's algorithm table under ``ALGO_NAMES`` (idempotent) and register CarmlNav-v0."""
+    """Add MAML to rl_zoo3's algorithm table under ``ALGO_NAMES`` and its optuna sampler to rl_zoo3's
+    sampler table (idempotent), and register CarmlNav-v0."""
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
     from rl_zoo3.utils import ALGOS
 
     import carml_envs  # noqa: F401  (registers CarmlNav-v0, so --gym-packages is optional)
@@ -43,6 +45,43 @@ def register_maml() -> None:
 
     for name in ALGO_NAMES:
         ALGOS[name] = MAML
+    HYPERPARAMS_SAMPLER["maml"] = sample_maml_params
+    HYPERPARAMS_CONVERTER["maml"] = convert_maml_params
+
+
+def sample_maml_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """rl_zoo3's optuna sampler for MAML (``-optimize``): the levers that mattered on CarmlNav (README):
+    the inner step, the trust region, the action noise and the advantages' bias-variance trade-off.
+    The network stays the paper's 2x100 ReLU. rl_zoo3's objective is its ``TrialEvalCallback``, which
+    scores the meta-policy before adaptation; rank the best trials again with ``sb3_maml.evaluate``."""
+    del n_actions, n_envs, additional_args
+    return convert_maml_params(
+        {
+            "fast_lr": trial.suggest_float("fast_lr", 0.005, 0.3, log=True),
+            "max_kl": trial.suggest_float("max_kl", 0.005, 0.1, log=True),
+            "log_std_init": trial.suggest_float("log_std_init", -1.5, 0.0),
+            "one_minus_gae_lambda": trial.suggest_float("one_minus_gae_lambda", 0.01, 0.2, log=True),
+            "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.001, 0.05, log=True),
+        }
+    )
+
+
+def convert_maml_params(sampled: dict[str, Any]) -> dict[str, Any]:
+    """A trial's sampled values as MAML keyword arguments (rl_zoo3's converter table, used again when a
+    study's best trial is re-run)."""
+    from torch import nn
+
+    return {
+        "fast_lr": sampled["fast_lr"],
+        "max_kl": sampled["max_kl"],
+        "gae_lambda": 1 - sampled["one_minus_gae_lambda"],
+        "gamma": 1 - sampled["one_minus_gamma"],
+        "policy_kwargs": {
+            "net_arch": {"pi": [100, 100], "vf": []},
+            "activation_fn": nn.ReLU,
+            "log_std_init": sampled["log_std_init"],
+        },
+    }
 
 
 class EpisodeReturnLogger(BaseCallback):

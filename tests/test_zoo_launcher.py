@@ -12,18 +12,56 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 import carml_envs
 from sb3_maml import MAML
-from sb3_maml.zoo import StopAfterMetaIterations, carml_vec_env, main, register_maml
+from sb3_maml.zoo import StopAfterMetaIterations, carml_vec_env, main, register_maml, sample_maml_params
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_register_puts_maml_in_rl_zoo3_table():
+    from rl_zoo3.hyperparams_opt import HYPERPARAMS_SAMPLER
     from rl_zoo3.utils import ALGOS
 
     register_maml()
     register_maml()
-    assert ALGOS["maml"] is MAML
+    assert ALGOS["maml"] is ALGOS["pretrained"] is MAML
+    assert HYPERPARAMS_SAMPLER["maml"] is sample_maml_params
     assert ALGOS["td3"].__name__ == "TD3"  # the stock entries stay
+
+
+def test_optuna_sampler_gives_valid_maml_arguments():
+    import optuna
+
+    trial = optuna.trial.FixedTrial(
+        {
+            "fast_lr": 0.05,
+            "max_kl": 0.02,
+            "log_std_init": -0.5,
+            "one_minus_gae_lambda": 0.05,
+            "one_minus_gamma": 0.01,
+        }
+    )
+    params = sample_maml_params(trial, 2, 4, {})
+    assert params["gamma"] == pytest.approx(0.99) and params["gae_lambda"] == pytest.approx(0.95)
+    model = MAML("MlpPolicy", carml_envs.CarmlNavVecEnv(4), meta_batch_size=2, fast_batch_size=2, **params)
+    assert model.policy.log_std.detach().numpy() == pytest.approx([-0.5, -0.5])
+    assert model.fast_lr == 0.05 and model.max_kl == 0.02
+
+
+def test_rl_zoo3_optimize_runs_maml_trials(tmp_path):
+    # rl_zoo3's own optuna path (-optimize) with the MAML sampler: two tiny trials, in this process.
+    conf = tmp_path / "tiny.yml"
+    conf.write_text(
+        "CarmlNav-v0:\n  n_timesteps: 160\n  policy: MlpPolicy\n  n_envs: 4\n  meta_batch_size: 2\n"
+        "  fast_batch_size: 2\n  env_kwargs:\n    horizon: 20\n"
+    )
+    main(
+        ["train", "--algo", "maml", "--env", "CarmlNav-v0", "--conf-file", str(conf), "-f", str(tmp_path)]
+        + ["-optimize", "--n-trials", "2", "--n-jobs", "1", "--sampler", "random", "--pruner", "none"]
+        + ["--n-evaluations", "1", "--eval-episodes", "1", "--seed", "0", "--no-optim-plots"]
+    )
+    (report,) = (tmp_path / "maml").rglob("report_*.csv")
+    lines = report.read_text().strip().splitlines()
+    assert len(lines) == 3 and "params_fast_lr" in lines[0]
 
 
 def test_batched_env_gives_rl_zoo3s_transitions(tmp_path):
@@ -79,7 +117,12 @@ def test_launcher_rejects_unknown_scripts(argv):
 
 @pytest.mark.parametrize(
     ("exp", "module"),
-    [("td3_exp3", "-m rl_zoo3.train --algo td3"), ("maml_exp2", "-m sb3_maml.zoo train --algo maml")],
+    [
+        ("td3_exp3", "-m rl_zoo3.train --algo td3"),
+        ("maml_exp2", "-m sb3_maml.zoo train --algo maml"),
+        ("pretrained", "-m sb3_maml.zoo train --algo pretrained"),
+        ("ppo", "-m sb3_maml.zoo train --algo ppo"),
+    ],
 )
 def test_make_reproduce_runs_the_experiment_yaml(exp, module):
     out = subprocess.run(["make", "-n", "reproduce", f"EXP={exp}"], cwd=ROOT, capture_output=True, text=True)
