@@ -54,7 +54,7 @@ ZOO_EVAL = $(if $(filter maml pretrained,$(EXP_ALGO)),--eval-freq -1,--eval-freq
 # Every trained model under logs/ unless MODELS=... is given.
 MODELS ?= $(wildcard logs/*/*/CarmlNav-v0_*/CarmlNav-v0.zip)
 
-.PHONY: check-exp reproduce evaluate figures
+.PHONY: check-exp reproduce evaluate figures ship
 
 # Checked before $(STAMP) so that a wrong EXP fails at once, before any install.
 check-exp:
@@ -70,3 +70,13 @@ evaluate: $(STAMP)
 
 figures: $(STAMP)
 	$(PY) -m sb3_maml.figures --runs runs --out docs/figures $(if $(MODELS),--model $(MODELS))
+
+# Copy the latest run of EXP (its final zip and rl_zoo3's config.yml / args.yml, no logs) to
+# trained_agents/<algo>/CarmlNav-v0_1/, the layout `enjoy -f trained_agents --exp-id 1` reads.
+SHIP_DIR = trained_agents/$(EXP_ALGO)/CarmlNav-v0_1
+ship: check-exp
+	@run=$$(ls -d logs/$(EXP)/$(EXP_ALGO)/CarmlNav-v0_* 2>/dev/null | sort -V | tail -n 1); \
+	test -n "$$run" || { echo "no run under logs/$(EXP)/$(EXP_ALGO)/; run make reproduce EXP=$(EXP) first"; exit 2; }; \
+	rm -rf $(SHIP_DIR) && mkdir -p $(SHIP_DIR)/CarmlNav-v0 && \
+	cp $$run/CarmlNav-v0.zip $(SHIP_DIR)/ && cp $$run/CarmlNav-v0/config.yml $$run/CarmlNav-v0/args.yml $(SHIP_DIR)/CarmlNav-v0/ && \
+	echo "shipped $$run -> $(SHIP_DIR)"

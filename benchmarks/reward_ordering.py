@@ -20,6 +20,7 @@ import carml_envs  # noqa: F401  (registers CarmlNav-v0)
 Policy = Callable[[np.ndarray], np.ndarray]
 REWARDS = {
     "progress (default)": {},
+    "progress, collision_penalty 100 (recipes)": {"collision_penalty": 100.0},
     "r1 (+200 bonus)": {"reward": "r1"},
     "r1, no bonus (exp 1)": {"reward": "r1", "goal_bonus": 0},
     "r2 (exp 3)": {"reward": "r2"},

@@ -1,0 +1,61 @@
+"""The shipped agents in ``trained_agents/`` (rl_zoo3's layout): each loads in a fresh process, through
+the commands the README gives, and acts on CarmlNav-v0 with the env settings of its own run."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+AGENTS = ROOT / "trained_agents"
+# algo -> the enjoy module that knows it (stock rl_zoo3 for SB3's algorithms, sb3_maml.zoo for MAML's).
+SHIPPED = {
+    "maml": ["-m", "sb3_maml.zoo", "enjoy"],
+    "pretrained": ["-m", "sb3_maml.zoo", "enjoy"],
+    "td3": ["-m", "rl_zoo3.enjoy"],
+    "ppo": ["-m", "rl_zoo3.enjoy"],
+}
+
+
+@pytest.mark.parametrize("algo", sorted(SHIPPED))
+def test_shipped_agent_has_rl_zoo3s_layout(algo):
+    run = AGENTS / algo / "CarmlNav-v0_1"
+    assert (run / "CarmlNav-v0.zip").stat().st_size < 1_000_000
+    for name in ("config.yml", "args.yml"):
+        assert (run / "CarmlNav-v0" / name).is_file()
+
+
+@pytest.mark.parametrize("algo", sorted(SHIPPED))
+def test_shipped_agent_enjoys_in_a_fresh_process(algo):
+    command = [sys.executable, *SHIPPED[algo], "--algo", algo, "--env", "CarmlNav-v0"]
+    command += ["--gym-packages", "carml_envs", "-f", str(AGENTS), "--exp-id", "1"]
+    command += ["--no-render", "-n", "40", "--deterministic", "--num-threads", "1"]
+    out = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert f"Loading {AGENTS / algo / 'CarmlNav-v0_1' / 'CarmlNav-v0.zip'}" in out.stdout
+
+
+def test_shipped_maml_adapts_in_a_fresh_process():
+    # The adapted policy, the result the README reports: one inner step on a held-out layout, then acts.
+    script = """
+import numpy as np
+from sb3_maml.evaluate import held_out_tasks, load_model, saved_env_kwargs
+import carml_envs
+zip_path = "trained_agents/maml/CarmlNav-v0_1/CarmlNav-v0.zip"
+kwargs = saved_env_kwargs(zip_path)
+model = load_model(zip_path, "maml")
+model.set_env(carml_envs.CarmlNavVecEnv(model.fast_batch_size, **kwargs))
+task = held_out_tasks(1, kwargs, seed=0)[0]
+policy = model.adapt(task)
+obs = model.get_env().reset()
+action, _ = policy.predict(obs, deterministic=True)
+assert action.shape == (model.fast_batch_size, 2) and np.isfinite(action).all()
+assert not np.allclose(action, model.predict(obs, deterministic=True)[0])
+print("adapted")
+"""
+    out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("adapted")
