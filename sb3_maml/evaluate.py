@@ -489,6 +489,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE")
     parser.add_argument("--seed", type=int, default=0, help="seed of the test tasks and the rollouts")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="torch threads (1, as MAML trains: same figures everywhere)"
+    )
     parser.add_argument("--out", default="results/evaluation", help="writes OUT.md and OUT.csv")
     return parser
 
@@ -496,10 +499,17 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> list[Row]:
     """Evaluate every model on the same held-out tasks; print and write the table."""
     args = build_parser().parse_args(argv)
+    missing = [m for m in args.models if not Path(m).is_file()]
+    if missing:  # before any work, not after the first model's minutes
+        raise ValueError(f"model file not found: {', '.join(missing)}")
+    if args.threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    import torch as th
+
+    th.set_num_threads(args.threads)
     rows: list[Row] = []
     for model_path in args.models:
-        if not Path(model_path).is_file():
-            raise ValueError(f"model file not found: {model_path}")
+        print(f"evaluating {model_path} on {args.n_tasks} held-out tasks", file=sys.stderr, flush=True)
         algo = detect_algo(model_path) if args.algo == "auto" else args.algo
         env_kwargs = {**saved_env_kwargs(model_path), **parse_kwargs(args.env_kwargs)}
         tasks = held_out_tasks(args.n_tasks, env_kwargs, args.seed)

@@ -136,9 +136,11 @@ def test_saved_env_kwargs_reads_rl_zoo3_files(tmp_path):
     assert saved_env_kwargs(tmp_path / "elsewhere" / "model.zip") == {}
 
 
-def test_cli_rejects_missing_model(tmp_path):
-    with pytest.raises(ValueError, match="not found"):
-        main([str(tmp_path / "nope.zip"), "--out", str(tmp_path / "t")])
+def test_cli_rejects_missing_model_before_evaluating_any(models, tmp_path):
+    good = str(models[0] / "td3.zip")
+    with pytest.raises(ValueError, match="not found: .*nope.zip"):
+        main([good, str(tmp_path / "nope.zip"), "--out", str(tmp_path / "t")])
+    assert not (tmp_path / "t.md").exists()
 
 
 def test_cli_td3_table_is_reproducible(models, tmp_path):
