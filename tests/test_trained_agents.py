@@ -56,6 +56,7 @@ assert action.shape == (model.fast_batch_size, 2) and np.isfinite(action).all()
 assert not np.allclose(action, model.predict(obs, deterministic=True)[0])
 print("adapted")
 """
-    out = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    command = [sys.executable, "-c", script]
+    out = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().endswith("adapted")
