@@ -11,12 +11,16 @@ Cases: ``point`` (the MAML paper's 2-D point navigation, ``tests/point_env.py``,
 ``carml`` (CarmlNav-v0 with ``normalize_obs`` and ``relative_goal``, 20 x 20 x up to 300).
 
 Usage: ``python benchmarks/learning_maml.py --case point --iterations 20 --seeds 0 1 2
---cg-subsample 1.0 0.2 [--curvature-dtype bfloat16]`` (one torch thread).
+--cg-subsample 1.0 0.2 [--curvature-dtype bfloat16]`` (one torch thread). Other settings as JSON:
+``--maml-kwargs '{"max_kl": 0.05, "policy_kwargs": {"log_std_init": -0.5}}'`` and, for ``carml``,
+``--env-kwargs '{"collision_penalty": 100}'``; for CarmlNav the summary adds the success rates of the
+last window (``meta/success_before|after``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -29,7 +33,7 @@ from stable_baselines3.common.logger import Logger
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def make_env(case: str):
+def make_env(case: str, env_kwargs: dict):
     if case == "point":
         sys.path.insert(0, str(ROOT / "tests"))
         from point_env import PointNavVecEnv
@@ -37,17 +41,29 @@ def make_env(case: str):
         return PointNavVecEnv(400)
     import carml_envs
 
-    return carml_envs.CarmlNavVecEnv(400, normalize_obs=True, relative_goal=True)
+    return carml_envs.CarmlNavVecEnv(400, **{"normalize_obs": True, "relative_goal": True, **env_kwargs})
 
 
 def run(
-    case: str, cg_subsample: float, seed: int, iterations: int, window: int, curvature_dtype: str | None
+    case: str,
+    cg_subsample: float,
+    seed: int,
+    iterations: int,
+    window: int,
+    curvature_dtype: str | None,
+    maml_kwargs: dict,
+    env_kwargs: dict,
 ) -> None:
     from sb3_maml import MAML
     from sb3_maml.zoo import StopAfterMetaIterations
 
     model = MAML(
-        "MlpPolicy", make_env(case), seed=seed, cg_subsample=cg_subsample, curvature_dtype=curvature_dtype
+        "MlpPolicy",
+        make_env(case, env_kwargs),
+        seed=seed,
+        cg_subsample=cg_subsample,
+        curvature_dtype=curvature_dtype,
+        **maml_kwargs,
     )
     capture = Capture()
     model.set_logger(Logger(folder=None, output_formats=[capture]))
@@ -57,11 +73,20 @@ def run(
     after = np.array([r["meta/return_after"] for r in capture.rows])
     before = np.array([r["meta/return_before"] for r in capture.rows])
     curve = " ".join(f"{x:.1f}" for x in after)
+    success = ""
+    if "meta/success_after" in capture.rows[-1]:
+        rates = {
+            k: np.mean([r[f"meta/{k}"] for r in capture.rows[-window:]])
+            for k in ("success_before", "success_after", "collision_after")
+        }
+        success = ", ".join(f"{k} last {window} {v:.3f}" for k, v in rates.items()) + ", "
     print(
-        f"{case} cg_subsample={cg_subsample} curvature_dtype={curvature_dtype} seed={seed}: "
+        f"{case} cg_subsample={cg_subsample} curvature_dtype={curvature_dtype} {json.dumps(maml_kwargs)} "
+        f"{json.dumps(env_kwargs)} seed={seed}: "
         f"after first {window} {after[:window].mean():.2f}, "
         f"after last {window} {after[-window:].mean():.2f}, before last {window} "
-        f"{before[-window:].mean():.2f}, {seconds:.2f} s/iter\n  return_after per iteration: {curve}",
+        f"{before[-window:].mean():.2f}, {success}{seconds:.2f} s/iter\n"
+        f"  return_after per iteration: {curve}",
         flush=True,
     )
 
@@ -76,12 +101,25 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--cg-subsample", type=float, nargs="+", default=[1.0, 0.2])
     parser.add_argument("--curvature-dtype", default=None, help="e.g. bfloat16 (default: the policy's)")
+    parser.add_argument("--maml-kwargs", type=json.loads, default={}, help="other MAML arguments, JSON")
+    parser.add_argument(
+        "--env-kwargs", type=json.loads, default={}, help="carml: CarmlNavVecEnv kwargs, JSON"
+    )
     args = parser.parse_args()
     th.set_num_threads(1)
     for seed in args.seeds:
         for fraction in args.cg_subsample:
             window = min(args.window, args.iterations)
-            run(args.case, fraction, seed, args.iterations, window, args.curvature_dtype)
+            run(
+                args.case,
+                fraction,
+                seed,
+                args.iterations,
+                window,
+                args.curvature_dtype,
+                args.maml_kwargs,
+                args.env_kwargs,
+            )
 
 
 if __name__ == "__main__":
