@@ -145,7 +145,10 @@ class CarmlNavEnv(gym.Env):
         return obs[0], info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        result = self._batch.step(np.reshape(action, (1, 2)))
+        action = np.asarray(action)
+        if action.size != 2:
+            raise ValueError(f"action must hold 2 floats (thrust, steering), got shape {action.shape}")
+        result = self._batch.step(action.reshape(1, 2))
         info = {
             "is_success": bool(result.success[0]),
             "collision": bool(result.collision[0]),

@@ -276,6 +276,21 @@ class MAML(BaseAlgorithm):
             Path(tmp).unlink(missing_ok=True)
             raise
 
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfMAML], path: str | Path | io.BufferedIOBase, *args: Any, **kwargs: Any
+    ) -> SelfMAML:
+        """SB3's ``load``, with errors that name the file: a missing path is reported as given (SB3 says
+        ``<path>.zip`` when the path already ends in .zip) and a zip without SB3's data is a ValueError."""
+        if isinstance(path, (str, Path)):
+            given = Path(path)
+            if not given.is_file() and not given.with_name(given.name + ".zip").is_file():
+                raise FileNotFoundError(f"no MAML checkpoint at {path} (nor {given.name}.zip)")
+        try:
+            return super().load(path, *args, **kwargs)
+        except AssertionError as error:  # SB3's "No data found in the saved file"
+            raise ValueError(f"{path} is not an SB3 checkpoint (no data in the zip): {error}") from error
+
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "_sampler", "_seed_reset_pending"]
 
@@ -448,6 +463,12 @@ class MAML(BaseAlgorithm):
         :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
         :param progress_bar: display a progress bar using tqdm and rich
         """
+        # A float such as 1e6 is fine, as with SB3's algorithms; no budget at all is not.
+        if not _is_real(total_timesteps):
+            raise TypeError(f"total_timesteps must be a number, got {total_timesteps!r}")
+        if not 1 <= total_timesteps < np.inf:
+            raise ValueError(f"total_timesteps must be a finite number >= 1, got {total_timesteps!r}")
+        total_timesteps = int(total_timesteps)
         threads_before = th.get_num_threads()
         if self.torch_threads is not None:
             th.set_num_threads(self.torch_threads)
@@ -556,11 +577,13 @@ def _check_hyperparameters(args: dict[str, Any]) -> None:
         value, low = args[name], 0 if name == "num_inner_steps" else 1
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    if _is_real(fast_lr) and not np.isfinite(fast_lr):
+        raise ValueError(f"fast_lr must be finite, got {fast_lr!r}")
     checks = {
         "gamma": lambda v: 0 < v <= 1,
         "gae_lambda": lambda v: 0 <= v <= 1,
-        "max_kl": lambda v: v > 0,
-        "cg_damping": lambda v: v >= 0,
+        "max_kl": lambda v: 0 < v < np.inf,
+        "cg_damping": lambda v: 0 <= v < np.inf,
         "cg_subsample": lambda v: 0 < v <= 1,
         "ls_backtrack_ratio": lambda v: 0 < v < 1,
     }

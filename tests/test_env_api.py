@@ -227,3 +227,10 @@ def test_unknown_kwarg_lists_valid_names():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="valid splits: train, test"):
         env.sample_tasks(2, split="val")
+
+
+def test_wrong_action_shape_names_the_shape():
+    env = gym.make("CarmlNav-v0")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"2 floats .* shape \(3,\)"):
+        env.step(np.zeros(3, dtype=np.float32))

@@ -504,3 +504,28 @@ def test_an_interrupted_save_keeps_the_previous_checkpoint(tmp_path, monkeypatch
     monkeypatch.undo()
     model.save(tmp_path / "maml.zip")
     assert th.equal(MAML.load(tmp_path / "maml.zip").policy.log_std, model.policy.log_std)
+
+
+def test_bad_numbers_and_budgets_raise_clear_errors():
+    for name, value in [("fast_lr", float("inf")), ("max_kl", float("inf")), ("cg_damping", float("nan"))]:
+        with pytest.raises(ValueError, match=name):
+            MAML("MlpPolicy", PointNavEnv(), **{name: value})
+    model = tiny_model()
+    for budget in (0, -5, float("inf")):
+        with pytest.raises(ValueError, match="total_timesteps"):
+            model.learn(budget)
+    with pytest.raises(TypeError, match="total_timesteps"):
+        model.learn("100")
+    assert model.num_timesteps == 0
+
+
+def test_load_errors_name_the_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match=r"nope\.zip \(nor"):
+        MAML.load(tmp_path / "nope.zip")
+    empty = tmp_path / "empty.zip"
+    import zipfile
+
+    with zipfile.ZipFile(empty, "w") as archive:
+        archive.writestr("other.txt", "not a model")
+    with pytest.raises(ValueError, match="empty.zip is not an SB3 checkpoint"):
+        MAML.load(empty)
