@@ -46,7 +46,9 @@ def evaluate_adaptation(
         raise ValueError(f"num_steps must be non-negative integers, got {num_steps!r}")
     results: dict[int, dict[str, float]] = {}
     vec_env = model.evaluation_env(tasks, env)
-    for k, _, episodes in adaptation_path(model, vec_env, list(tasks), steps[-1], n_episodes, fast_lr):
+    with model.using_torch_threads():
+        path = list(adaptation_path(model, vec_env, list(tasks), steps[-1], n_episodes, fast_lr))
+    for k, _, episodes in path:
         if k in steps:
             returns = episodes.returns
             results[k] = {

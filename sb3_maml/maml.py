@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import io
 import numbers
@@ -10,7 +11,7 @@ import sys
 import tempfile
 import time
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -150,8 +151,9 @@ class MAML(BaseAlgorithm):
         gradient, the surrogate and the line search's KL stay in the policy's dtype, so an accepted step
         still has KL <= max_kl. Needs the closed-form derivatives (an MLP of Linear and ReLU / Tanh /
         Identity layers, as ``MlpPolicy``)
-    :param torch_threads: torch intra-op threads used during ``learn`` (``th.set_num_threads``; the
-        previous setting is restored when ``learn`` returns or raises); 1 by default because one thread
+    :param torch_threads: torch intra-op threads used by ``learn``, ``adapt`` and ``evaluate_adaptation``
+        (``th.set_num_threads``; the previous setting is restored when they return or raise); 1 by
+        default because one thread
         was fastest on a 2-core machine (extra threads fight numpy and each other); None leaves torch's
         setting alone
     :param _init_setup_model: whether or not to build the network at the creation of the instance
@@ -469,10 +471,7 @@ class MAML(BaseAlgorithm):
         if not 1 <= total_timesteps < np.inf:
             raise ValueError(f"total_timesteps must be a finite number >= 1, got {total_timesteps!r}")
         total_timesteps = int(total_timesteps)
-        threads_before = th.get_num_threads()
-        if self.torch_threads is not None:
-            th.set_num_threads(self.torch_threads)
-        try:
+        with self.using_torch_threads():
             resets = reset_num_timesteps or self._last_obs is None  # _setup_learn then resets the env
             total_timesteps, callback = self._setup_learn(
                 total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
@@ -488,9 +487,20 @@ class MAML(BaseAlgorithm):
                 if log_interval is not None and self._n_updates % log_interval == 0:
                     self.logger.dump(step=self.num_timesteps)
             callback.on_training_end()
-        finally:
-            th.set_num_threads(threads_before)
         return self
+
+    @contextlib.contextmanager
+    def using_torch_threads(self) -> Iterator[None]:
+        """Run the block on ``torch_threads`` torch threads (restored afterwards, also on errors); used by
+        ``learn``, ``adapt`` and ``evaluate_adaptation``, so their figures do not depend on the caller's
+        thread setting. ``torch_threads=None`` leaves torch's setting alone."""
+        before = th.get_num_threads()
+        if self.torch_threads is not None:
+            th.set_num_threads(self.torch_threads)
+        try:
+            yield
+        finally:
+            th.set_num_threads(before)
 
     def adapt(
         self,
@@ -513,8 +523,9 @@ class MAML(BaseAlgorithm):
         """
         env, tasks = self._adaptation_env(task_or_env)
         num_steps = self.num_inner_steps if num_steps is None else num_steps
-        path = adaptation_path(self, env, tasks, num_steps, n_episodes, fast_lr, sample_last=False)
-        *_, (_, adapted, _) = path
+        with self.using_torch_threads():
+            path = adaptation_path(self, env, tasks, num_steps, n_episodes, fast_lr, sample_last=False)
+            *_, (_, adapted, _) = path
         return AdaptedPolicy(self.policy, adapted[0])
 
     def _adaptation_env(self, task_or_env: Any) -> tuple[VecEnv, list[Any]]:

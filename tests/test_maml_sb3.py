@@ -330,6 +330,29 @@ def test_torch_threads_is_validated_applied_during_learn_and_restored():
         th.set_num_threads(before)
 
 
+def test_adaptation_and_its_evaluation_run_on_torch_threads(monkeypatch):
+    import sb3_maml.adaptation
+
+    seen: set[int] = set()
+    sample = sb3_maml.adaptation.TaskSampler.sample
+
+    def recording(self, *args, **kwargs):
+        seen.add(th.get_num_threads())
+        return sample(self, *args, **kwargs)
+
+    monkeypatch.setattr(sb3_maml.adaptation.TaskSampler, "sample", recording)
+    before = th.get_num_threads()
+    try:
+        th.set_num_threads(2)
+        model = tiny_model()
+        task = model.sample_tasks(1)[0]
+        model.adapt(task)
+        evaluate_adaptation(model, [task], (0, 1))
+        assert seen == {1} and th.get_num_threads() == 2
+    finally:
+        th.set_num_threads(before)
+
+
 def test_seeded_models_sample_the_same_tasks_before_learning():
     a, b = tiny_model(seed=7).sample_tasks(3), tiny_model(seed=7).sample_tasks(3)
     np.testing.assert_array_equal([t["goal"] for t in a], [t["goal"] for t in b])
