@@ -270,10 +270,12 @@ def save_episode_gif(
 
 def model_stem(model_path: str | Path) -> str:
     """File stem for a model's pictures: rl_zoo3's ``logs/<exp>/<algo>/<env>_<n>/<env>.zip`` gives
-    ``<exp>-<env>_<n>``; any other zip its own stem."""
+    ``<exp>-<env>_<n>``, a shipped ``trained_agents/<algo>/<env>_<n>/<env>.zip`` ``<algo>-<env>_<n>``;
+    any other zip its own stem."""
     path = Path(model_path)
     if path.stem == evaluate.ENV_ID and len(path.parents) >= 3:
-        return f"{path.parents[2].name}-{path.parent.name}"
+        group = path.parents[1] if path.parents[2].name == "trained_agents" else path.parents[2]
+        return f"{group.name}-{path.parent.name}"
     return path.stem
 
 

@@ -13,6 +13,7 @@ from sb3_maml.figures import (
     GIF_PX,
     main,
     model_episodes,
+    model_stem,
     plot_learning_curve,
     read_scalars,
     run_name,
@@ -150,3 +151,9 @@ def test_comparison_figure_plots_success_against_transitions_and_wall_time(runs,
     assert written == tmp_path / "comparison.png" and mpimg.imread(written).shape[1] == 1100
     with pytest.raises(ValueError, match="LABEL=RUN_DIR"):
         main(["--out", str(tmp_path), "--compare", str(td3_run)])
+
+
+def test_model_stems_name_the_experiment_or_the_shipped_algorithm():
+    assert model_stem("logs/maml_exp1/maml/CarmlNav-v0_2/CarmlNav-v0.zip") == "maml_exp1-CarmlNav-v0_2"
+    assert model_stem("trained_agents/ppo/CarmlNav-v0_1/CarmlNav-v0.zip") == "ppo-CarmlNav-v0_1"
+    assert model_stem("somewhere/agent.zip") == "agent"
