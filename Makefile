@@ -47,10 +47,11 @@ SEED ?= 0
 ZOO_FLAGS ?=
 EXP_ALGO = $(firstword $(subst _, ,$(EXP)))
 ZOO_TRAIN = $(if $(filter td3,$(EXP_ALGO)),-m rl_zoo3.train,-m sb3_maml.zoo train)
-# rl_zoo3's periodic EvalCallback would score MAML's unadapted meta-policy ~10 times per meta-iteration;
-# MAML is evaluated before and after adaptation by `make evaluate` instead. The others are scored on 50
-# episodes of fresh training layouts every 20k steps (rl_zoo3 keeps the best as best_model.zip).
-ZOO_EVAL = $(if $(filter maml pretrained,$(EXP_ALGO)),--eval-freq -1,--eval-freq 20000 --eval-episodes 50)
+# No periodic EvalCallback: for MAML it would score the unadapted meta-policy ~10 times per meta-iteration,
+# and stock rl_zoo3 2.9 builds its evaluation env without the YAML's env_kwargs (sb3_maml.zoo mends that,
+# see _eval_env_gets_yaml_env_kwargs), so for TD3 it scores the wrong observation. Every agent is scored
+# on held-out layouts by `make evaluate` instead; the shipped zip is the run's final model.
+ZOO_EVAL = --eval-freq -1
 # Every trained model under logs/ unless MODELS=... is given.
 MODELS ?= $(wildcard logs/*/*/CarmlNav-v0_*/CarmlNav-v0.zip)
 

@@ -169,6 +169,29 @@ def carml_vec_env(env_fns: Sequence[Callable[[], gym.Env]], **vec_env_kwargs: An
     return VecMonitor(venv, filename=filename, info_keywords=info_keywords)
 
 
+def _eval_env_gets_yaml_env_kwargs(manager_cls: type) -> None:
+    """Give rl_zoo3's evaluation env the YAML's ``env_kwargs`` (idempotent).
+
+    rl_zoo3 2.9 copies the command line's ``--env-kwargs`` to the evaluation env when no
+    ``--eval-env-kwargs`` is given, but ``env_kwargs`` read from the hyperparameter YAML replace the
+    training env's dict only, so the evaluation env (``EvalCallback``, and ``-optimize``'s trial score)
+    is built with the env's defaults. On CarmlNav that scores a policy trained with ``relative_goal`` on
+    world-frame observations (TD3: 0-4 % success in evaluation while training episodes succeeded 65-77 %).
+    """
+    original = manager_cls._preprocess_hyperparams
+    if getattr(original, "_carml_patched", False):
+        return
+
+    def preprocess(self: Any, *args: Any, **kwargs: Any) -> Any:
+        result = original(self, *args, **kwargs)
+        if self._eval_env_kwargs_args is None:
+            self.eval_env_kwargs = self.env_kwargs
+        return result
+
+    preprocess._carml_patched = True  # type: ignore[attr-defined]
+    manager_cls._preprocess_hyperparams = preprocess
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Register MAML, then run rl_zoo3's ``train`` or ``enjoy`` on the remaining arguments."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -185,6 +208,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     if script == "train":
         ExperimentManager.default_vec_env_cls = staticmethod(carml_vec_env)  # type: ignore[assignment]
+        _eval_env_gets_yaml_env_kwargs(ExperimentManager)
     sys.argv = [f"sb3_maml.zoo {script}", *zoo_args]
     {"train": train, "enjoy": enjoy}[script]()
 
