@@ -69,6 +69,38 @@ def test_rl_zoo3_optimize_runs_maml_trials_scored_on_the_yamls_env(tmp_path):
         assert lengths.size == 3 and lengths.max() <= 5
 
 
+def test_batched_env_gives_rl_zoo3s_transitions(tmp_path):
+    kwargs = {"reward": "r2", "horizon": 25}
+    ours = make_vec_env(
+        "CarmlNav-v0", 3, seed=7, env_kwargs=kwargs, monitor_dir=str(tmp_path), vec_env_cls=carml_vec_env
+    )
+    reference = make_vec_env("CarmlNav-v0", 3, seed=7, env_kwargs=kwargs, vec_env_cls=DummyVecEnv)
+    assert isinstance(ours, VecMonitor) and isinstance(ours.venv, carml_envs.CarmlNavVecEnv)
+    assert ours.venv.get_attr("config")[0].reward == "r2" and ours.venv.get_attr("config")[0].horizon == 25
+    rng = np.random.default_rng(0)
+    np.testing.assert_allclose(ours.reset(), reference.reset(), atol=1e-5)
+    n_done = 0
+    for _ in range(60):  # more than two horizons: auto-resets to fresh tasks included
+        actions = rng.uniform(-1, 1, size=(3, 2)).astype(np.float32)
+        obs, rew, done, infos = ours.step(actions)
+        ref_obs, ref_rew, ref_done, ref_infos = reference.step(actions)
+        np.testing.assert_allclose(obs, ref_obs, atol=1e-5)
+        np.testing.assert_allclose(rew, ref_rew, atol=1e-5)
+        np.testing.assert_array_equal(done, ref_done)
+        for i in np.flatnonzero(done):
+            assert infos[i]["episode"]["r"] == pytest.approx(ref_infos[i]["episode"]["r"], abs=1e-4)
+        n_done += int(done.sum())
+    assert n_done >= 3
+    # Episodes still land in rl_zoo3's monitor file (its folder, its "0" name).
+    lines = (tmp_path / "0.monitor.csv").read_text().strip().splitlines()
+    assert len(lines) == 2 + n_done
+
+
+def test_other_envs_keep_rl_zoo3s_default():
+    venv = make_vec_env("Pendulum-v1", 2, seed=0, vec_env_cls=carml_vec_env)
+    assert isinstance(venv, DummyVecEnv) and venv.num_envs == 2
+
+
 def test_stop_after_meta_iterations_counts_rollouts():
     callback = StopAfterMetaIterations(max_meta_iterations=2)
     verdicts = []
