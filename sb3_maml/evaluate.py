@@ -473,7 +473,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--episodes-per-task",
         type=int,
         default=None,
-        help="episodes per task (default: 1 for a deterministic policy; MAML: its fast_batch_size)",
+        help="TD3/PPO: episodes per task (default 1; more only differ with --stochastic). MAML scores one "
+        "deterministic episode per task, or with --stochastic its adaptation episodes",
     )
     parser.add_argument("--num-steps", type=int, nargs="+", default=[0, 1], help="MAML adaptation steps")
     parser.add_argument(

@@ -1,4 +1,5 @@
-"""Shared fixtures of the env tests: shapely reference geometry, independent of the numpy kernels."""
+"""Shared fixtures: shapely reference geometry for the env tests, independent of the numpy kernels, and
+SB3's logger folders kept inside pytest's temporary directory."""
 
 from __future__ import annotations
 
@@ -54,3 +55,18 @@ def box_task() -> NavTask:
 def shapely_reference():
     """The shapely reference functions (scan, clearance)."""
     return shapely_scan, shapely_clearance
+
+
+@pytest.fixture(scope="session", autouse=True)
+def sb3_logs_in_pytest_tmp(tmp_path_factory):
+    """SB3 makes an ``SB3-<date>`` folder in the system temp dir for every logger it configures without a
+    folder; ``SB3_LOGDIR`` puts them under pytest's own (pruned) temporary directory, subprocesses too."""
+    import os
+
+    before = os.environ.get("SB3_LOGDIR")
+    os.environ["SB3_LOGDIR"] = str(tmp_path_factory.mktemp("sb3_logs"))
+    yield
+    if before is None:
+        os.environ.pop("SB3_LOGDIR")
+    else:
+        os.environ["SB3_LOGDIR"] = before
