@@ -22,6 +22,8 @@ from sb3_maml.evaluate import saved_env_kwargs
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ("td3_exp1", "td3_exp2", "td3_exp3", "maml_exp1", "maml_exp2", "maml_exp3")
+# The recommended recipes of the README's results (the shipped agents were trained with these).
+RECIPES = ("td3", "maml", "pretrained", "ppo")
 HORIZON = 40
 # Shrinks only the budget. MAML's n_timesteps stays large: the YAML's meta-iteration cap, lowered to 2,
 # must end the run.
@@ -36,7 +38,9 @@ TINY = {
         "n_envs:4",
         "callback:[{'sb3_maml.zoo.StopAfterMetaIterations':{'max_meta_iterations':2}}]",
     ],
+    "ppo": ["-n", "64", "--hyperparams", "n_envs:4", "n_steps:8", "batch_size:16"],
 }
+TINY["pretrained"] = TINY["maml"]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 
 
@@ -81,11 +85,9 @@ def model_zip(root: Path, exp: str) -> Path:
     return root / "logs" / exp / exp.split("_")[0] / "CarmlNav-v0_1" / "CarmlNav-v0.zip"
 
 
-@pytest.fixture(scope="module")
-def trained(tmp_path_factory) -> Path:
-    """All six experiments trained at the tiny budget, two subprocesses at a time."""
-    root = tmp_path_factory.mktemp("zoo")
-    pending = list(EXPERIMENTS)
+def train_all(root: Path, experiments: tuple[str, ...]) -> Path:
+    """Every experiment trained at the tiny budget in ``root``, two subprocesses at a time."""
+    pending = list(experiments)
     while pending:
         batch, pending = pending[:2], pending[2:]
         procs = [
@@ -101,6 +103,31 @@ def trained(tmp_path_factory) -> Path:
             out = proc.communicate(timeout=300)[0].decode()
             assert proc.returncode == 0, f"{exp} failed:\n{out[-3000:]}"
     return root
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    """All six experiments trained at the tiny budget."""
+    return train_all(tmp_path_factory.mktemp("zoo"), EXPERIMENTS)
+
+
+@pytest.fixture(scope="module")
+def recipes(tmp_path_factory) -> Path:
+    """The recommended recipes trained at the tiny budget."""
+    return train_all(tmp_path_factory.mktemp("recipes"), RECIPES)
+
+
+@pytest.mark.parametrize("exp", RECIPES)
+def test_recommended_recipe_trains_and_loads_with_its_settings(recipes, exp):
+    from sb3_maml.evaluate import detect_algo, load_model
+
+    zip_path = model_zip(recipes, exp)
+    assert saved_env_kwargs(zip_path) == {**yaml_env_kwargs(exp), "horizon": HORIZON}
+    algo = detect_algo(zip_path)
+    assert algo == {"pretrained": "maml"}.get(exp, exp)
+    model = load_model(zip_path, algo)
+    if exp == "pretrained":
+        assert model.num_inner_steps == 0 and model.fast_lr == 0.05
 
 
 @pytest.mark.parametrize("exp", EXPERIMENTS)
