@@ -74,7 +74,8 @@ evaluate: $(STAMP)
 figures: $(STAMP)
 	$(PY) -m sb3_maml.figures --runs runs --out docs/figures $(if $(MODELS),--model $(MODELS))
 
-# Copy the latest run of EXP (its final zip and rl_zoo3's config.yml / args.yml, no logs) to
+# Copy the latest run of EXP (its final zip, for off-policy algorithms without the critics' weights, see
+# sb3_maml.zoo.strip_for_acting; rl_zoo3's config.yml / args.yml; no logs) to
 # trained_agents/<algo>/CarmlNav-v0_<id>/, the layout `enjoy -f trained_agents --exp-id <id>` reads:
 # id 1 for each recipe, 2 for maml_warm (a second MAML agent).
 SHIP_ID = $(if $(filter maml_warm,$(EXP)),2,1)
@@ -83,5 +84,6 @@ ship: check-exp
 	@run=$$(ls -d logs/$(EXP)/$(EXP_ALGO)/CarmlNav-v0_* 2>/dev/null | sort -V | tail -n 1); \
 	test -n "$$run" || { echo "no run under logs/$(EXP)/$(EXP_ALGO)/; run make reproduce EXP=$(EXP) first"; exit 2; }; \
 	rm -rf $(SHIP_DIR) && mkdir -p $(SHIP_DIR)/CarmlNav-v0 && \
-	cp $$run/CarmlNav-v0.zip $(SHIP_DIR)/ && cp $$run/CarmlNav-v0/config.yml $$run/CarmlNav-v0/args.yml $(SHIP_DIR)/CarmlNav-v0/ && \
+	$(PY) -c "from sb3_maml.zoo import strip_for_acting; strip_for_acting('$(EXP_ALGO)', '$$run/CarmlNav-v0.zip', '$(SHIP_DIR)/CarmlNav-v0.zip')" && \
+	cp $$run/CarmlNav-v0/config.yml $$run/CarmlNav-v0/args.yml $(SHIP_DIR)/CarmlNav-v0/ && \
 	echo "shipped $$run -> $(SHIP_DIR)"

@@ -215,3 +215,38 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 if __name__ == "__main__":
     main()
+
+
+
+def strip_for_acting(algo: str, src: str, dst: str) -> None:
+    """Save a copy of an rl_zoo3 checkpoint that acts exactly as ``src`` and weighs little. For an
+    off-policy algorithm (TD3, SAC, ...) the critics and target networks are zeroed and the optimizers'
+    moments dropped, so they compress to almost nothing (TD3's 2x256 actor and critics: 4.9 MB to under
+    0.5 MB). The actor is untouched, so ``predict`` and ``enjoy`` are unchanged; training on from the copy
+    restarts the critics. Checkpoints without a critic network (PPO, MAML) keep all their weights. SB3
+    writes zips uncompressed; the copy is deflated (SB3 reads both)."""
+    import tempfile
+    import zipfile
+    from pathlib import Path
+
+    import torch as th
+    from rl_zoo3.utils import ALGOS
+
+    register_maml()
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algo {algo!r}; rl_zoo3 knows {sorted(ALGOS)}")
+    model = ALGOS[algo].load(src, device="cpu")
+    if hasattr(model.policy, "critic"):
+        with th.no_grad():
+            for name in ("critic", "critic_target", "actor_target"):
+                module = getattr(model.policy, name, None)
+                for param in [] if module is None else module.parameters():
+                    param.zero_()
+        for net in (model.policy.actor, model.policy.critic):
+            net.optimizer.state.clear()
+    with tempfile.TemporaryDirectory() as tmp:
+        plain = Path(tmp) / "model.zip"
+        model.save(plain)
+        with zipfile.ZipFile(plain) as source, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as target:
+            for item in source.infolist():
+                target.writestr(item.filename, source.read(item.filename))

@@ -140,3 +140,24 @@ def test_make_reproduce_names_the_valid_experiments():
     out = subprocess.run(["make", "reproduce", "EXP=td3_exp9"], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode != 0
     assert "maml_exp1" in out.stdout and "td3_exp3" in out.stdout
+
+
+def test_stripped_td3_copy_acts_identically_and_is_small(tmp_path):
+    import gymnasium as gym
+    from stable_baselines3 import TD3
+
+    from sb3_maml.zoo import strip_for_acting
+
+    model = TD3("MlpPolicy", gym.make("CarmlNav-v0"), learning_starts=10, batch_size=8, seed=0)
+    model.learn(20)
+    model.save(tmp_path / "full.zip")
+    strip_for_acting("td3", str(tmp_path / "full.zip"), str(tmp_path / "small.zip"))
+    small = TD3.load(tmp_path / "small.zip")
+    obs = np.random.default_rng(0).uniform(0, 5, size=(16, 135)).astype(np.float32)
+    np.testing.assert_array_equal(
+        small.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
+    )
+    assert all(float(p.abs().sum()) == 0 for p in small.policy.critic.parameters())
+    assert (tmp_path / "small.zip").stat().st_size < 0.5 * (tmp_path / "full.zip").stat().st_size
+    with pytest.raises(ValueError, match="unknown algo"):
+        strip_for_acting("nope", str(tmp_path / "full.zip"), str(tmp_path / "x.zip"))
