@@ -52,8 +52,6 @@ ZOO_TRAIN = $(if $(filter td3,$(EXP_ALGO)),-m rl_zoo3.train,-m sb3_maml.zoo trai
 # see _eval_env_gets_yaml_env_kwargs), so for TD3 it scores the wrong observation. Every agent is scored
 # on held-out layouts by `make evaluate` instead; the shipped zip is the run's final model.
 ZOO_EVAL = --eval-freq -1
-# maml_warm starts from the shipped pretrained baseline (rl_zoo3's --trained-agent).
-ZOO_INIT = $(if $(filter maml_warm,$(EXP)),-i trained_agents/pretrained/CarmlNav-v0_1/CarmlNav-v0.zip)
 # Every trained model under logs/ unless MODELS=... is given.
 MODELS ?= $(wildcard logs/*/*/CarmlNav-v0_*/CarmlNav-v0.zip)
 
@@ -65,7 +63,7 @@ check-exp:
 
 reproduce: check-exp $(STAMP)
 	$(PY) $(ZOO_TRAIN) --algo $(EXP_ALGO) --env CarmlNav-v0 --gym-packages carml_envs \
-		--conf-file zoo_hparams/$(EXP).yml -f logs/$(EXP) -tb runs/$(EXP) --seed $(SEED) --num-threads 1 $(ZOO_EVAL) $(ZOO_INIT) $(ZOO_FLAGS)
+		--conf-file zoo_hparams/$(EXP).yml -f logs/$(EXP) -tb runs/$(EXP) --seed $(SEED) --num-threads 1 $(ZOO_EVAL) $(ZOO_FLAGS)
 
 evaluate: $(STAMP)
 	@test -n "$(MODELS)" || { echo "no model under logs/; run make reproduce first or pass MODELS=path.zip"; exit 2; }
@@ -76,10 +74,8 @@ figures: $(STAMP)
 
 # Copy the latest run of EXP (its final zip, for off-policy algorithms without the critics' weights, see
 # sb3_maml.zoo.strip_for_acting; rl_zoo3's config.yml / args.yml; no logs) to
-# trained_agents/<algo>/CarmlNav-v0_<id>/, the layout `enjoy -f trained_agents --exp-id <id>` reads:
-# id 1 for each recipe, 2 for maml_warm (a second MAML agent).
-SHIP_ID = $(if $(filter maml_warm,$(EXP)),2,1)
-SHIP_DIR = trained_agents/$(EXP_ALGO)/CarmlNav-v0_$(SHIP_ID)
+# trained_agents/<algo>/CarmlNav-v0_1/, the layout `enjoy -f trained_agents --exp-id 1` reads.
+SHIP_DIR = trained_agents/$(EXP_ALGO)/CarmlNav-v0_1
 ship: check-exp
 	@run=$$(ls -d logs/$(EXP)/$(EXP_ALGO)/CarmlNav-v0_* 2>/dev/null | sort -V | tail -n 1); \
 	test -n "$$run" || { echo "no run under logs/$(EXP)/$(EXP_ALGO)/; run make reproduce EXP=$(EXP) first"; exit 2; }; \
