@@ -217,7 +217,6 @@ if __name__ == "__main__":
     main()
 
 
-
 def strip_for_acting(algo: str, src: str, dst: str) -> None:
     """Save a copy of an rl_zoo3 checkpoint that acts exactly as ``src`` and weighs little. For an
     off-policy algorithm (TD3, SAC, ...) the critics and target networks are zeroed and the optimizers'

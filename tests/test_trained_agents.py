@@ -42,17 +42,17 @@ def test_shipped_maml_adapts_in_a_fresh_process():
     # The adapted policy, the result the README reports: one inner step on a held-out layout, then acts.
     script = """
 import numpy as np
-from sb3_maml.evaluate import held_out_tasks, load_model, saved_env_kwargs
+from sb3_maml.evaluate import held_out_tasks, saved_env_kwargs
 import carml_envs
 zip_path = "trained_agents/maml/CarmlNav-v0_1/CarmlNav-v0.zip"
 kwargs = saved_env_kwargs(zip_path)
-model = load_model(zip_path, "maml")
-model.set_env(carml_envs.CarmlNavVecEnv(model.fast_batch_size, **kwargs))
+from sb3_maml import MAML
+model = MAML.load(zip_path, env=carml_envs.CarmlNavVecEnv(20, **kwargs), device="cpu")
 task = held_out_tasks(1, kwargs, seed=0)[0]
 policy = model.adapt(task)
 obs = model.get_env().reset()
 action, _ = policy.predict(obs, deterministic=True)
-assert action.shape == (model.fast_batch_size, 2) and np.isfinite(action).all()
+assert action.shape == (20, 2) and np.isfinite(action).all()
 assert not np.allclose(action, model.predict(obs, deterministic=True)[0])
 print("adapted")
 """
