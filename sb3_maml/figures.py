@@ -143,7 +143,8 @@ def compare_runs(runs: dict[str, str | Path], out_png: Path) -> Path:
         steps, values = scalars[tag]
         by_steps.plot(steps, values, lw=1.2, label=label)
         by_time.plot(wall[tag][1] / 3600, values, lw=1.2, label=label)
-    by_steps.set_xlabel("env transitions (as each algorithm counts them)")
+    by_steps.set_xscale("log")  # off-policy TD3 uses ~100x fewer transitions than the on-policy methods
+    by_steps.set_xlabel("env transitions (as each algorithm counts them; log scale)")
     by_time.set_xlabel("wall-clock hours")
     by_steps.set_ylabel("training success rate")
     for ax in (by_steps, by_time):
