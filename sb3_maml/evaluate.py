@@ -302,10 +302,10 @@ def per_task_predictor(policy: Any, params: Any) -> Predictor:
 def adapted_predictors(
     model: Any, tasks: Sequence[Any], env_kwargs: dict[str, Any], num_steps: int = 1, seed: int = 0
 ) -> list[Predictor]:
-    """Per task, the deterministic action of the MAML policy adapted to it with ``num_steps`` steps."""
+    """For sub-env m holding task m, the deterministic action of the MAML policy adapted to task m with
+    ``num_steps`` steps (one shared batched predictor, as ``rollout`` calls it)."""
     import torch as th
 
-    from sb3_maml import AdaptedPolicy
     from sb3_maml.adaptation import adaptation_path
 
     n_episodes = model.fast_batch_size
@@ -314,8 +314,7 @@ def adapted_predictors(
     path = adaptation_path(model, venv, list(tasks), num_steps, n_episodes, sample_last=False)
     params = list(path)[-1][1]  # theta^num_steps, one row per task
     venv.close()
-    policies = [AdaptedPolicy(model.policy, params[m]) for m in range(len(tasks))]
-    return [lambda obs, p=p: p.predict(obs, deterministic=True)[0] for p in policies]
+    return [per_task_predictor(model.policy, params)] * len(tasks)
 
 
 def task_predictors(
