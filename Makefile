@@ -40,8 +40,9 @@ clean:
 	rm -rf $(VENV) build *.egg-info
 
 # The paper's experiments, one command each (rl_zoo3 layout: logs/$(EXP)/<algo>/CarmlNav-v0_<n>/, TensorBoard
-# in runs/$(EXP)/): make reproduce EXP=td3_exp1 (td3_exp1..3, maml_exp1..3; td3, maml: our recommended).
-# TD3 runs on stock rl_zoo3; MAML through sb3_maml.zoo, which registers it. Extra rl_zoo3 flags: ZOO_FLAGS=...
+# in runs/$(EXP)/): make reproduce EXP=td3_exp1 (td3_exp1..3, maml_exp1..3; td3, maml, pretrained, ppo: our
+# recommended). TD3 runs on stock rl_zoo3; the others through sb3_maml.zoo, which registers MAML and batches
+# CarmlNav envs. Extra rl_zoo3 flags: ZOO_FLAGS=...
 EXP ?= td3_exp1
 SEED ?= 0
 ZOO_FLAGS ?=
@@ -74,12 +75,15 @@ figures: $(STAMP)
 
 # Copy the latest run of EXP (its final zip, for off-policy algorithms without the critics' weights, see
 # sb3_maml.zoo.strip_for_acting; rl_zoo3's config.yml / args.yml; no logs) to
-# trained_agents/<algo>/CarmlNav-v0_1/, the layout `enjoy -f trained_agents --exp-id 1` reads.
+# trained_agents/<algo>/CarmlNav-v0_1/, the layout `enjoy -f trained_agents --exp-id 1` reads. Only the
+# recommended recipes ship; the copy is built beside the folder and moved in, so a failure keeps the old one.
 SHIP_DIR = trained_agents/$(EXP_ALGO)/CarmlNav-v0_1
+SHIPPABLE = td3 maml pretrained ppo
 ship: check-exp
-	@run=$$(ls -d logs/$(EXP)/$(EXP_ALGO)/CarmlNav-v0_* 2>/dev/null | sort -V | tail -n 1); \
-	test -n "$$run" || { echo "no run under logs/$(EXP)/$(EXP_ALGO)/; run make reproduce EXP=$(EXP) first"; exit 2; }; \
-	rm -rf $(SHIP_DIR) && mkdir -p $(SHIP_DIR)/CarmlNav-v0 && \
-	$(PY) -c "from sb3_maml.zoo import strip_for_acting; strip_for_acting('$(EXP_ALGO)', '$$run/CarmlNav-v0.zip', '$(SHIP_DIR)/CarmlNav-v0.zip')" && \
-	cp $$run/CarmlNav-v0/config.yml $$run/CarmlNav-v0/args.yml $(SHIP_DIR)/CarmlNav-v0/ && \
-	echo "shipped $$run -> $(SHIP_DIR)"
+	@test -n "$(filter $(EXP),$(SHIPPABLE))" || { echo "make ship takes EXP in: $(SHIPPABLE)"; exit 2; }; \
+	run=$$(ls -d logs/$(EXP)/$(EXP_ALGO)/CarmlNav-v0_* 2>/dev/null | sort -V | tail -n 1); \
+	test -f "$$run/CarmlNav-v0.zip" || { echo "no finished run under logs/$(EXP)/$(EXP_ALGO)/; run make reproduce EXP=$(EXP) first"; exit 2; }; \
+	tmp=$(SHIP_DIR).new && rm -rf $$tmp && mkdir -p $$tmp/CarmlNav-v0 && \
+	$(PY) -c "from sb3_maml.zoo import strip_for_acting; strip_for_acting('$(EXP_ALGO)', '$$run/CarmlNav-v0.zip', '$$tmp/CarmlNav-v0.zip')" && \
+	cp $$run/CarmlNav-v0/config.yml $$run/CarmlNav-v0/args.yml $$tmp/CarmlNav-v0/ && \
+	rm -rf $(SHIP_DIR) && mv $$tmp $(SHIP_DIR) && echo "shipped $$run -> $(SHIP_DIR)"

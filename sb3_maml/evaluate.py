@@ -1,10 +1,10 @@
 """Held-out evaluation of trained CarmlNav agents: ``python -m sb3_maml.evaluate MODEL.zip [MODEL.zip ...]``.
 
-One command for both algorithms of the paper. A TD3 model acts with its deterministic policy, one episode
-per task (env and policy are deterministic, so more would repeat it). A MAML model follows the test
-protocol of ``sb3_maml.evaluate_adaptation`` (the same ``adaptation_path``, seeded alike, so the means agree):
-per task, ``fast_batch_size`` sampled episodes of the meta-policy (0 steps), an inner step on them, as many
-episodes of the adapted policy (1 step), ...; its per-episode records are kept here for the intervals.
+One command for every agent. A TD3 / PPO / TRPO model acts with ``predict``, deterministic unless
+``--stochastic``, one episode per task (``--episodes-per-task``). A MAML model follows the MAML paper's test
+protocol (``evaluate_maml``): per task, ``fast_batch_size`` sampled episodes of the meta-policy, an inner
+step on them, and so on; row k scores theta^k with one deterministic episode per task, or with
+``--stochastic`` the sampled episodes themselves (the means of ``sb3_maml.evaluate_adaptation``).
 Every model meets the same held-out test tasks (``sample_tasks(n, split="test")`` after
 ``reset(seed=seed)``), so rows compare. Per row: success, collision and timeout rates with 95 % Wilson
 score intervals (episodes taken as independent Bernoulli draws) and the mean return with a 95 % normal
@@ -136,7 +136,8 @@ def rollout(venv: VecEnv, predictors: Sequence[Predictor], task_ids: Sequence[in
     shared = all(p is predictors[0] for p in predictors)
 
     def act(obs: np.ndarray) -> np.ndarray:
-        """One batched call for a shared policy, else one per sub-env (each task's adapted policy)."""
+        """One batched call for a shared predictor (a policy, or ``per_task_predictor``), else one per
+        sub-env."""
         if shared:
             return predictors[0](obs)
         return np.stack([predictors[i](obs[i : i + 1])[0] for i in range(n)])
@@ -291,6 +292,10 @@ def per_task_predictor(policy: Any, params: Any) -> Predictor:
     low, high = policy.action_space.low, policy.action_space.high
 
     def predict(obs: np.ndarray) -> np.ndarray:
+        if len(obs) != params.shape[0]:
+            raise ValueError(
+                f"per_task_predictor acts on all {params.shape[0]} tasks at once, got {len(obs)} observations"
+            )
         obs_t = th.as_tensor(np.asarray(obs, dtype=np.float32), dtype=params.dtype).unsqueeze(1)
         with th.no_grad():
             mean, _ = policy.mean_log_std(params, obs_t)
@@ -320,7 +325,8 @@ def adapted_predictors(
 def task_predictors(
     model: Any, algo: str, tasks: Sequence[Any], env_kwargs: dict[str, Any], seed: int = 0
 ) -> list[Predictor]:
-    """What acts in each task for pictures: TD3 its deterministic policy, MAML after one inner step."""
+    """What acts in each task for pictures: TD3 / PPO their deterministic policy, MAML after one inner
+    step (one shared batched predictor for all tasks)."""
     if algo == "maml":
         return adapted_predictors(model, tasks, env_kwargs, num_steps=1, seed=seed)
     return [lambda obs: model.predict(obs, deterministic=True)[0]] * len(tasks)
@@ -485,7 +491,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--stochastic",
         action="store_true",
-        help="sample actions: TD3/PPO one episode per task, MAML its adaptation episodes at every step",
+        help="sample actions (PPO; SB3's TD3 acts deterministically regardless); MAML: score its sampled "
+        "adaptation episodes at every step",
     )
     parser.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE")
     parser.add_argument("--seed", type=int, default=0, help="seed of the test tasks and the rollouts")
@@ -502,8 +509,10 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     missing = [m for m in args.models if not Path(m).is_file()]
     if missing:  # before any work, not after the first model's minutes
         raise ValueError(f"model file not found: {', '.join(missing)}")
-    if args.threads < 1:
-        raise ValueError(f"--threads must be >= 1, got {args.threads}")
+    for name in ("threads", "n_tasks", "episodes_per_task", "adaptation_episodes"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
     import torch as th
 
     th.set_num_threads(args.threads)

@@ -10,7 +10,10 @@ Two algorithm names are added: ``maml`` and ``pretrained``, the same ``MAML`` cl
 so that the MAML paper's pretrained baseline (``num_inner_steps: 0``, ``zoo_hparams/pretrained.yml``)
 gets its own ``logs/pretrained/`` and ``trained_agents/pretrained/`` folders.
 
-One thing is added for training on CarmlNav (any algorithm, e.g. ``--algo ppo``): rl_zoo3 builds a
+Also added: MAML's optuna sampler in rl_zoo3's sampler table (``-optimize``); the YAML's ``env_kwargs``
+for rl_zoo3's evaluation env, which rl_zoo3 2.9 drops; ``strip_for_acting``, the small copies that
+``make ship`` puts in ``trained_agents/``. And for training on CarmlNav (any algorithm, e.g.
+``--algo ppo``): rl_zoo3 builds a
 ``DummyVecEnv`` of Monitor-wrapped single envs, a Python loop per step. Through rl_zoo3's own hook for
 special vector envs (``ExperimentManager.default_vec_env_cls``) the same envs become one batched
 ``CarmlNavVecEnv`` (same transitions, same env kwargs and seed, episodes still written to rl_zoo3's
@@ -45,8 +48,8 @@ def register_maml() -> None:
 
     for name in ALGO_NAMES:
         ALGOS[name] = MAML
-    HYPERPARAMS_SAMPLER["maml"] = sample_maml_params
-    HYPERPARAMS_CONVERTER["maml"] = convert_maml_params
+        HYPERPARAMS_SAMPLER[name] = sample_maml_params
+        HYPERPARAMS_CONVERTER[name] = convert_maml_params
 
 
 def sample_maml_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
@@ -169,6 +172,41 @@ def carml_vec_env(env_fns: Sequence[Callable[[], gym.Env]], **vec_env_kwargs: An
     return VecMonitor(venv, filename=filename, info_keywords=info_keywords)
 
 
+def strip_for_acting(algo: str, src: str, dst: str) -> None:
+    """Save a copy of an rl_zoo3 checkpoint that acts exactly as ``src`` and weighs little. For an
+    off-policy algorithm (TD3, SAC, ...) the critics and target networks are zeroed and the optimizers'
+    moments dropped, so they compress to almost nothing (TD3's 2x256 actor and critics: 4.9 MB to under
+    0.5 MB). The actor is untouched, so ``predict`` and ``enjoy`` are unchanged, but the copy is for acting
+    only: zeroed layers get zero gradients, so training cannot go on from it (``make reproduce`` keeps the
+    full checkpoint under logs/). Checkpoints without a critic network (PPO, MAML) keep all their weights. SB3
+    writes zips uncompressed; the copy is deflated (SB3 reads both)."""
+    import tempfile
+    import zipfile
+    from pathlib import Path
+
+    import torch as th
+    from rl_zoo3.utils import ALGOS
+
+    register_maml()
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algo {algo!r}; rl_zoo3 knows {sorted(ALGOS)}")
+    model = ALGOS[algo].load(src, device="cpu")
+    if hasattr(model.policy, "critic"):
+        with th.no_grad():
+            for name in ("critic", "critic_target", "actor_target"):
+                module = getattr(model.policy, name, None)
+                for param in [] if module is None else module.parameters():
+                    param.zero_()
+        for net in (model.policy.actor, model.policy.critic):
+            net.optimizer.state.clear()
+    with tempfile.TemporaryDirectory() as tmp:
+        plain = Path(tmp) / "model.zip"
+        model.save(plain)
+        with zipfile.ZipFile(plain) as source, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as target:
+            for item in source.infolist():
+                target.writestr(item.filename, source.read(item.filename))
+
+
 def _eval_env_gets_yaml_env_kwargs(manager_cls: type) -> None:
     """Give rl_zoo3's evaluation env the YAML's ``env_kwargs`` (idempotent).
 
@@ -215,37 +253,3 @@ def main(argv: Sequence[str] | None = None) -> None:
 
 if __name__ == "__main__":
     main()
-
-
-def strip_for_acting(algo: str, src: str, dst: str) -> None:
-    """Save a copy of an rl_zoo3 checkpoint that acts exactly as ``src`` and weighs little. For an
-    off-policy algorithm (TD3, SAC, ...) the critics and target networks are zeroed and the optimizers'
-    moments dropped, so they compress to almost nothing (TD3's 2x256 actor and critics: 4.9 MB to under
-    0.5 MB). The actor is untouched, so ``predict`` and ``enjoy`` are unchanged; training on from the copy
-    restarts the critics. Checkpoints without a critic network (PPO, MAML) keep all their weights. SB3
-    writes zips uncompressed; the copy is deflated (SB3 reads both)."""
-    import tempfile
-    import zipfile
-    from pathlib import Path
-
-    import torch as th
-    from rl_zoo3.utils import ALGOS
-
-    register_maml()
-    if algo not in ALGOS:
-        raise ValueError(f"unknown algo {algo!r}; rl_zoo3 knows {sorted(ALGOS)}")
-    model = ALGOS[algo].load(src, device="cpu")
-    if hasattr(model.policy, "critic"):
-        with th.no_grad():
-            for name in ("critic", "critic_target", "actor_target"):
-                module = getattr(model.policy, name, None)
-                for param in [] if module is None else module.parameters():
-                    param.zero_()
-        for net in (model.policy.actor, model.policy.critic):
-            net.optimizer.state.clear()
-    with tempfile.TemporaryDirectory() as tmp:
-        plain = Path(tmp) / "model.zip"
-        model.save(plain)
-        with zipfile.ZipFile(plain) as source, zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as target:
-            for item in source.infolist():
-                target.writestr(item.filename, source.read(item.filename))

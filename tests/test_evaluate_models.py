@@ -141,6 +141,9 @@ def test_cli_rejects_missing_model_before_evaluating_any(models, tmp_path):
     with pytest.raises(ValueError, match="not found: .*nope.zip"):
         main([good, str(tmp_path / "nope.zip"), "--out", str(tmp_path / "t")])
     assert not (tmp_path / "t.md").exists()
+    for flag in ("--adaptation-episodes", "--episodes-per-task", "--n-tasks"):
+        with pytest.raises(ValueError, match=flag):
+            main([good, flag, "0", "--out", str(tmp_path / "t")])
 
 
 def test_cli_td3_table_is_reproducible(models, tmp_path):

@@ -24,7 +24,7 @@ def test_register_puts_maml_in_rl_zoo3_table():
     register_maml()
     register_maml()
     assert ALGOS["maml"] is ALGOS["pretrained"] is MAML
-    assert HYPERPARAMS_SAMPLER["maml"] is sample_maml_params
+    assert HYPERPARAMS_SAMPLER["maml"] is HYPERPARAMS_SAMPLER["pretrained"] is sample_maml_params
     assert ALGOS["td3"].__name__ == "TD3"  # the stock entries stay
 
 
