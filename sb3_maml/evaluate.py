@@ -117,33 +117,23 @@ def classify(info: dict[str, Any]) -> str:
     return "timeout"
 
 
-def rollout(venv: VecEnv, predictors: Sequence[Predictor], task_ids: Sequence[int]) -> list[Episode]:
-    """Run the first episode of every sub-env of ``venv`` to its end, sub-env i acting with predictors[i].
+def rollout(venv: VecEnv, predictor: Predictor, task_ids: Sequence[int]) -> list[Episode]:
+    """Run the first episode of every sub-env of ``venv`` to its end; ``predictor`` maps the batch of all
+    sub-envs' observations to their actions (a policy, or ``per_task_predictor``'s per-task parameters).
 
     The tasks must already be set on the sub-envs (``reset_task``). Sub-envs that finish keep stepping
     (auto-reset) until all are done, but only their first episode is recorded.
     """
     n = venv.num_envs
-    if len(predictors) != n or len(task_ids) != n:
-        raise ValueError(
-            f"need one predictor and one task id per sub-env ({n}), got {len(predictors)}, {len(task_ids)}"
-        )
+    if len(task_ids) != n:
+        raise ValueError(f"need one task id per sub-env ({n}), got {len(task_ids)}")
     obs = venv.reset()
     returns = np.zeros(n)
     lengths = np.zeros(n, dtype=int)
     paths: list[list[np.ndarray]] = [[o[129:131].copy()] for o in obs]
     episodes: dict[int, Episode] = {}
-    shared = all(p is predictors[0] for p in predictors)
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        """One batched call for a shared predictor (a policy, or ``per_task_predictor``), else one per
-        sub-env."""
-        if shared:
-            return predictors[0](obs)
-        return np.stack([predictors[i](obs[i : i + 1])[0] for i in range(n)])
-
     while len(episodes) < n:
-        obs, rewards, dones, infos = venv.step(act(obs))
+        obs, rewards, dones, infos = venv.step(predictor(obs))
         for i in range(n):
             if i in episodes:
                 continue
@@ -181,13 +171,18 @@ def held_out_tasks(n_tasks: int, env_kwargs: dict[str, Any], seed: int) -> list[
 
 
 def episodes_on_tasks(
-    predictors: Sequence[Predictor], tasks: Sequence[Any], env_kwargs: dict[str, Any], seed: int = 0
+    predictor: Predictor,
+    tasks: Sequence[Any],
+    env_kwargs: dict[str, Any],
+    seed: int = 0,
+    task_ids: Sequence[int] | None = None,
 ) -> list[Episode]:
-    """One episode per (predictor, task) pair, all stepped together in one vector env."""
+    """One episode on each task, sub-env i holding ``tasks[i]``, all stepped together in one vector env;
+    the records carry ``task_ids[i]`` (default i)."""
     venv = make_eval_env(len(tasks), env_kwargs, seed)
     for i, task in enumerate(tasks):
         venv.env_method("reset_task", task, indices=[i])
-    episodes = rollout(venv, predictors, list(range(len(tasks))))
+    episodes = rollout(venv, predictor, list(range(len(tasks))) if task_ids is None else list(task_ids))
     venv.close()
     return episodes
 
@@ -204,16 +199,11 @@ def evaluate_policy_on_tasks(
     if episodes_per_task < 1:
         raise ValueError(f"episodes_per_task must be >= 1, got {episodes_per_task}")
     task_ids = [t for t in range(len(tasks)) for _ in range(episodes_per_task)]
-    venv = make_eval_env(len(task_ids), env_kwargs, seed)
-    for i, t in enumerate(task_ids):
-        venv.env_method("reset_task", tasks[t], indices=[i])
 
     def predict(obs: np.ndarray) -> np.ndarray:
         return model.predict(obs, deterministic=deterministic)[0]
 
-    episodes = rollout(venv, [predict] * len(task_ids), task_ids)
-    venv.close()
-    return episodes
+    return episodes_on_tasks(predict, [tasks[t] for t in task_ids], env_kwargs, seed, task_ids)
 
 
 def evaluate_model(
@@ -277,8 +267,9 @@ def evaluate_maml(
         if args.stochastic:
             records = maml_episodes(episodes)
         else:
-            predictors = [per_task_predictor(model.policy, params)] * len(tasks)
-            records = episodes_on_tasks(predictors, tasks, env_kwargs, args.seed)
+            records = episodes_on_tasks(
+                per_task_predictor(model.policy, params), tasks, env_kwargs, args.seed
+            )
         rows.append(summarize(records, name, "maml", str(k)))
     venv.close()
     return rows
@@ -304,11 +295,11 @@ def per_task_predictor(policy: Any, params: Any) -> Predictor:
     return predict
 
 
-def adapted_predictors(
+def adapted_predictor(
     model: Any, tasks: Sequence[Any], env_kwargs: dict[str, Any], num_steps: int = 1, seed: int = 0
-) -> list[Predictor]:
+) -> Predictor:
     """For sub-env m holding task m, the deterministic action of the MAML policy adapted to task m with
-    ``num_steps`` steps (one shared batched predictor, as ``rollout`` calls it)."""
+    ``num_steps`` steps."""
     import torch as th
 
     from sb3_maml.adaptation import adaptation_path
@@ -319,17 +310,17 @@ def adapted_predictors(
     path = adaptation_path(model, venv, list(tasks), num_steps, n_episodes, sample_last=False)
     params = list(path)[-1][1]  # theta^num_steps, one row per task
     venv.close()
-    return [per_task_predictor(model.policy, params)] * len(tasks)
+    return per_task_predictor(model.policy, params)
 
 
-def task_predictors(
+def task_predictor(
     model: Any, algo: str, tasks: Sequence[Any], env_kwargs: dict[str, Any], seed: int = 0
-) -> list[Predictor]:
-    """What acts in each task for pictures: TD3 / PPO their deterministic policy, MAML after one inner
-    step (one shared batched predictor for all tasks)."""
+) -> Predictor:
+    """What acts on sub-env m holding ``tasks[m]`` for pictures: TD3 / PPO their deterministic policy,
+    MAML after one inner step on that task."""
     if algo == "maml":
-        return adapted_predictors(model, tasks, env_kwargs, num_steps=1, seed=seed)
-    return [lambda obs: model.predict(obs, deterministic=True)[0]] * len(tasks)
+        return adapted_predictor(model, tasks, env_kwargs, num_steps=1, seed=seed)
+    return lambda obs: model.predict(obs, deterministic=True)[0]
 
 
 # Stock SB3 algorithms the table can score with their own ``predict``; MAML is the one that adapts.

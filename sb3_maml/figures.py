@@ -128,10 +128,22 @@ def learning_curves(runs_root: str | Path, out_dir: str | Path) -> list[Path]:
 SUCCESS_TAGS = ("meta/success_after", "rollout/success_rate")
 
 
+def run_summary(label: str, steps: np.ndarray, success: np.ndarray, seconds: np.ndarray) -> str:
+    """One line of figures for a compared run: its budget, wall time, and its success smoothed over a
+    twentieth of its points (the raw per-iteration rates are noisy), at its peak and at its end."""
+    smooth = running_mean(success, max(1, success.size // 20))
+    peak = int(np.argmax(smooth))
+    return (
+        f"{label}: {steps[-1]:.3g} transitions, {seconds[-1] / 60:.0f} min; success (running mean of "
+        f"{max(1, success.size // 20)} points) peak {smooth[peak]:.2f} at {steps[peak]:.3g}, "
+        f"end {smooth[-1]:.2f}"
+    )
+
+
 def compare_runs(runs: dict[str, str | Path], out_png: Path) -> Path:
     """One figure, two panels: each run's training success rate against env transitions and against
     wall-clock hours (MAML: its post-adaptation episodes, ``meta/success_after``; SB3 algorithms: the
-    rate over the last 100 episodes, ``rollout/success_rate``)."""
+    rate over the last 100 episodes, ``rollout/success_rate``), and print each run's ``run_summary``."""
     fig, (by_steps, by_time) = plt.subplots(1, 2, figsize=(11, 3.8), dpi=100, sharey=True)
     for label, run in runs.items():
         wall: Scalars = {}
@@ -143,6 +155,7 @@ def compare_runs(runs: dict[str, str | Path], out_png: Path) -> Path:
         steps, values = scalars[tag]
         by_steps.plot(steps, values, lw=1.2, label=label)
         by_time.plot(wall[tag][1] / 3600, values, lw=1.2, label=label)
+        print(run_summary(label, steps, values, wall[tag][1]))
     by_steps.set_xscale("log")  # off-policy TD3 uses ~100x fewer transitions than the on-policy methods
     by_steps.set_xlabel("env transitions (as each algorithm counts them; log scale)")
     by_time.set_xlabel("wall-clock hours")
@@ -200,8 +213,8 @@ def model_episodes(
     env_kwargs = model_env_kwargs(model_path, env_kwargs)
     tasks = evaluate.held_out_tasks(n_layouts, env_kwargs, seed)
     model = evaluate.load_model(model_path, algo)
-    predictors = evaluate.task_predictors(model, algo, tasks, env_kwargs, seed)
-    return tasks, evaluate.episodes_on_tasks(predictors, tasks, env_kwargs, seed)
+    predictor = evaluate.task_predictor(model, algo, tasks, env_kwargs, seed)
+    return tasks, evaluate.episodes_on_tasks(predictor, tasks, env_kwargs, seed)
 
 
 def plot_trajectories(
@@ -253,7 +266,7 @@ def save_episode_gif(
     env_kwargs = model_env_kwargs(model_path, env_kwargs)
     (task,) = evaluate.held_out_tasks(1, env_kwargs, seed)
     model = evaluate.load_model(model_path, algo)
-    (predict,) = evaluate.task_predictors(model, algo, [task], env_kwargs, seed)
+    predict = evaluate.task_predictor(model, algo, [task], env_kwargs, seed)
     env = gym.make(evaluate.ENV_ID, render_mode="rgb_array", **env_kwargs)
     obs, _ = env.reset(seed=seed, options={"task": task})
     frames, done, t = [env.render()], False, 0

@@ -582,14 +582,12 @@ def _as_dtype(name: str | None) -> th.dtype | None:
 def _check_hyperparameters(args: dict[str, Any]) -> None:
     """ValueError/TypeError naming the first invalid constructor argument."""
     fast_lr = args["fast_lr"]
-    if not callable(fast_lr) and not (_is_real(fast_lr) and fast_lr > 0):
-        raise ValueError(f"fast_lr must be a positive float or a schedule, got {fast_lr!r}")
+    if not callable(fast_lr) and not (_is_real(fast_lr) and 0 < fast_lr < np.inf):
+        raise ValueError(f"fast_lr must be a positive finite float or a schedule, got {fast_lr!r}")
     for name in ("num_inner_steps", "meta_batch_size", "fast_batch_size", "cg_iters", "ls_max_steps"):
         value, low = args[name], 0 if name == "num_inner_steps" else 1
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    if _is_real(fast_lr) and not np.isfinite(fast_lr):
-        raise ValueError(f"fast_lr must be finite, got {fast_lr!r}")
     checks = {
         "gamma": lambda v: 0 < v <= 1,
         "gae_lambda": lambda v: 0 <= v <= 1,

@@ -10,15 +10,14 @@ Two algorithm names are added: ``maml`` and ``pretrained``, the same ``MAML`` cl
 so that the MAML paper's pretrained baseline (``num_inner_steps: 0``, ``zoo_hparams/pretrained.yml``)
 gets its own ``logs/pretrained/`` and ``trained_agents/pretrained/`` folders.
 
-Also added: MAML's optuna sampler in rl_zoo3's sampler table (``-optimize``); the YAML's ``env_kwargs``
-for rl_zoo3's evaluation env, which rl_zoo3 2.9 drops; ``strip_for_acting``, the small copies that
-``make ship`` puts in ``trained_agents/``. And for training on CarmlNav (any algorithm, e.g.
-``--algo ppo``): rl_zoo3 builds a
-``DummyVecEnv`` of Monitor-wrapped single envs, a Python loop per step. Through rl_zoo3's own hook for
-special vector envs (``ExperimentManager.default_vec_env_cls``) the same envs become one batched
-``CarmlNavVecEnv`` (same transitions, same env kwargs and seed, episodes still written to rl_zoo3's
-monitor file), which is what MAML's sampler is built for and what makes an on-policy baseline with
-hundreds of envs affordable. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's default.
+Also added: MAML's optuna sampler in rl_zoo3's sampler table (``-optimize``); the YAML's ``env_kwargs`` for
+rl_zoo3's evaluation env, which rl_zoo3 2.9 drops; ``strip_for_acting``, the small copies that ``make ship``
+puts in ``trained_agents/``. And for training on CarmlNav (any algorithm, e.g. ``--algo ppo``): rl_zoo3
+builds a ``DummyVecEnv`` of Monitor-wrapped single envs, a Python loop per step. Through rl_zoo3's own hook
+for special vector envs (``ExperimentManager.default_vec_env_cls``) the same envs become one batched
+``CarmlNavVecEnv`` (same transitions, same env kwargs and seed, episodes still written to rl_zoo3's monitor
+file), which is what MAML's sampler is built for and what makes an on-policy baseline with hundreds of envs
+affordable. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's default.
 """
 
 from __future__ import annotations

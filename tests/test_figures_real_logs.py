@@ -138,7 +138,7 @@ def test_normalized_paths_are_drawn_in_world_metres():
     plt.close(fig)
 
 
-def test_comparison_figure_plots_success_against_transitions_and_wall_time(runs, tmp_path):
+def test_comparison_figure_plots_success_against_transitions_and_wall_time(runs, tmp_path, capsys):
     root = runs[0]
     (td3_run,) = (root / "runs" / "td3_exp2" / "CarmlNav-v0").iterdir()
     (maml_run,) = (root / "runs" / "maml_exp3" / "CarmlNav-v0").iterdir()
@@ -149,6 +149,9 @@ def test_comparison_figure_plots_success_against_transitions_and_wall_time(runs,
     assert seconds.min() >= 0 and np.all(np.diff(seconds) >= 0)
     (written,) = main(["--out", str(tmp_path), "--compare", f"TD3={td3_run}", f"MAML={maml_run}"])
     assert written == tmp_path / "comparison.png" and mpimg.imread(written).shape[1] == 1100
+    printed = capsys.readouterr().out
+    end = running_mean(scalars["meta/success_after"][1], 1)[-1]  # 2 points: a window of 1
+    assert f"MAML: {steps[-1]:.3g} transitions" in printed and f"end {end:.2f}" in printed
     with pytest.raises(ValueError, match="LABEL=RUN_DIR"):
         main(["--out", str(tmp_path), "--compare", str(td3_run)])
 
