@@ -35,10 +35,12 @@ from sb3_maml.policies import MAMLPolicy
 from sb3_maml.returns import Batch, process_episodes
 from sb3_maml.sampler import Episodes, TaskSampler
 from sb3_maml.trpo import trpo_step
+from sb3_maml.value_baseline import ValueBaseline
 
 SelfMAML = TypeVar("SelfMAML", bound="MAML")
 
 _SET_TASK_NAMES = ("reset_task", "set_task")
+BASELINES = ("linear", "value_net")
 
 
 def _vec_has(env: VecEnv, name: str) -> bool:
@@ -135,6 +137,12 @@ class MAML(BaseAlgorithm):
     :param inner_loss: ``"lvc"`` (ProMP's low variance curvature objective) or ``"reinforce"``
         (the log-likelihood objective of the MAML paper)
     :param normalize_advantages: normalize the advantages per task
+    :param baseline: ``"linear"`` (rllab's linear feature baseline fitted per task, as in MAML) or
+        ``"value_net"``: the policy's value head (``net_arch=dict(vf=[...])``) shared by all tasks, fitted
+        on every iteration's TD(lambda) returns and bootstrapping truncated episodes (``value_baseline.py``)
+    :param vf_learning_rate: Adam step size of the value net (``baseline="value_net"``)
+    :param vf_epochs: passes over an iteration's steps per value-net fit
+    :param vf_batch_size: steps per value-net minibatch
     :param policy_kwargs: additional arguments passed to the policy on creation
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param verbose: verbosity level: 0 no output, 1 info messages, 2 debug messages
@@ -180,6 +188,10 @@ class MAML(BaseAlgorithm):
         first_order: bool = False,
         inner_loss: str = "lvc",
         normalize_advantages: bool = True,
+        baseline: str = "linear",
+        vf_learning_rate: float = 1e-3,
+        vf_epochs: int = 5,
+        vf_batch_size: int = 4096,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
         verbose: int = 0,
@@ -194,8 +206,8 @@ class MAML(BaseAlgorithm):
         curvature_dtype = _dtype_name(curvature_dtype)
         # numpy reals (np.float32 from a YAML or a sweep) become floats: SB3's schedules want floats.
         fast_lr = fast_lr if callable(fast_lr) else float(fast_lr)
-        gamma, gae_lambda, max_kl, cg_damping, cg_subsample, ls_backtrack_ratio = map(
-            float, (gamma, gae_lambda, max_kl, cg_damping, cg_subsample, ls_backtrack_ratio)
+        gamma, gae_lambda, max_kl, cg_damping, cg_subsample, ls_backtrack_ratio, vf_learning_rate = map(
+            float, (gamma, gae_lambda, max_kl, cg_damping, cg_subsample, ls_backtrack_ratio, vf_learning_rate)
         )
         if isinstance(env, str):
             n_envs = meta_batch_size * fast_batch_size if is_carml_nav_id(env) else fast_batch_size
@@ -231,6 +243,11 @@ class MAML(BaseAlgorithm):
         self.first_order = first_order
         self.inner_loss = inner_loss
         self.normalize_advantages = normalize_advantages
+        self.baseline = baseline
+        self.vf_learning_rate = vf_learning_rate
+        self.vf_epochs = vf_epochs
+        self.vf_batch_size = vf_batch_size
+        self.value_baseline: ValueBaseline | None = None
         self._sampler: TaskSampler | None = None
         self._seed_reset_pending: VecEnv | None = None
         if _init_setup_model:
@@ -252,7 +269,18 @@ class MAML(BaseAlgorithm):
                 f"curvature_dtype={self.curvature_dtype!r} needs the closed-form derivatives: an actor "
                 "MLP of Linear and ReLU / Tanh / Identity layers"
             )
+        self.value_baseline = None
+        if self.baseline == "value_net":
+            self.value_baseline = ValueBaseline(
+                self.policy, self.vf_learning_rate, self.vf_epochs, self.vf_batch_size
+            )
         self._sampler = None
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        if self.value_baseline is not None:  # Adam's moments: a resumed run fits on as it would have
+            state_dicts = [*state_dicts, "value_baseline.optimizer"]
+        return state_dicts, variables
 
     def save(
         self,
@@ -294,7 +322,7 @@ class MAML(BaseAlgorithm):
             raise ValueError(f"{path} is not an SB3 checkpoint (no data in the zip): {error}") from error
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_sampler", "_seed_reset_pending"]
+        return [*super()._excluded_save_params(), "_sampler", "_seed_reset_pending", "value_baseline"]
 
     def set_random_seed(self, seed: int | None = None) -> None:
         """Seed the RNGs and the env; the env's seeds take effect at its next reset (SB3's VecEnv)."""
@@ -332,7 +360,13 @@ class MAML(BaseAlgorithm):
         """Baseline, GAE advantages and packing with this model's settings."""
         dtype = next(self.policy.parameters()).dtype
         return process_episodes(
-            episodes, self.gamma, self.gae_lambda, self.normalize_advantages, dtype=dtype, device=self.device
+            episodes,
+            self.gamma,
+            self.gae_lambda,
+            self.normalize_advantages,
+            dtype=dtype,
+            device=self.device,
+            value_fn=self.value_baseline,
         )
 
     def _step_hook(self, callback: BaseCallback):
@@ -393,17 +427,18 @@ class MAML(BaseAlgorithm):
             fast_lr,
             self.inner_loss,
             self.first_order,
-            getattr(self, "cg_subsample", 1.0),
-            curvature_dtype=_as_dtype(getattr(self, "curvature_dtype", None)),
+            self.cg_subsample,
+            curvature_dtype=_as_dtype(self.curvature_dtype),
         )
         timings = {"sample": 0.0, "inner": 0.0, "outer": 0.0}
-        first_episodes = None
+        first_episodes, batches = None, []
         for _ in range(self.num_inner_steps):
             start = time.perf_counter()
             episodes = sampler.sample(tasks, objective.adapted_params, self.fast_batch_size, on_step)
             if episodes is None:
                 return False
             batch = self.process_episodes(episodes)
+            batches.append(batch)
             first_episodes = episodes if first_episodes is None else first_episodes
             timings["sample"] += time.perf_counter() - start
             start = time.perf_counter()
@@ -421,6 +456,10 @@ class MAML(BaseAlgorithm):
         self._objective = objective
         self.train()
         timings["outer"] += time.perf_counter() - start
+        if self.value_baseline is not None:
+            start = time.perf_counter()
+            self.logger.record("train/value_loss", self.value_baseline.fit([*batches, valid_batch]))
+            timings["value"] = time.perf_counter() - start
         # With no inner step the validation episodes are the meta-policy's own: before = after.
         before = valid_episodes if first_episodes is None else first_episodes
         self._record_iteration(before, valid_episodes, timings)
@@ -584,7 +623,8 @@ def _check_hyperparameters(args: dict[str, Any]) -> None:
     fast_lr = args["fast_lr"]
     if not callable(fast_lr) and not (_is_real(fast_lr) and 0 < fast_lr < np.inf):
         raise ValueError(f"fast_lr must be a positive finite float or a schedule, got {fast_lr!r}")
-    for name in ("num_inner_steps", "meta_batch_size", "fast_batch_size", "cg_iters", "ls_max_steps"):
+    counts = ("meta_batch_size", "fast_batch_size", "cg_iters", "ls_max_steps", "vf_epochs", "vf_batch_size")
+    for name in ("num_inner_steps", *counts):
         value, low = args[name], 0 if name == "num_inner_steps" else 1
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
@@ -605,5 +645,10 @@ def _check_hyperparameters(args: dict[str, Any]) -> None:
         not isinstance(threads, (int, np.integer)) or isinstance(threads, bool) or threads < 1
     ):
         raise ValueError(f"torch_threads must be None or an integer >= 1, got {threads!r}")
+    if args["baseline"] not in BASELINES:
+        raise ValueError(f"baseline must be one of {BASELINES}, got {args['baseline']!r}")
+    vf_lr = args["vf_learning_rate"]
+    if not (_is_real(vf_lr) and 0 < vf_lr < np.inf):
+        raise ValueError(f"vf_learning_rate must be a positive finite float, got {vf_lr!r}")
     if args["inner_loss"] not in INNER_LOSSES:
         raise ValueError(f"inner_loss must be one of {INNER_LOSSES}, got {args['inner_loss']!r}")

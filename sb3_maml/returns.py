@@ -7,6 +7,7 @@ number of valid steps of any task), so the networks never run on padding.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch as th
@@ -24,6 +25,7 @@ class Batch:
     advantages: th.Tensor
     mask: th.Tensor
     episode: th.Tensor | None = None  # [M, N] index of each row's episode within its task (long)
+    returns: th.Tensor | None = None  # [M, N] TD(lambda) returns, the value net's targets (else None)
 
     def subsample_episodes(self, fraction: float) -> tuple[Batch, th.Tensor]:
         """The rows of ``round(fraction * B)`` (at least one) episodes of each task, drawn with the
@@ -47,6 +49,7 @@ class Batch:
             _gather(self.advantages, index) * packed,
             packed,
             _gather(episode, index),
+            None if self.returns is None else _gather(self.returns, index) * packed,
         )
         return batch, index
 
@@ -107,9 +110,14 @@ def process_episodes(
     normalize_advantages: bool,
     dtype: th.dtype = th.float32,
     device: th.device | str = "cpu",
+    value_fn: Callable[[th.Tensor], th.Tensor] | None = None,
 ) -> Batch:
-    """Fit the linear baseline per task on discounted returns, compute GAE advantages (normalized per
-    task if asked) and pack the valid steps."""
+    """GAE advantages (normalized per task if asked) on the packed valid steps.
+
+    The baseline is the linear one fitted per task on discounted returns (``value_fn=None``; the value
+    after an episode's last step is 0), or ``value_fn`` (observations [..., d] -> values [...]), a
+    learned value: then a truncated episode is bootstrapped with the value of the observation it was
+    cut at, and the batch carries the TD(lambda) returns (advantages + values) to fit it on."""
     to = dict(dtype=dtype, device=device)
     n_tasks, horizon, n_eps = episodes.rewards.shape
     rewards = th.as_tensor(episodes.rewards).to(**to)
@@ -119,16 +127,35 @@ def process_episodes(
 
     index, packed_mask = _pack(mask.reshape(n_tasks, -1))
     packed_obs = _gather(obs, index)
-    # Row (t, b) of the flattened axis is t * n_eps + b: step and episode come from the index itself.
-    returns = _gather(discounted_returns(rewards, mask, gamma).reshape(n_tasks, -1), index)
-    packed_values = linear_baseline_values(packed_obs, (index // n_eps).to(dtype), returns, packed_mask)
+    if value_fn is None:
+        # Row (t, b) of the flattened axis is t * n_eps + b: step and episode come from the index itself.
+        returns = _gather(discounted_returns(rewards, mask, gamma).reshape(n_tasks, -1), index)
+        packed_values = linear_baseline_values(packed_obs, (index // n_eps).to(dtype), returns, packed_mask)
+    else:
+        packed_values = value_fn(packed_obs).to(**to) * packed_mask
+        rewards = rewards + gamma * _bootstrap(episodes, value_fn, mask, **to)
     values = th.zeros(n_tasks, horizon * n_eps, **to).scatter_(1, index, packed_values)
 
     advantages = gae_advantages(rewards, values.view_as(rewards), mask, gamma, gae_lambda)
     advantages = _gather(advantages.reshape(n_tasks, -1), index) * packed_mask
+    targets = None if value_fn is None else advantages + packed_values
     if normalize_advantages:
         count = packed_mask.sum(1, keepdim=True).clamp(min=1)
         mean = advantages.sum(1, keepdim=True) / count
         var = ((advantages - mean).pow(2) * packed_mask).sum(1, keepdim=True) / count
         advantages = (advantages - mean) / (var.sqrt() + 1e-8) * packed_mask
-    return Batch(packed_obs, _gather(actions, index), advantages, packed_mask, index % n_eps)
+    return Batch(packed_obs, _gather(actions, index), advantages, packed_mask, index % n_eps, targets)
+
+
+def _bootstrap(
+    episodes: Episodes, value_fn: Callable[[th.Tensor], th.Tensor], mask: th.Tensor, **to: object
+) -> th.Tensor:
+    """[M, T, B]: V(final observation) at the last step of each truncated episode, 0 elsewhere."""
+    bootstrap = th.zeros_like(mask)
+    if episodes.truncated is None or not episodes.truncated.any():
+        return bootstrap
+    truncated = th.as_tensor(episodes.truncated, device=mask.device)
+    final_values = value_fn(th.as_tensor(episodes.final_obs).to(**to)).to(mask.dtype) * truncated
+    last = (mask.sum(1).long() - 1).clamp(min=0)  # [M, B]
+    bootstrap.scatter_(1, last.unsqueeze(1), final_values.unsqueeze(1))
+    return bootstrap

@@ -58,6 +58,10 @@ class Episodes:
     mask: np.ndarray  # [M, T, B] float32
     success: np.ndarray  # [M, B] float64
     collision: np.ndarray  # [M, B] float64
+    # Where the time limit cut an episode (SB3's ``TimeLimit.truncated``) and the observation it was
+    # cut at (``terminal_observation``): what a learned value baseline bootstraps from. None: unknown.
+    truncated: np.ndarray | None = None  # [M, B] bool
+    final_obs: np.ndarray | None = None  # [M, B, obs_dim] float32 (zeros where not truncated)
 
     @property
     def returns(self) -> np.ndarray:
@@ -151,6 +155,8 @@ class TaskSampler:
         lengths = np.zeros(n_envs, dtype=np.int64)
         success = np.full(n_envs, np.nan)
         collision = np.full(n_envs, np.nan)
+        truncated = np.zeros(n_envs, dtype=bool)
+        final_obs = np.zeros((n_envs, obs.reshape(n_envs, -1).shape[1]), dtype=np.float32)
         # Preallocated [t, slot] buffers (doubled when an episode runs longer): the per-step path is
         # one policy forward, one clip, one env step and three row copies.
         buffers = _StepBuffers(n_envs, obs.reshape(n_envs, -1).shape[1], self._low.shape, self._capacity)
@@ -174,13 +180,16 @@ class TaskSampler:
                 for i in np.flatnonzero(finished):
                     success[i] = _flag(infos[i], "is_success")
                     collision[i] = _flag(infos[i], "collision")
+                    if infos[i].get("TimeLimit.truncated", False) and "terminal_observation" in infos[i]:
+                        truncated[i] = True
+                        final_obs[i] = np.reshape(infos[i]["terminal_observation"], -1)
                 active &= ~dones
             t += 1
             if on_step is not None and on_step(locals()) is False:
                 return None
             obs = new_obs
         self._capacity = max(self._capacity, t)  # the next rounds' buffers need not grow
-        return (*buffers.view(t), lengths, success, collision)
+        return (*buffers.view(t), lengths, success, collision, truncated, final_obs)
 
     def _actor(
         self, params: th.Tensor, slot_task: np.ndarray
@@ -229,7 +238,8 @@ class TaskSampler:
 
     @staticmethod
     def _assemble(rounds: list[tuple[Any, ...]], n_tasks: int, n_episodes: int) -> Episodes:
-        """The padded [task, t, episode] arrays of rounds (first job, [t, slot] buffers, lengths, flags)."""
+        """The padded [task, t, episode] arrays of rounds (first job, [t, slot] buffers, lengths, success,
+        collision, truncated, final observation)."""
         horizon = max(r[1].shape[0] for r in rounds)
         obs_dim, act_dim = rounds[0][1].shape[2:], rounds[0][2].shape[2:]
         # Every (task, episode) column is written below, its steps past the round's end as zeros.
@@ -239,8 +249,10 @@ class TaskSampler:
         mask = np.empty((n_tasks, horizon, n_episodes), dtype=np.float32)
         success = np.full((n_tasks, n_episodes), np.nan)
         collision = np.full((n_tasks, n_episodes), np.nan)
+        truncated = np.zeros((n_tasks, n_episodes), dtype=bool)
+        final_obs = np.zeros((n_tasks, n_episodes, *obs_dim), dtype=np.float32)
         # Steps after an episode's end hold the next (discarded) episode's data: masked, never used.
-        for start, r_obs, r_act, r_rew, lengths, r_succ, r_coll in rounds:
+        for start, r_obs, r_act, r_rew, lengths, r_succ, r_coll, r_trunc, r_final in rounds:
             t_round, n_jobs = r_obs.shape[0], min(len(lengths), n_tasks * n_episodes - start)
             valid = (np.arange(t_round)[:, None] < lengths[None, :n_jobs]).astype(np.float32)  # [t, slot]
             columns = ((obs, r_obs), (actions, r_act), (rewards, r_rew[:, :n_jobs] * valid), (mask, valid))
@@ -255,4 +267,6 @@ class TaskSampler:
                     out[task, t_round:, episodes] = 0.0
                 success[task, episodes] = r_succ[slots]
                 collision[task, episodes] = r_coll[slots]
-        return Episodes(obs, actions, rewards, mask, success, collision)
+                truncated[task, episodes] = r_trunc[slots]
+                final_obs[task, episodes] = r_final[slots]
+        return Episodes(obs, actions, rewards, mask, success, collision, truncated, final_obs)

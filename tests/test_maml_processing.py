@@ -201,11 +201,12 @@ def test_assemble_puts_each_job_of_each_round_in_its_column():
             rng.normal(size=(t_round, n_envs, 2)).astype(np.float32),
             rng.normal(size=(t_round, n_envs)).astype(np.float32),
         )
-        rounds.append((start, *buffers, lengths, rng.random(n_envs), rng.random(n_envs)))
+        flags = rng.random(n_envs), rng.random(n_envs), rng.random(n_envs) < 0.5
+        rounds.append((start, *buffers, lengths, *flags, rng.normal(size=(n_envs, d)).astype(np.float32)))
     episodes = TaskSampler._assemble(rounds, n_tasks, n_eps)
     horizon = 9
     assert episodes.obs.shape == (n_tasks, horizon, n_eps, d)
-    for start, r_obs, r_act, r_rew, lengths, r_succ, r_coll in rounds:
+    for start, r_obs, r_act, r_rew, lengths, r_succ, r_coll, r_trunc, r_final in rounds:
         t_round = len(r_obs)
         for slot in range(min(n_envs, n_tasks * n_eps - start)):
             m, b = divmod(start + slot, n_eps)
@@ -217,6 +218,8 @@ def test_assemble_puts_each_job_of_each_round_in_its_column():
             for array in (episodes.obs, episodes.actions, episodes.rewards, episodes.mask):
                 assert (array[m, t_round:, b] == 0).all()
             assert episodes.success[m, b] == r_succ[slot] and episodes.collision[m, b] == r_coll[slot]
+            assert episodes.truncated[m, b] == r_trunc[slot]
+            np.testing.assert_array_equal(episodes.final_obs[m, b], r_final[slot])
 
 
 @pytest.mark.parametrize("layout", ["grouped", "interleaved", "shared"])

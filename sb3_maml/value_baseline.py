@@ -1,0 +1,68 @@
+"""A value network shared by all tasks: the learned alternative to the per-task linear baseline.
+
+The linear baseline (``baseline.py``) is refitted on each task's own 20 episodes, from features linear
+and quadratic in each observation; a value that hinges on the nearest obstacle (a minimum over LIDAR
+beams) is out of its reach, and the fit on its own targets shrinks the advantages it is subtracted from.
+This baseline is the policy's own value head (``net_arch=dict(vf=[...])``, as in PPO), trained across
+tasks by regression on TD(lambda) returns. As in PPO and TRPO with a learned critic, the advantages of
+a batch come from the network as it was before that batch is fitted, so they are never fitted to their
+own noise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch as th
+
+from sb3_maml.policies import MAMLPolicy
+from sb3_maml.returns import Batch
+
+
+class ValueBaseline:
+    """V(s) from ``policy``'s value head, fitted with Adam on minibatches of the iteration's steps.
+
+    :param policy: the policy whose ``mlp_extractor.value_net`` and ``value_net`` give V(s)
+    :param learning_rate: Adam's step size
+    :param n_epochs: passes over an iteration's steps per fit
+    :param batch_size: steps per minibatch
+    """
+
+    def __init__(self, policy: MAMLPolicy, learning_rate: float, n_epochs: int, batch_size: int) -> None:
+        self.policy = policy
+        self.n_epochs = n_epochs
+        self.batch_size = batch_size
+        params = [*policy.mlp_extractor.value_net.parameters(), *policy.value_net.parameters()]
+        self.optimizer = th.optim.Adam(params, lr=learning_rate)
+
+    @th.no_grad()
+    def __call__(self, obs: th.Tensor) -> th.Tensor:
+        """Values [...] of observations [..., obs_dim]."""
+        return self._values(obs)
+
+    def _values(self, obs: th.Tensor) -> th.Tensor:
+        flat = obs.reshape(-1, obs.shape[-1])
+        return self.policy.predict_values(flat).view(obs.shape[:-1])
+
+    def fit(self, batches: Sequence[Batch]) -> float:
+        """Regress V on the ``returns`` of every valid step of ``batches`` (shuffled with the global
+        torch RNG); the mean squared error of the last epoch."""
+        obs = th.cat([b.obs[b.mask > 0] for b in batches])
+        targets = th.cat([_returns(b)[b.mask > 0] for b in batches])
+        n = len(targets)
+        loss_sum = 0.0
+        for _ in range(self.n_epochs):
+            loss_sum = 0.0
+            for rows in th.randperm(n, device=obs.device).split(self.batch_size):
+                loss = th.nn.functional.mse_loss(self._values(obs[rows]), targets[rows])
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                self.optimizer.step()
+                loss_sum += float(loss) * len(rows)
+        return loss_sum / max(n, 1)
+
+
+def _returns(batch: Batch) -> th.Tensor:
+    if batch.returns is None:
+        raise ValueError("ValueBaseline.fit needs batches processed with it (their TD(lambda) returns)")
+    return batch.returns
