@@ -58,7 +58,7 @@ class ValueBaseline:
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 self.optimizer.step()
-                loss_sum += float(loss) * len(rows)
+                loss_sum += float(loss.detach()) * len(rows)
         return loss_sum / max(n, 1)
 
 

@@ -8,7 +8,7 @@
 CarmlNav-v0:
   n_timesteps: !!float 9.6e7
   policy: "MlpPolicy"
-  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU, log_std_init=-0.5)"
+  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[100, 100]), activation_fn=nn.ReLU, log_std_init=-0.5)"
   n_envs: 400
   meta_batch_size: 20
   fast_batch_size: 20
@@ -17,6 +17,9 @@ CarmlNav-v0:
   fast_lr: 0.05
   gamma: 0.99
   gae_lambda: 0.95
+  # A 2x100 value net shared by all tasks (the policy's vf head, as PPO's critic) in place of the
+  # per-task linear baseline, which cannot represent a value that hinges on the nearest obstacle.
+  baseline: "value_net"
   max_kl: 0.05
   cg_iters: 10
   cg_damping: !!float 1e-5
