@@ -194,6 +194,11 @@ class NavConfig:
             )
 
     @property
+    def position_slice(self) -> slice:
+        """Where the robot's (x, y) sits in an observation: right after the LIDAR ranges."""
+        return slice(self.lidar_beams, self.lidar_beams + 2)
+
+    @property
     def reward_params(self) -> dict[str, float]:
         """The resolved parameters of the chosen reward function."""
         return {name: getattr(self, name) for name in get_reward(self.reward).defaults}

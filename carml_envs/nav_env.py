@@ -10,6 +10,7 @@ import numpy as np
 from carml_envs.batch import NavBatch, action_space, observation_space
 from carml_envs.config import NavConfig
 from carml_envs.tasks import NavTask, check_task, sample_tasks
+from carml_envs.vec_env import batched_vec_env
 
 _ZERO = np.zeros(1, dtype=np.int64)
 
@@ -96,6 +97,9 @@ class CarmlNavEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+    # The batched SB3 VecEnv of this env, as a ``vec_env_cls`` (env factories -> VecEnv): what sb3_maml
+    # and sb3_maml.zoo build for a CarmlNav id, found on the env class, so they need not know this package.
+    sb3_vec_env_cls = staticmethod(batched_vec_env)
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:

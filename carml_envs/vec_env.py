@@ -8,9 +8,10 @@ tasks, including SB3's auto-reset (``terminal_observation``, ``TimeLimit.truncat
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import seeding
@@ -210,3 +211,50 @@ class CarmlNavVecEnv(VecEnv):
         if self._renderer is None:
             self._renderer = NavRenderer(self.config, human=False)
         return self._renderer.draw(self._batch, i)
+
+
+def batched_vec_env(env_fns: Sequence[Callable[[], gym.Env]], **vec_env_kwargs: Any) -> VecEnv:
+    """SB3's ``vec_env_cls`` for CarmlNav: one `CarmlNavVecEnv` in place of a list of single envs.
+
+    `CarmlNavEnv` names it as its ``sb3_vec_env_cls``, so ``sb3_maml`` and ``sb3_maml.zoo`` batch
+    CarmlNav ids without knowing this package. One factory is called to read the env's kwargs (the
+    registration's and ``gym.make``'s) and, when ``make_vec_env`` wrapped it in a ``Monitor``, that
+    monitor's file and info keywords (the batch then gets a ``VecMonitor`` writing there); then it is
+    closed. An env with other wrappers on top of the ``Monitor``, or that is not a `CarmlNavEnv`, goes to
+    ``DummyVecEnv`` as usual, wrappers and all.
+    """
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
+
+    from carml_envs.nav_env import CarmlNavEnv
+
+    if not env_fns:
+        raise ValueError("batched_vec_env needs at least one env factory")
+    probe = env_fns[0]()
+    base, spec = probe.unwrapped, probe.unwrapped.spec
+    plain = _only_standard_wrappers(probe.env if isinstance(probe, Monitor) else probe)
+    if not isinstance(base, CarmlNavEnv) or spec is None or not plain:
+        return DummyVecEnv([lambda: probe, *env_fns[1:]], **vec_env_kwargs)
+    kwargs = dict(spec.kwargs)
+    if spec.max_episode_steps is not None and "horizon" not in kwargs:
+        kwargs["horizon"] = spec.max_episode_steps  # as gym.make's TimeLimit would cut it
+    monitor = probe if isinstance(probe, Monitor) else None
+    writer = None if monitor is None else monitor.results_writer
+    filename = writer.file_handler.name if writer is not None else None
+    probe.close()
+    venv = CarmlNavVecEnv(len(env_fns), **kwargs)
+    if monitor is None:
+        return venv
+    return VecMonitor(venv, filename=filename, info_keywords=monitor.info_keywords)
+
+
+def _only_standard_wrappers(env: gym.Env) -> bool:
+    """Whether ``env`` is wrapped by nothing but what ``gym.make`` adds (time limit, order and passive
+    checkers), which the batched env reproduces."""
+    from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
+
+    while isinstance(env, gym.Wrapper):
+        if not isinstance(env, (TimeLimit, OrderEnforcing, PassiveEnvChecker)):
+            return False
+        env = env.env
+    return True

@@ -41,7 +41,7 @@ Predictor = Callable[[np.ndarray], np.ndarray]
 @dataclass(frozen=True)
 class Episode:
     """One evaluation episode: which task, its return, how it ended and the robot's observed (x, y) path
-    (``obs[129:131]``, so scaled to [-1, 1] when the env has ``normalize_obs=True``)."""
+    (``obs[config.position_slice]``, so scaled to [-1, 1] when the env has ``normalize_obs=True``)."""
 
     task: int
     ret: float
@@ -128,9 +128,10 @@ def rollout(venv: VecEnv, predictor: Predictor, task_ids: Sequence[int]) -> list
     if len(task_ids) != n:
         raise ValueError(f"need one task id per sub-env ({n}), got {len(task_ids)}")
     obs = venv.reset()
+    xy = venv.get_attr("config", indices=[0])[0].position_slice
     returns = np.zeros(n)
     lengths = np.zeros(n, dtype=int)
-    paths: list[list[np.ndarray]] = [[o[129:131].copy()] for o in obs]
+    paths: list[list[np.ndarray]] = [[o[xy].copy()] for o in obs]
     episodes: dict[int, Episode] = {}
     while len(episodes) < n:
         obs, rewards, dones, infos = venv.step(predictor(obs))
@@ -140,7 +141,7 @@ def rollout(venv: VecEnv, predictor: Predictor, task_ids: Sequence[int]) -> list
             returns[i] += rewards[i]
             lengths[i] += 1
             last = infos[i].get("terminal_observation", obs[i]) if dones[i] else obs[i]
-            paths[i].append(np.asarray(last[129:131], dtype=np.float64).copy())
+            paths[i].append(np.asarray(last[xy], dtype=np.float64).copy())
             if dones[i]:
                 episodes[i] = Episode(
                     task_ids[i], float(returns[i]), classify(infos[i]), int(lengths[i]), np.array(paths[i])
@@ -228,14 +229,15 @@ def evaluate_model(
     return [summarize(episodes, name, algo, "-")]
 
 
-def maml_episodes(episodes: Any) -> list[Episode]:
-    """sb3_maml's padded ``Episodes`` [task, t, episode] as a flat list of ``Episode`` records."""
+def maml_episodes(episodes: Any, xy: slice) -> list[Episode]:
+    """sb3_maml's padded ``Episodes`` [task, t, episode] as a flat list of ``Episode`` records; ``xy``: where
+    the robot's position sits in an observation."""
     returns, lengths = episodes.returns, episodes.lengths
     out = []
     for m in range(returns.shape[0]):
         for b in range(returns.shape[1]):
             info = {"collision": episodes.collision[m, b] == 1, "is_success": episodes.success[m, b] == 1}
-            path = episodes.obs[m, : lengths[m, b], b, 129:131].astype(np.float64)
+            path = episodes.obs[m, : lengths[m, b], b, xy].astype(np.float64)
             out.append(Episode(m, float(returns[m, b]), classify(info), int(lengths[m, b]), path))
     return out
 
@@ -265,7 +267,7 @@ def evaluate_maml(
         if k not in steps:
             continue
         if args.stochastic:
-            records = maml_episodes(episodes)
+            records = maml_episodes(episodes, venv.config.position_slice)
         else:
             records = episodes_on_tasks(
                 per_task_predictor(model.policy, params), tasks, env_kwargs, args.seed

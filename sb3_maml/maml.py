@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import importlib
 import io
 import numbers
 import os
@@ -21,7 +20,6 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.vec_env import VecEnv
@@ -36,6 +34,7 @@ from sb3_maml.returns import Batch, process_episodes
 from sb3_maml.sampler import Episodes, TaskSampler
 from sb3_maml.trpo import trpo_step
 from sb3_maml.value_baseline import ValueBaseline
+from sb3_maml.vec_envs import VecEnvClass, make_meta_vec_env
 
 SelfMAML = TypeVar("SelfMAML", bound="MAML")
 
@@ -53,6 +52,17 @@ def _vec_has(env: VecEnv, name: str) -> bool:
     return hasattr(env.unwrapped, name)
 
 
+def _wrapped_has(env: gym.Env, name: str) -> bool:
+    """Whether ``env`` or any wrapper down to the unwrapped env offers ``name`` (gymnasium's
+    ``get_wrapper_attr`` lookup, which is also how a ``DummyVecEnv`` finds it)."""
+    while True:
+        if hasattr(env, name):  # a gymnasium Wrapper forwards no attributes: each level is asked
+            return True
+        if not isinstance(env, gym.Wrapper):
+            return False
+        env = env.env
+
+
 def check_meta_env(env: gym.Env | VecEnv) -> None:
     """Raise TypeError/ValueError unless ``env`` has Box observation and action spaces and the task API."""
     if not isinstance(env, (gym.Env, VecEnv)):
@@ -64,7 +74,7 @@ def check_meta_env(env: gym.Env | VecEnv) -> None:
     if isinstance(env, VecEnv):
         has = lambda name: _vec_has(env, name)  # noqa: E731
     else:
-        has = lambda name: hasattr(env.unwrapped, name)  # noqa: E731
+        has = lambda name: _wrapped_has(env, name)  # noqa: E731
     missing = [] if has("sample_tasks") else ["sample_tasks(n)"]
     if not any(has(name) for name in _SET_TASK_NAMES):
         missing.append("reset_task(task) (or set_task(task))")
@@ -72,23 +82,6 @@ def check_meta_env(env: gym.Env | VecEnv) -> None:
         raise ValueError(
             f"MAML needs an env whose unwrapped env offers the task API; missing: {', '.join(missing)}"
         )
-
-
-def is_carml_nav_id(env_id: str) -> bool:
-    """Whether an env id (optionally ``module:``-qualified) names a CarmlNav env."""
-    return env_id.rpartition(":")[2].startswith("CarmlNav")
-
-
-def make_meta_vec_env(env_id: str, n_envs: int) -> VecEnv:
-    """A VecEnv for an env id: ``CarmlNavVecEnv`` for CarmlNav ids, otherwise SB3's ``make_vec_env``."""
-    module, _, name = env_id.rpartition(":")
-    if is_carml_nav_id(env_id):
-        import carml_envs
-
-        if module:
-            importlib.import_module(module)
-        return carml_envs.CarmlNavVecEnv(n_envs, **(gym.spec(name).kwargs or {}))
-    return make_vec_env(env_id, n_envs=n_envs)
 
 
 class MAML(BaseAlgorithm):
@@ -116,10 +109,11 @@ class MAML(BaseAlgorithm):
     ``evaluate_adaptation`` reset it once first if no reset has happened since seeding.
 
     :param policy: the policy model to use (``"MlpPolicy"`` or a ``MAMLPolicy`` subclass)
-    :param env: an env id, env or VecEnv whose unwrapped env offers ``sample_tasks(n)`` and
-        ``reset_task(task)`` (or ``set_task``), with a Box action space. An id becomes a
-        ``CarmlNavVecEnv(meta_batch_size * fast_batch_size)`` for CarmlNav ids, otherwise
-        ``make_vec_env(id, fast_batch_size)``
+    :param env: an env id, env or VecEnv offering ``sample_tasks(n)`` and ``reset_task(task)`` (or
+        ``set_task``) on the env or one of its wrappers, with Box spaces. An id becomes
+        ``meta_batch_size * fast_batch_size`` slots of the env's own batched VecEnv if its class declares
+        one (``sb3_vec_env_cls``, as ``CarmlNavEnv`` does; see ``sb3_maml.vec_envs``), otherwise
+        ``fast_batch_size`` envs in ``vec_env_cls``
     :param fast_lr: inner-loop step size alpha; a float or a schedule of the remaining progress
     :param num_inner_steps: number of inner policy-gradient steps (each on freshly sampled episodes);
         0 trains the meta-policy itself with TRPO on the task distribution, the MAML paper's
@@ -164,6 +158,9 @@ class MAML(BaseAlgorithm):
         default because one thread
         was fastest on a 2-core machine (extra threads fight numpy and each other); None leaves torch's
         setting alone
+    :param env_kwargs: keyword arguments of ``gym.make`` for an env id
+    :param vec_env_cls: the VecEnv class for an env id (SB3's ``vec_env_cls``, e.g. ``SubprocVecEnv``);
+        None: the env's declared batched VecEnv, else ``DummyVecEnv``
     :param _init_setup_model: whether or not to build the network at the creation of the instance
     """
 
@@ -200,6 +197,8 @@ class MAML(BaseAlgorithm):
         cg_subsample: float = 1.0,
         curvature_dtype: str | th.dtype | None = None,
         torch_threads: int | None = 1,
+        env_kwargs: dict[str, Any] | None = None,
+        vec_env_cls: VecEnvClass | None = None,
         _init_setup_model: bool = True,
     ) -> None:
         _check_hyperparameters(locals())
@@ -209,9 +208,14 @@ class MAML(BaseAlgorithm):
         gamma, gae_lambda, max_kl, cg_damping, cg_subsample, ls_backtrack_ratio, vf_learning_rate = map(
             float, (gamma, gae_lambda, max_kl, cg_damping, cg_subsample, ls_backtrack_ratio, vf_learning_rate)
         )
+        if env_kwargs is not None and not isinstance(env_kwargs, dict):
+            raise TypeError(f"env_kwargs must be a dict, got {type(env_kwargs).__name__}")
+        if (env_kwargs is not None or vec_env_cls is not None) and not isinstance(env, str):
+            raise ValueError(
+                "env_kwargs and vec_env_cls apply to an env id only; pass the env built with them"
+            )
         if isinstance(env, str):
-            n_envs = meta_batch_size * fast_batch_size if is_carml_nav_id(env) else fast_batch_size
-            env = make_meta_vec_env(env, n_envs)
+            env = make_meta_vec_env(env, meta_batch_size, fast_batch_size, env_kwargs, vec_env_cls)
         if env is not None:
             check_meta_env(env)
         super().__init__(

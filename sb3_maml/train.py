@@ -18,7 +18,7 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--env", default="CarmlNav-v0", help="env id (CarmlNav ids get a CarmlNavVecEnv)")
+    parser.add_argument("--env", default="CarmlNav-v0", help="env id (with the task API)")
     parser.add_argument("--iterations", type=int, default=5, help="meta-iterations (at the horizon's length)")
     parser.add_argument("--meta-batch-size", type=int, default=10, help="tasks per meta-iteration")
     parser.add_argument("--fast-batch-size", type=int, default=10, help="episodes per task and step")
@@ -38,6 +38,7 @@ def main(argv: list[str] | None = None) -> None:
 
     from sb3_maml import MAML
     from sb3_maml.malloc import keep_freed_memory
+    from sb3_maml.sampler import episode_step_limit
 
     keep_freed_memory()
 
@@ -56,7 +57,7 @@ def main(argv: list[str] | None = None) -> None:
         verbose=1,
     )
     # Upper bound of transitions per meta-iteration: every env stepped for a whole horizon, per step.
-    horizon = model.env.get_attr("config", indices=[0])[0].horizon if "CarmlNav" in args.env else 100
+    horizon = episode_step_limit(model.env)
     rounds = -(-args.meta_batch_size * args.fast_batch_size // model.env.num_envs)
     per_iteration = (args.num_inner_steps + 1) * rounds * model.env.num_envs * horizon
     start = time.perf_counter()

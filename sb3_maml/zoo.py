@@ -14,8 +14,9 @@ Also added: MAML's optuna sampler in rl_zoo3's sampler table (``-optimize``); th
 rl_zoo3's evaluation env, which rl_zoo3 2.9 drops; ``strip_for_acting``, the small copies that ``make ship``
 puts in ``trained_agents/``. And for training on CarmlNav (any algorithm, e.g. ``--algo ppo``): rl_zoo3
 builds a ``DummyVecEnv`` of Monitor-wrapped single envs, a Python loop per step. Through rl_zoo3's own hook
-for special vector envs (``ExperimentManager.default_vec_env_cls``) the same envs become one batched
-``CarmlNavVecEnv`` (same transitions, same env kwargs and seed, episodes still written to rl_zoo3's monitor
+for special vector envs (``ExperimentManager.default_vec_env_cls``) the same envs become the env's own
+batched VecEnv where its class declares one (``sb3_maml.vec_envs.auto_vec_env``; for CarmlNav one
+``CarmlNavVecEnv``: same transitions, same env kwargs and seed, episodes still written to rl_zoo3's monitor
 file), which is what MAML's sampler is built for and what makes an on-policy baseline with hundreds of envs
 affordable. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's default.
 """
@@ -23,14 +24,13 @@ affordable. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's
 from __future__ import annotations
 
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
-import gymnasium as gym
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import TensorBoardOutputFormat
-from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecMonitor
+
+from sb3_maml.vec_envs import auto_vec_env
 
 SCRIPTS = ("train", "enjoy")
 ALGO_NAMES = ("maml", "pretrained")
@@ -142,35 +142,6 @@ class StopAfterMetaIterations(BaseCallback):
         return self.meta_iterations_started <= self.max_meta_iterations
 
 
-def _is_carml_env(env: gym.Env) -> bool:
-    import carml_envs
-
-    return isinstance(env.unwrapped, carml_envs.CarmlNavEnv)
-
-
-def carml_vec_env(env_fns: Sequence[Callable[[], gym.Env]], **vec_env_kwargs: Any) -> VecEnv:
-    """Replace rl_zoo3's list of single CarmlNav envs by one batched ``CarmlNavVecEnv``.
-
-    rl_zoo3 hands over the env factories that ``make_vec_env`` built (``gym.make`` with the YAML's
-    ``env_kwargs``, then ``Monitor``); one is called to read the env's kwargs and monitor file, then
-    closed. Envs that are not CarmlNav, or carry an extra ``env_wrapper``, go to ``DummyVecEnv`` as usual.
-    """
-    import carml_envs
-
-    if not env_fns:
-        raise ValueError("carml_vec_env needs at least one env factory")
-    probe = env_fns[0]()
-    if not isinstance(probe, Monitor) or not _is_carml_env(probe) or probe.unwrapped.spec is None:
-        return DummyVecEnv([lambda: probe, *env_fns[1:]], **vec_env_kwargs)
-    kwargs = dict(probe.unwrapped.spec.kwargs)
-    writer = probe.results_writer
-    filename = writer.file_handler.name if writer is not None else None
-    info_keywords = probe.info_keywords
-    probe.close()
-    venv = carml_envs.CarmlNavVecEnv(len(env_fns), **kwargs)
-    return VecMonitor(venv, filename=filename, info_keywords=info_keywords)
-
-
 def strip_for_acting(algo: str, src: str, dst: str) -> None:
     """Save a copy of an rl_zoo3 checkpoint that acts exactly as ``src`` and weighs little. For an
     off-policy algorithm (TD3, SAC, ...) the critics and target networks are zeroed and the optimizers'
@@ -244,7 +215,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     from rl_zoo3.train import train
 
     if script == "train":
-        ExperimentManager.default_vec_env_cls = staticmethod(carml_vec_env)  # type: ignore[assignment]
+        ExperimentManager.default_vec_env_cls = staticmethod(auto_vec_env)  # type: ignore[assignment]
         _eval_env_gets_yaml_env_kwargs(ExperimentManager)
     sys.argv = [f"sb3_maml.zoo {script}", *zoo_args]
     {"train": train, "enjoy": enjoy}[script]()

@@ -477,15 +477,61 @@ def test_hyperparameters_accept_numpy_reals_but_not_bools():
         tiny_model(fast_lr=np.bool_(True))
 
 
-def test_only_ids_whose_name_starts_with_carmlnav_get_the_meta_batch_of_envs():
-    from sb3_maml.maml import is_carml_nav_id
+class BatchedPointNavEnv(PointNavEnv):
+    """The point env declaring a batched VecEnv, as an env package would (``sb3_vec_env_cls``)."""
 
-    assert is_carml_nav_id("CarmlNav-v0") and is_carml_nav_id("carml_envs:CarmlNav-v0")
-    assert not is_carml_nav_id("PointNotCarmlNav-v0") and not is_carml_nav_id("carml:Point-v0")
-    if "PointNotCarmlNav-v0" not in gym.registry:
-        gym.register("PointNotCarmlNav-v0", entry_point=PointNavEnv, max_episode_steps=HORIZON)
-    model = MAML("MlpPolicy", "PointNotCarmlNav-v0", meta_batch_size=3, fast_batch_size=2)
-    assert model.env.num_envs == 2  # fast_batch_size copies, as for any non-CarmlNav id
+    sb3_vec_env_cls = staticmethod(lambda env_fns, **kwargs: PointNavVecEnv(len(env_fns)))
+
+
+def test_an_id_gets_the_meta_batch_of_its_declared_batched_vec_env_else_fast_batch_size_copies():
+    for name, entry_point in (("PointPlain-v0", PointNavEnv), ("PointBatched-v0", BatchedPointNavEnv)):
+        if name not in gym.registry:
+            gym.register(name, entry_point=entry_point, max_episode_steps=HORIZON)
+    plain = MAML("MlpPolicy", "PointPlain-v0", meta_batch_size=3, fast_batch_size=2)
+    assert isinstance(plain.env, DummyVecEnv) and plain.env.num_envs == 2
+    batched = MAML("MlpPolicy", "PointBatched-v0", meta_batch_size=3, fast_batch_size=2)
+    assert isinstance(batched.env, PointNavVecEnv) and batched.env.num_envs == 6
+    # vec_env_cls overrides the declared one; env_kwargs reach gym.make.
+    chosen = MAML("MlpPolicy", "PointBatched-v0", fast_batch_size=2, vec_env_cls=DummyVecEnv,
+                  env_kwargs={"max_episode_steps": 7})  # fmt: skip
+    assert isinstance(chosen.env, DummyVecEnv) and chosen.env.num_envs == 2
+    assert chosen.env.envs[0].spec.max_episode_steps == 7
+    with pytest.raises(ValueError, match="env id only"):
+        MAML("MlpPolicy", PointNavVecEnv(2), env_kwargs={"max_episode_steps": 7})
+    with pytest.raises(TypeError, match="env_kwargs must be a dict"):
+        MAML("MlpPolicy", "PointPlain-v0", env_kwargs=[("max_episode_steps", 7)])
+
+
+class TaskWrapper(gym.Wrapper):
+    """Adds the task API to an env without one: the usual way to adapt a third-party env."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self._point = PointNavEnv()
+
+    def sample_tasks(self, n: int) -> list:
+        return self._point.sample_tasks(n)
+
+    def reset_task(self, task) -> None:
+        self.env.unwrapped.reset_task(task)
+
+
+def test_a_wrapper_that_adds_the_task_api_is_accepted_as_an_env_and_inside_a_vec_env():
+    model = MAML("MlpPolicy", TaskWrapper(PointNavEnv()), meta_batch_size=2, fast_batch_size=2, seed=0)
+    model.learn(1)
+    MAML("MlpPolicy", DummyVecEnv([lambda: TaskWrapper(PointNavEnv())]), meta_batch_size=2, fast_batch_size=2)
+
+
+def test_the_algorithm_core_imports_no_env_package_and_finds_carmlnav_through_its_entry_point():
+    code = (
+        "import sys; import sb3_maml, sb3_maml.maml, sb3_maml.vec_envs; "
+        "assert 'carml_envs' not in sys.modules, 'sb3_maml imported carml_envs'; "
+        "from sb3_maml import MAML; "
+        "m = MAML('MlpPolicy', 'CarmlNav-v0', meta_batch_size=2, fast_batch_size=2); "
+        "print(type(m.env).__name__, m.env.num_envs)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.split() == ["CarmlNavVecEnv", "4"]
 
 
 def test_progress_bar_and_stock_eval_callback_work(tmp_path):

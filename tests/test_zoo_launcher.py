@@ -12,7 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 import carml_envs
 from sb3_maml import MAML
-from sb3_maml.zoo import StopAfterMetaIterations, carml_vec_env, main, register_maml, sample_maml_params
+from sb3_maml.zoo import StopAfterMetaIterations, auto_vec_env, main, register_maml, sample_maml_params
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -72,7 +72,7 @@ def test_rl_zoo3_optimize_runs_maml_trials_scored_on_the_yamls_env(tmp_path):
 def test_batched_env_gives_rl_zoo3s_transitions(tmp_path):
     kwargs = {"reward": "r2", "horizon": 25}
     ours = make_vec_env(
-        "CarmlNav-v0", 3, seed=7, env_kwargs=kwargs, monitor_dir=str(tmp_path), vec_env_cls=carml_vec_env
+        "CarmlNav-v0", 3, seed=7, env_kwargs=kwargs, monitor_dir=str(tmp_path), vec_env_cls=auto_vec_env
     )
     reference = make_vec_env("CarmlNav-v0", 3, seed=7, env_kwargs=kwargs, vec_env_cls=DummyVecEnv)
     assert isinstance(ours, VecMonitor) and isinstance(ours.venv, carml_envs.CarmlNavVecEnv)
@@ -97,7 +97,7 @@ def test_batched_env_gives_rl_zoo3s_transitions(tmp_path):
 
 
 def test_other_envs_keep_rl_zoo3s_default():
-    venv = make_vec_env("Pendulum-v1", 2, seed=0, vec_env_cls=carml_vec_env)
+    venv = make_vec_env("Pendulum-v1", 2, seed=0, vec_env_cls=auto_vec_env)
     assert isinstance(venv, DummyVecEnv) and venv.num_envs == 2
 
 
