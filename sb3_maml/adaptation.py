@@ -1,4 +1,5 @@
-"""Test-time adaptation: the inner loop alone, and the adapted policy it returns."""
+"""Test-time adaptation: the training's inner loop (``MAML.inner_loop``) alone, and the adapted policy it
+returns."""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_maml.meta_objective import inner_step
 from sb3_maml.policies import MAMLPolicy
 from sb3_maml.sampler import Episodes, TaskSampler
 
@@ -64,8 +64,7 @@ def adaptation_path(
     if not isinstance(num_steps, (int, np.integer)) or num_steps < 0:
         raise ValueError(f"num_steps must be an integer >= 0, got {num_steps!r}")
     n_episodes = model.fast_batch_size if n_episodes is None else n_episodes
-    if fast_lr is None:
-        fast_lr = float(model.lr_schedule(model._current_progress_remaining))
+    inner_loop = model.inner_loop(fast_lr)
     sampler = TaskSampler(env, model.policy)
     params = model.policy.get_flat_actor_params().expand(len(tasks), -1)
     for k in range(num_steps + 1):
@@ -73,4 +72,4 @@ def adaptation_path(
         yield k, params, episodes
         if k < num_steps:
             batch = model.process_episodes(episodes)
-            params = inner_step(model.policy, params, batch, fast_lr, model.inner_loss)[0].detach()
+            params = inner_loop.step(params, batch).adapted

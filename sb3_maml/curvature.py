@@ -7,8 +7,8 @@ graphs hold every intermediate (most of a meta-iteration's memory) and the doubl
 third of its time on elementwise bookkeeping. For an MLP of ``Linear`` layers and ReLU / Tanh /
 Identity activations (the paper's policy), the same products follow in closed form from Pearlmutter's
 R-operator (forward-over-reverse differentiation) applied to the per-task batched forward, on the
-layer outputs alone; ``MetaObjective`` uses this where the policy allows it and autograd otherwise,
-and the tests check one against the other and against finite differences.
+layer outputs alone. This is the closed-form implementation of ``sb3_maml.derivatives.Derivatives``
+(autograd is the other); the tests check one against the other and against finite differences.
 
 Notation, per task (row-vector convention, x_0 = observations): linear layers z = x W^T + b,
 activations x = phi(z), mean mu = last output; log-stds s; z_a = (a - mu_a) / sigma_a. A loss
@@ -24,23 +24,23 @@ pass (R{d mu} = l'' R{lp} e + l' R{e}), using the backward signals kept from the
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any
 
 import torch as th
 from torch import nn
 
+from sb3_maml.derivatives import Gradient
+from sb3_maml.mlp_plan import LinearStep, layer_plan
+from sb3_maml.objectives import StepLoss
 from sb3_maml.policies import MAMLPolicy, gaussian_log_prob
+from sb3_maml.returns import Batch
 
-# Activations whose first and second derivatives are functions of their output y.
+# The activations of the closed form: their first and second derivatives are functions of their output.
 _ACTIVATIONS = {nn.ReLU: "relu", nn.Tanh: "tanh", nn.Identity: "identity"}
 # Rows (tasks x steps) processed at once: bounds the temporaries of a product to ~6.5 MB per
 # 100-unit layer without making the batched matrix products small.
 _CHUNK_ROWS = 1 << 14
-
-# (l'_t, l''_t) [M, N] of a loss from the log-probabilities [m, N] of the tasks in a chunk.
-DerivativeFn = Callable[[th.Tensor, slice], tuple[th.Tensor, th.Tensor | None]]
 
 
 def _slope(kind: str, x: th.Tensor, slope: th.Tensor) -> th.Tensor:
@@ -109,23 +109,26 @@ class MLPDerivatives:
     product runs over chunks of tasks, so its temporaries stay bounded, with in-place updates.
     """
 
+    closed_form = True
+
     def __init__(self, policy: MAMLPolicy, ops: list[_Op]) -> None:
         self.sizes = list(policy.actor_sizes)
         self.shapes = [tuple(s) for s in policy.actor_shapes]
         self.log_std = policy.actor_names.index("log_std")
+        self.log_std_slice = policy.log_std_slice
         self.ops = ops
 
     @classmethod
     def for_policy(cls, policy: MAMLPolicy) -> MLPDerivatives | None:
-        plan = getattr(policy, "_batched_layers", None)
+        plan = layer_plan(policy)
         if plan is None:
             return None
         ops = []
-        for kind, item in plan:
-            if kind == "linear":
-                ops.append(_Op("linear", *item))
-            elif type(item) in _ACTIVATIONS:
-                ops.append(_Op(_ACTIVATIONS[type(item)]))
+        for step in plan:
+            if isinstance(step, LinearStep):
+                ops.append(_Op("linear", step.weight, step.bias))
+            elif type(step) in _ACTIVATIONS:
+                ops.append(_Op(_ACTIVATIONS[type(step)]))
             else:
                 return None
         if not ops or ops[0].kind != "linear":
@@ -248,25 +251,16 @@ class MLPDerivatives:
         return params[self.log_std].unsqueeze(1)  # [m, 1, A]
 
     # --- public ----------------------------------------------------------------------------------
-    def gradient(
-        self,
-        flat: th.Tensor,
-        obs: th.Tensor,
-        actions: th.Tensor,
-        derivatives: DerivativeFn,
-        keep: bool = False,
-        means: list[th.Tensor] | None = None,
-    ) -> tuple[th.Tensor, list[Linearization]]:
-        """Per-task gradient [M, P] of sum_t l_t(log pi(a_t | s_t)), with (l', l'') =
-        ``derivatives(log_prob, tasks)`` per step; with ``keep`` also what ``hvp`` reads, per chunk;
-        each chunk's means are appended to ``means`` if given."""
-        grads, kept = [], []
-        obs = obs.reshape(obs.shape[0], obs.shape[1], -1).to(flat.dtype)
+    def gradient(self, flat: th.Tensor, batch: Batch, loss: StepLoss, keep: bool = False) -> Gradient:
+        """Per-task gradient [M, P] of ``loss`` (its l', l'' per step from ``loss.step_derivatives``),
+        the pass's log-probabilities and means; with ``keep`` the loss's Hessian product there."""
+        grads, kept, means, log_probs = [], [], [], []
+        obs = batch.obs.reshape(batch.obs.shape[0], batch.obs.shape[1], -1).to(flat.dtype)
+        actions = batch.actions
         for tasks in self._chunks(flat.shape[0], obs.shape[1]):
             params = self._split(flat[tasks])
             mean, inputs, slopes, second = self._forward(params, obs[tasks], hessian=keep)
-            if means is not None:
-                means.append(mean)
+            means.append(mean)
             log_std = self._log_std(params)
             inv_var = th.exp(-2 * log_std)
             e = (actions[tasks] - mean) * inv_var
@@ -274,7 +268,8 @@ class MLPDerivatives:
             # The policy's own formula, so that a ratio against log-probabilities computed elsewhere
             # (the line search's) is exactly 1 at the same parameters.
             log_prob = gaussian_log_prob(mean, log_std.squeeze(1), actions[tasks])
-            d1, d2 = derivatives(log_prob, tasks)
+            log_probs.append(log_prob)
+            d1, d2 = loss.step_derivatives(log_prob, tasks)
             n = len(self.ops)
             lin = Linearization(
                 tasks, params, inputs, slopes, inv_var, None, [None] * n, [None] * n, e, q, d1, d2
@@ -285,7 +280,8 @@ class MLPDerivatives:
             grads.append(self._join(out))
             if keep:
                 kept.append(lin)
-        return th.cat(grads), kept
+        curvature = HessianProduct(self, kept) if keep else None
+        return Gradient(th.cat(grads), th.cat(log_probs), th.cat(means), curvature)
 
     def mean(self, flat: th.Tensor, obs: th.Tensor) -> th.Tensor:
         """The action means [M, N, A] under ``flat``, chunk by chunk (bounded temporaries)."""
@@ -315,10 +311,11 @@ class MLPDerivatives:
 
     def fisher(
         self, flat: th.Tensor, obs: th.Tensor, weight: th.Tensor, dtype: th.dtype | None = None
-    ) -> list[Linearization]:
-        """What ``fisher_vp`` reads at ``flat``: the Fisher sum_t weight_t J_t^T diag(sigma^-2) J_t on the
-        network (J_t = d mu_t / d theta) and 2 sum_t weight_t on the log-stds, which is the Hessian of
-        sum_t weight_t KL(pi_flat || pi_theta)(s_t) at theta = flat."""
+    ) -> FisherProduct:
+        """v -> F v at ``flat``, with products in ``dtype`` (default the parameters'). F is the Fisher
+        sum_t weight_t J_t^T diag(sigma^-2) J_t on the network (J_t = d mu_t / d theta) and
+        2 sum_t weight_t on the log-stds, which is the Hessian of sum_t weight_t KL(pi_flat || pi_theta)(s_t)
+        at theta = flat."""
         kept = []
         obs = obs.reshape(obs.shape[0], obs.shape[1], -1).to(flat.dtype)
         for tasks in self._chunks(flat.shape[0], obs.shape[1]):
@@ -326,7 +323,7 @@ class MLPDerivatives:
             _, inputs, slopes, _ = self._forward(params, obs[tasks], hessian=False)
             inv_var = th.exp(-2 * self._log_std(params))
             kept.append(Linearization(tasks, params, inputs, slopes, inv_var, weight[tasks]).to(dtype))
-        return kept
+        return FisherProduct(self, kept)
 
     def fisher_vp(self, linearizations: list[Linearization], vectors: th.Tensor) -> th.Tensor:
         """Per-task Fisher (see ``fisher``) times vectors [M, P], as ``hvp`` for dtypes."""
@@ -353,3 +350,14 @@ class HessianProduct:
 
     def to(self, dtype: th.dtype | None) -> HessianProduct:
         return HessianProduct(self.derivatives, [lin.to(dtype) for lin in self.linearizations])
+
+
+@dataclass
+class FisherProduct:
+    """v -> F v at kept linearizations (``MLPDerivatives.fisher_vp`` as a callable)."""
+
+    derivatives: MLPDerivatives
+    linearizations: list[Linearization]
+
+    def __call__(self, vectors: th.Tensor) -> th.Tensor:
+        return self.derivatives.fisher_vp(self.linearizations, vectors)

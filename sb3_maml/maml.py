@@ -25,7 +25,8 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_maml.adaptation import AdaptedPolicy, adaptation_path
-from sb3_maml.curvature import MLPDerivatives
+from sb3_maml.derivatives import derivatives_for
+from sb3_maml.inner_loop import InnerLoop
 from sb3_maml.malloc import release_freed_memory
 from sb3_maml.meta_objective import MetaObjective
 from sb3_maml.objectives import INNER_LOSSES
@@ -258,8 +259,9 @@ class MAML(BaseAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        # Again here: MAML.load(..., curvature_dtype=...) sets the attribute without the constructor.
-        self.curvature_dtype = _dtype_name(getattr(self, "curvature_dtype", None))
+        # Again here: MAML.load(..., name=value) sets attributes without the constructor.
+        _check_hyperparameters({name: getattr(self, name) for name in _HYPERPARAMETERS})
+        self.curvature_dtype = _dtype_name(self.curvature_dtype)
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self.policy = self.policy_class(  # type: ignore[assignment]
@@ -268,7 +270,9 @@ class MAML(BaseAlgorithm):
         if not isinstance(self.policy, MAMLPolicy):
             raise TypeError(f"MAML needs a MAMLPolicy (or subclass), got {type(self.policy).__name__}")
         self.policy = self.policy.to(self.device)
-        if self.curvature_dtype is not None and MLPDerivatives.for_policy(self.policy) is None:
+        # The derivative engine, chosen once: closed form for a plain MLP, autograd otherwise.
+        self.derivatives = derivatives_for(self.policy)
+        if self.curvature_dtype is not None and not self.derivatives.closed_form:
             raise ValueError(
                 f"curvature_dtype={self.curvature_dtype!r} needs the closed-form derivatives: an actor "
                 "MLP of Linear and ReLU / Tanh / Identity layers"
@@ -326,7 +330,8 @@ class MAML(BaseAlgorithm):
             raise ValueError(f"{path} is not an SB3 checkpoint (no data in the zip): {error}") from error
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_sampler", "_seed_reset_pending", "value_baseline"]
+        excluded = ("_sampler", "_seed_reset_pending", "value_baseline", "derivatives")
+        return [*super()._excluded_save_params(), *excluded]
 
     def set_random_seed(self, seed: int | None = None) -> None:
         """Seed the RNGs and the env; the env's seeds take effect at its next reset (SB3's VecEnv)."""
@@ -383,10 +388,16 @@ class MAML(BaseAlgorithm):
 
         return on_step
 
-    def train(self) -> None:
-        """One TRPO step on the meta-objective prepared by the current meta-iteration."""
-        objective = self._objective
-        theta = objective.theta_old.detach()
+    def inner_loop(self, fast_lr: float | None = None) -> InnerLoop:
+        """The inner loop with this model's derivative engine and inner loss, at ``fast_lr`` (default: the
+        schedule's current value): what training, ``adapt`` and evaluation all adapt with."""
+        if fast_lr is None:
+            fast_lr = float(self.lr_schedule(self._current_progress_remaining))
+        return InnerLoop(self.derivatives, fast_lr, self.inner_loss)
+
+    def train(self, objective: MetaObjective) -> None:
+        """One TRPO step on ``objective``, the current meta-iteration's meta-objective."""
+        theta = objective.theta_old
         loss_before = objective.loss_old
         gradient = objective.gradient()
         result = trpo_step(
@@ -416,52 +427,52 @@ class MAML(BaseAlgorithm):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if not result.accepted:
             self.logger.record("train/rejected_because", result.reason, exclude="tensorboard")
-        self._objective = None
 
     def _meta_iteration(self, callback: BaseCallback) -> bool:
         """Sample, adapt, sample again, TRPO; False if a callback stopped training."""
         sampler, on_step = self._get_sampler(), self._step_hook(callback)
         callback.on_rollout_start()
         tasks = self.sample_tasks(self.meta_batch_size)
-        fast_lr = float(self.lr_schedule(self._current_progress_remaining))
+        inner_loop = self.inner_loop()
         theta = self.policy.get_flat_actor_params()
-        objective = MetaObjective(
-            self.policy,
-            theta,
-            fast_lr,
-            self.inner_loss,
-            self.first_order,
-            self.cg_subsample,
-            curvature_dtype=_as_dtype(self.curvature_dtype),
-        )
         timings = {"sample": 0.0, "inner": 0.0, "outer": 0.0}
-        first_episodes, batches = None, []
+        first_episodes, steps = None, []
+        params = theta
         for _ in range(self.num_inner_steps):
             start = time.perf_counter()
-            episodes = sampler.sample(tasks, objective.adapted_params, self.fast_batch_size, on_step)
+            episodes = sampler.sample(tasks, params, self.fast_batch_size, on_step)
             if episodes is None:
                 return False
             batch = self.process_episodes(episodes)
-            batches.append(batch)
             first_episodes = episodes if first_episodes is None else first_episodes
             timings["sample"] += time.perf_counter() - start
             start = time.perf_counter()
-            objective.add_inner_batch(batch)
+            steps.append(inner_loop.step(params, batch, keep_curvature=not self.first_order))
+            params = steps[-1].adapted
             timings["inner"] += time.perf_counter() - start
         start = time.perf_counter()
-        valid_episodes = sampler.sample(tasks, objective.adapted_params, self.fast_batch_size, on_step)
+        valid_episodes = sampler.sample(tasks, params, self.fast_batch_size, on_step)
         if valid_episodes is None:
             return False
         valid_batch = self.process_episodes(valid_episodes)
         timings["sample"] += time.perf_counter() - start
         callback.on_rollout_end()
         start = time.perf_counter()
-        objective.set_valid_batch(valid_batch)
-        self._objective = objective
-        self.train()
+        objective = MetaObjective(
+            inner_loop,
+            theta,
+            steps,
+            valid_batch,
+            self.first_order,
+            self.cg_subsample,
+            _as_dtype(self.curvature_dtype),
+        )
+        self.train(objective)
+        del objective  # its curvature is the iteration's largest memory: freed before the value fit
         timings["outer"] += time.perf_counter() - start
         if self.value_baseline is not None:
             start = time.perf_counter()
+            batches = [step.batch for step in steps]
             self.logger.record("train/value_loss", self.value_baseline.fit([*batches, valid_batch]))
             timings["value"] = time.perf_counter() - start
         # With no inner step the validation episodes are the meta-policy's own: before = after.
@@ -620,6 +631,14 @@ def _dtype_name(dtype: str | th.dtype | None) -> str | None:
 
 def _as_dtype(name: str | None) -> th.dtype | None:
     return None if name is None else getattr(th, name)
+
+
+# What _check_hyperparameters reads: the constructor's arguments, which are also the model's attributes.
+_HYPERPARAMETERS = (
+    "fast_lr", "num_inner_steps", "meta_batch_size", "fast_batch_size", "gamma", "gae_lambda", "max_kl",
+    "cg_iters", "cg_damping", "ls_max_steps", "ls_backtrack_ratio", "inner_loss", "baseline",
+    "vf_learning_rate", "vf_epochs", "vf_batch_size", "cg_subsample", "torch_threads",
+)  # fmt: skip
 
 
 def _check_hyperparameters(args: dict[str, Any]) -> None:

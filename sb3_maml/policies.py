@@ -17,26 +17,14 @@ from typing import Any
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
-from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 from torch.func import functional_call, vmap
 
+from sb3_maml.mlp_plan import batched_mean, layer_plan
+
 # The modules (and log_std) that define the action distribution; the value net is not adapted.
 _ACTOR_MODULES = ("mlp_extractor.policy_net.", "action_net.", "log_std")
-# Stateless elementwise activations: an MLP made of these and Linear layers is evaluated for all tasks
-# at once with batched matrix products (``baddbmm``) instead of ``vmap`` over ``functional_call``.
-_ELEMENTWISE = (
-    nn.ReLU,
-    nn.Tanh,
-    nn.ELU,
-    nn.LeakyReLU,
-    nn.Sigmoid,
-    nn.GELU,
-    nn.SiLU,
-    nn.Softplus,
-    nn.Identity,
-)
 
 
 class NoOptimizer:
@@ -102,29 +90,8 @@ class MAMLPolicy(ActorCriticPolicy):
         self.actor_names = [n for n in named if n.startswith(_ACTOR_MODULES)]
         self.actor_shapes = [named[n].shape for n in self.actor_names]
         self.actor_sizes = [named[n].numel() for n in self.actor_names]
-        self._batched_layers = self._batched_plan()
-
-    def _batched_plan(self) -> list[tuple[str, Any]] | None:
-        """The actor as a list of ("linear", (weight index, bias index)) / ("act", module) steps, or
-        None if some module is not a Linear or an elementwise activation (then ``vmap`` is used)."""
-        if type(self.pi_features_extractor) is not FlattenExtractor:
-            return None
-        plan: list[tuple[str, Any]] = []
-        for prefix, net in (
-            ("mlp_extractor.policy_net.", self.mlp_extractor.policy_net),
-            ("action_net.", self.action_net),
-        ):
-            modules = net if isinstance(net, nn.Sequential) else [net]
-            for name, module in modules.named_children() if isinstance(net, nn.Sequential) else [("", net)]:
-                if type(module) is nn.Linear and module.bias is not None:
-                    base = f"{prefix}{name}." if name else prefix
-                    index = (self.actor_names.index(base + "weight"), self.actor_names.index(base + "bias"))
-                    plan.append(("linear", index))
-                elif type(module) in _ELEMENTWISE:
-                    plan.append(("act", module))
-                else:
-                    return None
-        return plan
+        # The actor as Linear / activation steps (None: not a plain MLP): tasks then run as batched matmuls.
+        self.layer_plan = layer_plan(self)
 
     # --- flat actor parameters -------------------------------------------------------------------
     @property
@@ -171,33 +138,14 @@ class MAMLPolicy(ActorCriticPolicy):
         return self._batched_mean(flat)(obs), log_std
 
     def _batched_mean(self, flat: th.Tensor) -> Callable[[th.Tensor], th.Tensor]:
-        """obs [M, N, ...] (or [M, ...], one per task) -> means under ``flat`` [M, P], with the layers'
-        weights sliced and transposed once: the sampler calls it at every vector step."""
-        n_tasks = flat.shape[0]
-        parts = flat.split(self.actor_sizes, dim=1)
-        layers: list[Any] = []
-        for kind, item in self._batched_layers:
-            if kind == "linear":
-                w_index, b_index = item
-                weight = parts[w_index].view(n_tasks, *self.actor_shapes[w_index])  # [M, out, in]
-                layers.append((parts[b_index].unsqueeze(1), weight.transpose(1, 2)))
-            else:
-                layers.append(item)
-        obs_dims = len(self.observation_space.shape)
-
-        def mean(obs: th.Tensor) -> th.Tensor:
-            single = obs.dim() - 1 == obs_dims  # one observation per task
-            x = obs.reshape(n_tasks, 1 if single else obs.shape[1], -1).to(flat.dtype)
-            for layer in layers:
-                x = th.baddbmm(layer[0], x, layer[1]) if isinstance(layer, tuple) else layer(x)
-            return x.squeeze(1) if single else x
-
-        return mean
+        """obs [M, N, ...] (or [M, ...], one per task) -> means under ``flat`` [M, P], prepared once: the
+        sampler calls it at every vector step."""
+        return batched_mean(self.layer_plan, self.actor_shapes, flat, len(self.observation_space.shape))
 
     def mean_function(self, flat: th.Tensor) -> Callable[[th.Tensor], th.Tensor]:
         """obs -> ``mean_log_std(flat, obs)[0]``, prepared once for repeated calls under the same
         parameters."""
-        if flat.dim() == 2 and getattr(self, "_batched_layers", None) is not None:
+        if flat.dim() == 2 and self.layer_plan is not None:
             return self._batched_mean(flat)
         return lambda obs: self.mean_log_std(flat, obs)[0]
 
@@ -208,7 +156,7 @@ class MAMLPolicy(ActorCriticPolicy):
         if flat.dim() == 1:
             return self._mean_log_std(flat, obs)
         if flat.dim() == 2:
-            if getattr(self, "_batched_layers", None) is not None:
+            if self.layer_plan is not None:
                 return self._batched_mean_log_std(flat, obs)
             return vmap(self._mean_log_std)(flat, obs)
         raise ValueError(f"flat parameters must be [P] or [tasks, P], got shape {tuple(flat.shape)}")

@@ -1,6 +1,6 @@
-"""The closed-form derivatives of ``sb3_maml.curvature`` against autograd on the same policy (the
-autograd path is itself checked against finite differences in test_maml_math.py, as is the default,
-closed-form, path there)."""
+"""The closed-form derivatives of ``sb3_maml.curvature`` against plain autograd and against the autograd
+engine on the same policy (the autograd path is itself checked against finite differences in
+test_maml_math.py, as is the default, closed-form, path there)."""
 
 from __future__ import annotations
 
@@ -12,8 +12,11 @@ from torch import nn
 
 import sb3_maml.curvature as curvature
 from sb3_maml.curvature import MLPDerivatives
-from sb3_maml.meta_objective import MetaObjective, inner_step, log_prob
-from sb3_maml.policies import MAMLPolicy
+from sb3_maml.derivatives import derivatives_for
+from sb3_maml.inner_loop import InnerLoop
+from sb3_maml.meta_objective import MetaObjective
+from sb3_maml.objectives import StepLoss, inner_loss
+from sb3_maml.policies import MAMLPolicy, gaussian_log_prob
 from sb3_maml.returns import Batch
 
 OBS_DIM, ACT_DIM, N_TASKS, N = 4, 2, 3, 30
@@ -54,6 +57,23 @@ def perturbed_params(policy: MAMLPolicy) -> th.Tensor:
 ACTIVATIONS = [nn.ReLU, nn.Tanh, nn.Identity]
 
 
+def log_prob(policy: MAMLPolicy, params: th.Tensor, batch: Batch) -> th.Tensor:
+    mean, log_std = policy.mean_log_std(params, batch.obs)
+    return gaussian_log_prob(mean, log_std, batch.actions)
+
+
+def reference_inner_gradient(policy, params, batch, kind, old) -> tuple[th.Tensor, th.Tensor]:
+    """Plain autograd: the per-task inner-loss gradient with its graph, and the leaf it is taken at."""
+    leaf = params.clone().requires_grad_()
+    loss = inner_loss(log_prob(policy, leaf, batch), old, batch.advantages, batch.mask, kind).sum()
+    return th.autograd.grad(loss, leaf, create_graph=True)[0], leaf
+
+
+def make_objective(policy, theta, kind, first_order, inner, valid, closed_form=None, **kwargs):
+    loop = InnerLoop(derivatives_for(policy, closed_form), 0.3, kind)
+    return MetaObjective.build(loop, theta, inner, valid, first_order, **kwargs)
+
+
 @pytest.fixture(params=[False, True], ids=["one-chunk", "task-per-chunk"])
 def chunking(request, monkeypatch):
     if request.param:  # every task its own chunk: the per-chunk bookkeeping must agree too
@@ -68,16 +88,16 @@ def test_inner_gradient_and_hvp_match_autograd(activation, kind, chunking):
     assert derivatives is not None
     params, batch = perturbed_params(policy), random_batch(1)
     old = log_prob(policy, params, batch).detach() + 0.05  # ratio != 1: the general LVC Hessian
-    leaf = params.clone().requires_grad_()
-    _, reference = inner_step(policy, leaf, batch, 1.0, kind, old, create_graph=True)
-    objective = MetaObjective(policy, params[0], 0.1, kind, False)
-    grad, kept = derivatives.gradient(
-        params, batch.obs, batch.actions, objective._inner_derivatives(batch, old), keep=True
-    )
-    th.testing.assert_close(grad, reference.detach(), rtol=1e-10, atol=1e-12)
+    reference, leaf = reference_inner_gradient(policy, params, batch, kind, old)
+    loss = StepLoss(kind, batch.advantages, batch.mask, old)
+    closed = derivatives.gradient(params, batch, loss, keep=True)
+    auto = derivatives_for(policy, closed_form=False).gradient(params, batch, loss, keep=True)
     v = th.randn(params.shape, generator=th.Generator().manual_seed(4), dtype=th.float64)
     (hv_reference,) = th.autograd.grad(reference, leaf, grad_outputs=v)
-    th.testing.assert_close(derivatives.hvp(kept, v), hv_reference, rtol=1e-9, atol=1e-11)
+    for result in (closed, auto):  # both engines of the one interface
+        th.testing.assert_close(result.grad, reference.detach(), rtol=1e-10, atol=1e-12)
+        th.testing.assert_close(result.log_prob, log_prob(policy, params, batch).detach())
+        th.testing.assert_close(result.curvature(v), hv_reference, rtol=1e-9, atol=1e-11)
 
 
 @pytest.mark.parametrize("activation", ACTIVATIONS)
@@ -99,8 +119,9 @@ def test_fisher_vp_is_the_kl_hessian(activation, chunking):
     leaf = params.clone().requires_grad_()
     (grad,) = th.autograd.grad(weighted_kl(leaf), leaf, create_graph=True)
     (reference,) = th.autograd.grad(grad, leaf, grad_outputs=v)
-    fisher = derivatives.fisher(params, batch.obs, weight)
-    th.testing.assert_close(derivatives.fisher_vp(fisher, v), reference, rtol=1e-9, atol=1e-11)
+    for engine in (derivatives, derivatives_for(policy, closed_form=False)):
+        fisher = engine.fisher(params, batch.obs, weight)
+        th.testing.assert_close(fisher(v), reference, rtol=1e-9, atol=1e-11)
 
 
 @pytest.mark.parametrize("activation", ACTIVATIONS)
@@ -112,12 +133,10 @@ def test_meta_objective_is_the_same_either_way(activation, kind, n_steps, first_
     policy = policy_with(activation)
     theta = policy.get_flat_actor_params()
     objectives = []
-    for analytic in (True, False):
-        objective = MetaObjective(policy, theta, 0.3, kind, first_order, analytic=analytic)
-        assert objective.analytic is analytic
-        for k in range(n_steps):
-            objective.add_inner_batch(random_batch(10 + k))
-        objective.set_valid_batch(random_batch(99))
+    for closed_form in (True, False):
+        inner = [random_batch(10 + k) for k in range(n_steps)]
+        objective = make_objective(policy, theta, kind, first_order, inner, random_batch(99), closed_form)
+        assert objective.engine.closed_form is closed_form
         objectives.append(objective)
     closed, auto = objectives
     v = th.randn(theta.shape, generator=th.Generator().manual_seed(6), dtype=th.float64)
@@ -136,10 +155,9 @@ def test_meta_objective_is_the_same_either_way(activation, kind, n_steps, first_
 def test_other_activations_fall_back_to_autograd():
     policy = policy_with(nn.ELU)
     assert MLPDerivatives.for_policy(policy) is None
-    theta = policy.get_flat_actor_params()
-    assert not MetaObjective(policy, theta, 0.1, "lvc", False).analytic
-    with pytest.raises(ValueError, match="analytic derivatives need"):
-        MetaObjective(policy, theta, 0.1, "lvc", False, analytic=True)
+    assert not derivatives_for(policy).closed_form
+    with pytest.raises(ValueError, match="closed-form derivatives need"):
+        derivatives_for(policy, closed_form=True)
 
 
 @pytest.mark.parametrize("activation", [nn.ReLU, nn.Tanh])
@@ -148,10 +166,10 @@ def test_bfloat16_products_are_close_to_the_exact_ones(activation):
     theta = policy.get_flat_actor_params()
     objectives = []
     for dtype in (None, th.bfloat16):
-        objective = MetaObjective(policy, theta, 0.3, "lvc", False, curvature_dtype=dtype)
-        objective.add_inner_batch(random_batch(10))
-        objective.set_valid_batch(random_batch(99))
-        objectives.append(objective)
+        inner = [random_batch(10)]
+        objectives.append(
+            make_objective(policy, theta, "lvc", False, inner, random_batch(99), curvature_dtype=dtype)
+        )
     exact, low = objectives
     assert th.equal(low.gradient(), exact.gradient())  # only the products change precision
     for seed in range(3):
@@ -164,8 +182,9 @@ def test_bfloat16_products_are_close_to_the_exact_ones(activation):
 
 def test_curvature_dtype_needs_the_closed_form_path():
     policy = policy_with(nn.ELU)
-    with pytest.raises(ValueError, match="curvature_dtype needs"):
-        MetaObjective(policy, policy.get_flat_actor_params(), 0.1, "lvc", False, curvature_dtype=th.bfloat16)
+    with pytest.raises(ValueError, match="curvature dtype needs"):
+        theta, batches = policy.get_flat_actor_params(), [random_batch(1)]
+        make_objective(policy, theta, "lvc", False, batches, random_batch(2), curvature_dtype=th.bfloat16)
 
 
 @pytest.mark.parametrize("activation", ACTIVATIONS)
@@ -176,15 +195,13 @@ def test_line_search_at_theta_old_is_exactly_the_sampling_policy_in_float32(acti
     # ratio is exactly 1 (else a step that does not improve can pass "loss < loss_old").
     policy = policy_with(activation).float()
     theta = policy.get_flat_actor_params()
-    objective = MetaObjective(policy, theta, 0.3, kind, False)
-    assert objective.analytic
 
     def single(batch: Batch) -> Batch:
         return Batch(*(x.float() for x in (batch.obs, batch.actions, batch.advantages, batch.mask)))
 
-    for k in range(2):
-        objective.add_inner_batch(single(random_batch(10 + k)))
-    objective.set_valid_batch(single(random_batch(99)))
+    inner = [single(random_batch(10 + k)) for k in range(2)]
+    objective = make_objective(policy, theta, kind, False, inner, single(random_batch(99)))
+    assert objective.engine.closed_form
     assert objective.loss_and_kl(theta) == (objective.loss_old, 0.0)
 
 
@@ -193,10 +210,8 @@ def test_a_bfloat16_copy_keeps_one_tensor_for_a_relu_slope_and_the_next_input():
     derivatives = MLPDerivatives.for_policy(policy)
     params, batch = perturbed_params(policy), random_batch(1)
     old = log_prob(policy, params, batch).detach()
-    objective = MetaObjective(policy, params[0], 0.1, "lvc", False)
-    _, kept = derivatives.gradient(
-        params, batch.obs, batch.actions, objective._inner_derivatives(batch, old), keep=True
-    )
+    kept = derivatives.gradient(params, batch, StepLoss("lvc", batch.advantages, batch.mask, old), keep=True)
+    kept = kept.curvature.linearizations
     low = kept[0].to(th.bfloat16)
     relus = [j for j, op in enumerate(derivatives.ops) if op.kind == "relu"]
     assert relus and all(kept[0].slopes[j] is kept[0].inputs[j + 1] for j in relus)

@@ -13,7 +13,9 @@ from gymnasium import spaces
 from torch import nn
 
 from sb3_maml.baseline import baseline_features, fit_linear_baseline
-from sb3_maml.meta_objective import MetaObjective, inner_step, log_prob
+from sb3_maml.derivatives import derivatives_for
+from sb3_maml.inner_loop import InnerLoop
+from sb3_maml.meta_objective import MetaObjective
 from sb3_maml.objectives import inner_loss, surrogate_loss
 from sb3_maml.policies import MAMLPolicy, gaussian_kl, gaussian_log_prob
 from sb3_maml.returns import Batch, process_episodes
@@ -49,25 +51,45 @@ def random_batch(seed: int) -> Batch:
     )
 
 
+def log_prob(policy: MAMLPolicy, params: th.Tensor, batch: Batch) -> th.Tensor:
+    mean, log_std = policy.mean_log_std(params, batch.obs)
+    return gaussian_log_prob(mean, log_std, batch.actions)
+
+
+def make_objective(
+    policy: MAMLPolicy,
+    kind: str,
+    first_order: bool,
+    inner_batches: list[Batch],
+    valid: Batch,
+    closed_form: bool | None = None,
+    **kwargs,
+) -> MetaObjective:
+    loop = InnerLoop(derivatives_for(policy, closed_form), ALPHA, kind)
+    theta = policy.get_flat_actor_params()
+    return MetaObjective.build(loop, theta, inner_batches, valid, first_order, **kwargs)
+
+
 def build_objective(kind: str, first_order: bool, n_steps: int = 1, seed: int = 0):
     policy = small_policy(seed)
     theta = policy.get_flat_actor_params()
-    objective = MetaObjective(policy, theta, ALPHA, kind, first_order)
-    for k in range(n_steps):
-        objective.add_inner_batch(random_batch(seed + 10 + k))
-    objective.set_valid_batch(random_batch(seed + 99))
-    return policy, theta, objective
+    inner = [random_batch(seed + 10 + k) for k in range(n_steps)]
+    return policy, theta, make_objective(policy, kind, first_order, inner, random_batch(seed + 99))
 
 
-def reference_adapt(objective: MetaObjective, theta: th.Tensor, create_graph: bool) -> th.Tensor:
+def reference_adapt(
+    policy: MAMLPolicy, objective: MetaObjective, theta: th.Tensor, create_graph: bool
+) -> th.Tensor:
     """theta'(theta) written out: K plain gradient steps on the stored inner batches."""
     params = theta.expand(N_TASKS, -1)
+    kind = objective.inner_loop.inner_loss
     with th.enable_grad():
-        for batch, old in zip(objective.train_batches, objective._inner_old_log_probs, strict=True):
+        for step in objective.steps:
+            batch, old = step.batch, step.old_log_prob
             if not params.requires_grad:
                 params = params.detach().requires_grad_()
-            lp = log_prob(objective.policy, params, batch)
-            loss = inner_loss(lp, old, batch.advantages, batch.mask, objective.inner_loss).sum()
+            lp = log_prob(policy, params, batch)
+            loss = inner_loss(lp, old, batch.advantages, batch.mask, kind).sum()
             (grad,) = th.autograd.grad(loss, params, create_graph=create_graph)
             params = params - ALPHA * grad
     return params if create_graph else params.detach()
@@ -89,7 +111,7 @@ def central_difference(fn, x: th.Tensor, v: th.Tensor, eps: float = 1e-5) -> th.
 
 @pytest.mark.parametrize(("kind", "n_steps"), [("reinforce", 1), ("lvc", 1), ("lvc", 2)])
 def test_kl_hvp_matches_finite_difference_of_the_gradient(kind, n_steps):
-    _, theta, objective = build_objective(kind, first_order=False, n_steps=n_steps)
+    policy, theta, objective = build_objective(kind, first_order=False, n_steps=n_steps)
     g = th.Generator().manual_seed(1)
     v = th.randn(theta.shape, generator=g, dtype=th.float64)
     theta_old = theta.detach()
@@ -97,8 +119,9 @@ def test_kl_hvp_matches_finite_difference_of_the_gradient(kind, n_steps):
     def grad_kl(point: th.Tensor) -> th.Tensor:
         # KL relative to the adapted policy at theta_old, as a function of theta.
         point = point.clone().requires_grad_()
-        old, new = reference_adapt(objective, theta_old, False), reference_adapt(objective, point, True)
-        return th.autograd.grad(masked_mean_kl(objective.policy, old, new, objective.valid_batch), point)[0]
+        old = reference_adapt(policy, objective, theta_old, False)
+        new = reference_adapt(policy, objective, point, True)
+        return th.autograd.grad(masked_mean_kl(policy, old, new, objective.valid_batch), point)[0]
 
     fd = central_difference(grad_kl, theta_old, v)
     hvp = objective.kl_hvp(v)
@@ -117,14 +140,13 @@ def test_meta_gradient_matches_finite_difference_of_the_loss(kind):
     assert objective.gradient() @ v == pytest.approx(fd, rel=1e-6)
 
 
-@pytest.mark.parametrize("analytic", [True, False])
-def test_no_inner_step_is_multi_task_trpo(analytic):
+@pytest.mark.parametrize("closed_form", [True, False])
+def test_no_inner_step_is_multi_task_trpo(closed_form):
     # num_inner_steps=0 (the pretrained baseline): theta' = theta, so the gradient and the KL Hessian are
     # those of the plain surrogate and KL at theta, checked by finite differences.
     policy = small_policy(0)
     theta = policy.get_flat_actor_params()
-    objective = MetaObjective(policy, theta, ALPHA, "lvc", False, analytic=analytic)
-    objective.set_valid_batch(random_batch(99))
+    objective = make_objective(policy, "lvc", False, [], random_batch(99), closed_form)
     v = th.randn(theta.shape, generator=th.Generator().manual_seed(3), dtype=th.float64)
     fd = central_difference(lambda p: objective.loss_and_kl(p)[0], theta, v, eps=1e-6)
     assert objective.gradient() @ v == pytest.approx(fd, rel=1e-6)
@@ -149,7 +171,7 @@ def test_first_order_drops_exactly_the_second_order_term():
     lp = log_prob(policy, adapted_leaf, v)
     outer = surrogate_loss(lp, lp.detach(), v.advantages, v.mask).mean()
     (u,) = th.autograd.grad(outer, adapted_leaf)  # includes the 1/M of the mean
-    batch, old = second.train_batches[0], second._inner_old_log_probs[0]
+    batch, old = second.steps[0].batch, second.steps[0].old_log_prob
 
     def task_inner_loss(flat: th.Tensor, m: int) -> th.Tensor:
         mean, log_std = policy.mean_log_std(flat, batch.obs[m])
@@ -202,7 +224,7 @@ def test_accepted_trpo_step_respects_the_trust_region_and_improves():
     # Re-evaluate independently of the line search's own numbers.
     new_loss, _ = objective.loss_and_kl(result.params)
     assert new_loss < objective.loss_old
-    old, new = (reference_adapt(objective, p, False) for p in (theta.detach(), result.params))
+    old, new = (reference_adapt(policy, objective, p, False) for p in (theta.detach(), result.params))
     kl = float(masked_mean_kl(policy, old, new, objective.valid_batch))
     assert 0 < kl <= max_kl
     assert not th.equal(result.params, theta)
@@ -326,13 +348,11 @@ def build_subsampled(kind: str, n_steps: int, fraction: float, seed: int = 0, rn
     """``build_objective`` with ``cg_subsample=fraction`` and 8 episodes (of 5 rows) per task."""
     policy = small_policy(seed)
     theta = policy.get_flat_actor_params()
-    objective = MetaObjective(policy, theta, ALPHA, kind, False, cg_subsample=fraction)
     episode = (th.arange(N) // 5).expand(N_TASKS, -1)
-    for k in range(n_steps):
-        objective.add_inner_batch(dataclasses.replace(random_batch(seed + 10 + k), episode=episode))
-    th.manual_seed(rng_seed)
-    objective.set_valid_batch(dataclasses.replace(random_batch(seed + 99), episode=episode))
-    return policy, theta, objective
+    inner = [dataclasses.replace(random_batch(seed + 10 + k), episode=episode) for k in range(n_steps)]
+    valid = dataclasses.replace(random_batch(seed + 99), episode=episode)
+    th.manual_seed(rng_seed)  # the inner steps draw nothing: the subsets come from this seed
+    return policy, theta, make_objective(policy, kind, False, inner, valid, cg_subsample=fraction)
 
 
 def test_cg_subsample_one_is_exactly_the_default_path():
@@ -351,7 +371,7 @@ def test_cg_subsample_one_is_exactly_the_default_path():
 @pytest.mark.parametrize(("kind", "n_steps"), [("reinforce", 1), ("lvc", 1), ("lvc", 2)])
 def test_subsampled_kl_hvp_is_the_kl_hessian_on_the_chosen_episodes(kind, n_steps):
     fraction = 0.25  # 2 of 8 episodes per task
-    _, theta, objective = build_subsampled(kind, n_steps, fraction, rng_seed=7)
+    policy, theta, objective = build_subsampled(kind, n_steps, fraction, rng_seed=7)
     _, _, full = build_objective(kind, first_order=False, n_steps=n_steps)
     # Gradient and line-search values stay on the full batches.
     assert th.equal(objective.gradient(), full.gradient())
@@ -360,19 +380,22 @@ def test_subsampled_kl_hvp_is_the_kl_hessian_on_the_chosen_episodes(kind, n_step
 
     # Replay the RNG to get the chosen episodes: inner batches in order, then the validation batch.
     th.manual_seed(7)
-    subsets = [b.subsample_episodes(fraction) for b in objective.train_batches]
+    subsets = [step.batch.subsample_episodes(fraction) for step in objective.steps]
     valid_sub, _ = objective.valid_batch.subsample_episodes(fraction)
     for sub, _ in [*subsets, (valid_sub, None)]:  # two episodes per task
         assert all(ep[m > 0].unique().numel() == 2 for ep, m in zip(sub.episode, sub.mask, strict=True))
     theta_old = theta.detach()
     points = [theta_old.expand(N_TASKS, -1)]  # theta^k at theta_old, on the full batches
-    for batch, old in zip(objective.train_batches, objective._inner_old_log_probs, strict=True):
-        points.append(inner_step(objective.policy, points[-1], batch, ALPHA, kind, old)[0].detach())
+    for step in objective.steps:
+        params = points[-1].clone().requires_grad_()
+        lp = log_prob(policy, params, step.batch)
+        loss = inner_loss(lp, step.old_log_prob, step.batch.advantages, step.batch.mask, kind).sum()
+        points.append((params - ALPHA * th.autograd.grad(loss, params)[0]).detach())
 
     def sub_grad(k: int, params: th.Tensor) -> th.Tensor:
         sub, index = subsets[k]
-        old = th.gather(objective._inner_old_log_probs[k], 1, index)
-        lp = log_prob(objective.policy, params, sub)
+        old = th.gather(objective.steps[k].old_log_prob, 1, index)
+        lp = log_prob(policy, params, sub)
         loss = inner_loss(lp, old, sub.advantages, sub.mask, kind).sum()
         return th.autograd.grad(loss, params, create_graph=True)[0]
 
@@ -386,7 +409,7 @@ def test_subsampled_kl_hvp_is_the_kl_hessian_on_the_chosen_episodes(kind, n_step
         params = point.expand(N_TASKS, -1)
         for k in range(n_steps):
             params = params - ALPHA * (sub_grad(k, params) - offsets[k])
-        return th.autograd.grad(masked_mean_kl(objective.policy, points[-1], params, valid_sub), point)[0]
+        return th.autograd.grad(masked_mean_kl(policy, points[-1], params, valid_sub), point)[0]
 
     fd = central_difference(grad_kl, theta_old, v)
     hvp = objective.kl_hvp(v)
