@@ -73,6 +73,22 @@ class Episodes:
         return self.mask.sum(axis=1).astype(np.int64)
 
 
+@dataclass
+class Round:
+    """One sampling round: its first job (``start``), the [t, slot] step buffers, and per slot the
+    episode's length, success and collision flags, whether it was truncated and its final observation."""
+
+    start: int
+    obs: np.ndarray  # [t, slot, obs_dim]
+    actions: np.ndarray  # [t, slot, act_dim]
+    rewards: np.ndarray  # [t, slot]
+    lengths: np.ndarray  # [slot]
+    success: np.ndarray  # [slot]
+    collision: np.ndarray  # [slot]
+    truncated: np.ndarray  # [slot] bool
+    final_obs: np.ndarray  # [slot, obs_dim]
+
+
 def _flag(info: dict[str, Any], key: str) -> float:
     return float(info[key]) if key in info else np.nan
 
@@ -134,15 +150,20 @@ class TaskSampler:
         job_task = np.repeat(np.arange(len(tasks)), n_episodes)  # job j: episode j % n_episodes
         rounds = []
         for start in range(0, len(job_task), n_envs):
-            result = self._run_round(tasks, job_task[start : start + n_envs], params, on_step)
+            result = self._run_round(start, tasks, job_task[start : start + n_envs], params, on_step)
             if result is None:
                 return None
-            rounds.append((start, *result))
+            rounds.append(result)
         return self._assemble(rounds, len(tasks), n_episodes)
 
     def _run_round(
-        self, tasks: Sequence[Any], slot_task: np.ndarray, params: th.Tensor, on_step: StepHook | None
-    ) -> tuple[np.ndarray, ...] | None:
+        self,
+        start: int,
+        tasks: Sequence[Any],
+        slot_task: np.ndarray,
+        params: th.Tensor,
+        on_step: StepHook | None,
+    ) -> Round | None:
         n_envs, n_jobs = self.env.num_envs, len(slot_task)
         # Idle slots (last round) repeat the last job's task; their transitions are discarded.
         slot_task = np.concatenate([slot_task, np.full(n_envs - n_jobs, slot_task[-1])])
@@ -189,7 +210,7 @@ class TaskSampler:
                 return None
             obs = new_obs
         self._capacity = max(self._capacity, t)  # the next rounds' buffers need not grow
-        return (*buffers.view(t), lengths, success, collision, truncated, final_obs)
+        return Round(start, *buffers.view(t), lengths, success, collision, truncated, final_obs)
 
     def _actor(
         self, params: th.Tensor, slot_task: np.ndarray
@@ -237,11 +258,10 @@ class TaskSampler:
         return act
 
     @staticmethod
-    def _assemble(rounds: list[tuple[Any, ...]], n_tasks: int, n_episodes: int) -> Episodes:
-        """The padded [task, t, episode] arrays of rounds (first job, [t, slot] buffers, lengths, success,
-        collision, truncated, final observation)."""
-        horizon = max(r[1].shape[0] for r in rounds)
-        obs_dim, act_dim = rounds[0][1].shape[2:], rounds[0][2].shape[2:]
+    def _assemble(rounds: list[Round], n_tasks: int, n_episodes: int) -> Episodes:
+        """The padded [task, t, episode] arrays of the rounds."""
+        horizon = max(r.obs.shape[0] for r in rounds)
+        obs_dim, act_dim = rounds[0].obs.shape[2:], rounds[0].actions.shape[2:]
         # Every (task, episode) column is written below, its steps past the round's end as zeros.
         obs = np.empty((n_tasks, horizon, n_episodes, *obs_dim), dtype=np.float32)
         actions = np.empty((n_tasks, horizon, n_episodes, *act_dim), dtype=np.float32)
@@ -252,10 +272,16 @@ class TaskSampler:
         truncated = np.zeros((n_tasks, n_episodes), dtype=bool)
         final_obs = np.zeros((n_tasks, n_episodes, *obs_dim), dtype=np.float32)
         # Steps after an episode's end hold the next (discarded) episode's data: masked, never used.
-        for start, r_obs, r_act, r_rew, lengths, r_succ, r_coll, r_trunc, r_final in rounds:
-            t_round, n_jobs = r_obs.shape[0], min(len(lengths), n_tasks * n_episodes - start)
-            valid = (np.arange(t_round)[:, None] < lengths[None, :n_jobs]).astype(np.float32)  # [t, slot]
-            columns = ((obs, r_obs), (actions, r_act), (rewards, r_rew[:, :n_jobs] * valid), (mask, valid))
+        for r in rounds:
+            start = r.start
+            t_round, n_jobs = r.obs.shape[0], min(len(r.lengths), n_tasks * n_episodes - start)
+            valid = (np.arange(t_round)[:, None] < r.lengths[None, :n_jobs]).astype(np.float32)  # [t, slot]
+            columns = (
+                (obs, r.obs),
+                (actions, r.actions),
+                (rewards, r.rewards[:, :n_jobs] * valid),
+                (mask, valid),
+            )
             # The round's jobs are consecutive: per task, a run of slots is a run of episodes.
             for task in range(start // n_episodes, (start + n_jobs - 1) // n_episodes + 1):
                 first = max(start, task * n_episodes)
@@ -265,8 +291,8 @@ class TaskSampler:
                 for out, row in columns:
                     out[task, :t_round, episodes] = row[:, slots]
                     out[task, t_round:, episodes] = 0.0
-                success[task, episodes] = r_succ[slots]
-                collision[task, episodes] = r_coll[slots]
-                truncated[task, episodes] = r_trunc[slots]
-                final_obs[task, episodes] = r_final[slots]
+                success[task, episodes] = r.success[slots]
+                collision[task, episodes] = r.collision[slots]
+                truncated[task, episodes] = r.truncated[slots]
+                final_obs[task, episodes] = r.final_obs[slots]
         return Episodes(obs, actions, rewards, mask, success, collision, truncated, final_obs)

@@ -18,7 +18,7 @@ from sb3_maml.baseline import (
 )
 from sb3_maml.policies import MAMLPolicy
 from sb3_maml.returns import discounted_returns, gae_advantages, process_episodes
-from sb3_maml.sampler import Episodes, TaskSampler
+from sb3_maml.sampler import Episodes, Round, TaskSampler
 
 GAMMA, LAMBDA = 0.97, 0.9
 
@@ -202,11 +202,14 @@ def test_assemble_puts_each_job_of_each_round_in_its_column():
             rng.normal(size=(t_round, n_envs)).astype(np.float32),
         )
         flags = rng.random(n_envs), rng.random(n_envs), rng.random(n_envs) < 0.5
-        rounds.append((start, *buffers, lengths, *flags, rng.normal(size=(n_envs, d)).astype(np.float32)))
+        final = rng.normal(size=(n_envs, d)).astype(np.float32)
+        rounds.append(Round(start, *buffers, lengths, *flags, final))
     episodes = TaskSampler._assemble(rounds, n_tasks, n_eps)
     horizon = 9
     assert episodes.obs.shape == (n_tasks, horizon, n_eps, d)
-    for start, r_obs, r_act, r_rew, lengths, r_succ, r_coll, r_trunc, r_final in rounds:
+    for r in rounds:
+        start, r_obs, r_act, r_rew, lengths = r.start, r.obs, r.actions, r.rewards, r.lengths
+        r_succ, r_coll, r_trunc, r_final = r.success, r.collision, r.truncated, r.final_obs
         t_round = len(r_obs)
         for slot in range(min(n_envs, n_tasks * n_eps - start)):
             m, b = divmod(start + slot, n_eps)

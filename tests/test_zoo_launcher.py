@@ -157,7 +157,7 @@ def test_stripped_td3_copy_acts_identically_and_is_small(tmp_path):
     np.testing.assert_array_equal(
         small.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
     )
-    assert all(float(p.abs().sum()) == 0 for p in small.policy.critic.parameters())
+    assert all(float(p.detach().abs().sum()) == 0 for p in small.policy.critic.parameters())
     assert (tmp_path / "small.zip").stat().st_size < 0.5 * (tmp_path / "full.zip").stat().st_size
     with pytest.raises(ValueError, match="unknown algo"):
         strip_for_acting("nope", str(tmp_path / "full.zip"), str(tmp_path / "x.zip"))
