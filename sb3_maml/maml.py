@@ -28,7 +28,7 @@ from sb3_maml.adaptation import AdaptedPolicy, adaptation_path
 from sb3_maml.derivatives import derivatives_for
 from sb3_maml.inner_loop import InnerLoop
 from sb3_maml.malloc import release_freed_memory
-from sb3_maml.meta_objective import MetaObjective
+from sb3_maml.meta_objective import MetaObjective, kept_tasks
 from sb3_maml.objectives import INNER_LOSSES
 from sb3_maml.policies import MAMLPolicy
 from sb3_maml.returns import Batch, process_episodes
@@ -253,6 +253,7 @@ class MAML(BaseAlgorithm):
         self.vf_epochs = vf_epochs
         self.vf_batch_size = vf_batch_size
         self.value_baseline: ValueBaseline | None = None
+        self._nonfinite_episodes = 0
         self._sampler: TaskSampler | None = None
         self._seed_reset_pending: VecEnv | None = None
         if _init_setup_model:
@@ -366,7 +367,9 @@ class MAML(BaseAlgorithm):
         return list(self._get_sampler().env.env_method("sample_tasks", n, indices=[0])[0])
 
     def process_episodes(self, episodes: Episodes) -> Batch:
-        """Baseline, GAE advantages and packing with this model's settings."""
+        """Baseline, GAE advantages and packing with this model's settings. Episodes with a non-finite
+        reward or observation are dropped first (counted in ``rollout/nonfinite_episodes``)."""
+        self._nonfinite_episodes += episodes.drop_nonfinite()
         dtype = next(self.policy.parameters()).dtype
         return process_episodes(
             episodes,
@@ -431,6 +434,7 @@ class MAML(BaseAlgorithm):
     def _meta_iteration(self, callback: BaseCallback) -> bool:
         """Sample, adapt, sample again, TRPO; False if a callback stopped training."""
         sampler, on_step = self._get_sampler(), self._step_hook(callback)
+        self._nonfinite_episodes = 0
         callback.on_rollout_start()
         tasks = self.sample_tasks(self.meta_batch_size)
         inner_loop = self.inner_loop()
@@ -458,6 +462,14 @@ class MAML(BaseAlgorithm):
         timings["sample"] += time.perf_counter() - start
         callback.on_rollout_end()
         start = time.perf_counter()
+        if not kept_tasks([*(step.batch for step in steps), valid_batch]).any():
+            warnings.warn(
+                "MAML: every task lost all its episodes to non-finite data; no step taken", stacklevel=2
+            )
+            self._n_updates += 1
+            self.logger.record("train/step_accepted", 0)
+            self._record_iteration(first_episodes or valid_episodes, valid_episodes, timings)
+            return True
         objective = MetaObjective(
             inner_loop,
             theta,
@@ -481,10 +493,18 @@ class MAML(BaseAlgorithm):
         return True
 
     def _record_iteration(self, before: Episodes, after: Episodes, timings: dict[str, float]) -> None:
-        return_after = float(after.returns.mean())
+        self.logger.record("rollout/nonfinite_episodes", self._nonfinite_episodes)
+        if self._nonfinite_episodes:
+            warnings.warn(
+                f"MAML: dropped {self._nonfinite_episodes} episodes with non-finite rewards or observations "
+                "this meta-iteration",
+                stacklevel=3,
+            )
+        self._nonfinite_episodes = 0
+        return_after = _kept_mean(after.returns, after)
         self.logger.record("rollout/ep_rew_mean", return_after)
-        self.logger.record("rollout/ep_len_mean", float(after.lengths.mean()))
-        self.logger.record("meta/return_before", float(before.returns.mean()))
+        self.logger.record("rollout/ep_len_mean", _kept_mean(after.lengths, after))
+        self.logger.record("meta/return_before", _kept_mean(before.returns, before))
         self.logger.record("meta/return_after", return_after)
         for name, episodes in (("before", before), ("after", after)):
             if not np.isnan(episodes.success).all():
@@ -610,6 +630,12 @@ class MAML(BaseAlgorithm):
             self._check_spaces(vec_env)
             return vec_env
         return self._get_sampler().env
+
+
+def _kept_mean(values: np.ndarray, episodes: Episodes) -> float:
+    """Mean of per-episode ``values`` [M, B] over the episodes not dropped (NaN if none is left)."""
+    kept = np.ones(values.shape, bool) if episodes.dropped is None else ~episodes.dropped
+    return float(values[kept].mean()) if kept.any() else float("nan")
 
 
 def _is_real(value: Any) -> bool:

@@ -6,6 +6,8 @@ theta_i^0 = theta (``InnerLoop``), and the outer (TRPO) problem is
 
     min_theta mean_i surrogate(theta_i^K(theta); D_i')  s.t.  mean_i KL(pi_old || pi_theta_i^K) <= delta.
 
+(means over the tasks with data: a task whose episodes were all dropped as non-finite is left out).
+
 Hessian-vector products of the mean KL. At theta_old the KL's gradient with respect to the adapted
 parameters is zero, so its Hessian through the adaptation is exactly J^T F J, with J = d theta'/d theta
 = prod_k (I - alpha H_k) (H_k the inner-loss Hessian at step k) and F the Fisher matrix (the KL's
@@ -72,6 +74,12 @@ class MetaObjective:
         self.valid_batch = valid_batch
         self.first_order = first_order
         n_tasks = valid_batch.obs.shape[0]
+        # Task weights of the task means: a task with no valid step in one of its batches (all its
+        # episodes dropped as non-finite) is left out of the meta-batch.
+        kept = kept_tasks([*(step.batch for step in steps), valid_batch])
+        if not kept.any():
+            raise ValueError("no task of the meta-batch has valid steps in all of its batches")
+        self.task_weight = kept.to(valid_batch.mask.dtype) / kept.sum()
         adapted = steps[-1].adapted if steps else self.theta_old.expand(n_tasks, -1)
         self.adapted_params = adapted
         curvatures: list[Curvature] = [] if first_order else [step.curvature for step in steps]
@@ -80,14 +88,14 @@ class MetaObjective:
         # sampling policies' means and log-probabilities, which the surrogate's ratio and the line
         # search's KL compare to (at theta_old the adapted policy is the sampling policy: ratio 1).
         v = valid_batch
-        surrogate = StepLoss("lvc", v.advantages, v.mask, None, scale=1.0 / n_tasks)
+        surrogate = StepLoss("lvc", v.advantages, v.mask, None, scale=self.task_weight)
         pass_ = self.engine.gradient(adapted, v, surrogate)
         self._old_mean, self._old_log_prob = pass_.mean, pass_.log_prob
         self._old_log_std = adapted[:, self.engine.log_std_slice]
         self._curvatures = curvatures
         self._gradient = self._jacobian_vp(pass_.grad, transpose=True).sum(0)
         ones = th.ones_like(self._old_log_prob)
-        self.loss_old = float(surrogate_loss(ones, ones, v.advantages, v.mask).mean())
+        self.loss_old = float(surrogate_loss(ones, ones, v.advantages, v.mask) @ self.task_weight)
 
         curvature_batch = v
         if cg_subsample < 1:
@@ -146,9 +154,9 @@ class MetaObjective:
             adapted = adapted.expand(v.obs.shape[0], -1)
         mean, log_std = self.engine.mean(adapted, v.obs), adapted[:, self.engine.log_std_slice]
         lp = gaussian_log_prob(mean, log_std, v.actions)
-        loss = surrogate_loss(lp, self._old_log_prob, v.advantages, v.mask).mean()
+        loss = surrogate_loss(lp, self._old_log_prob, v.advantages, v.mask) @ self.task_weight
         kl = masked_mean(gaussian_kl(self._old_mean, self._old_log_std, mean, log_std), v.mask)
-        return float(loss), float(kl.mean())
+        return float(loss), float(kl @ self.task_weight)
 
     # --- curvature -------------------------------------------------------------------------------
     def _jacobian_vp(self, vectors: th.Tensor, transpose: bool) -> th.Tensor:
@@ -176,4 +184,12 @@ class MetaObjective:
         """Hessian of the mean KL with respect to theta at theta_old, times a vector [P]."""
         per_task = vector.detach().expand(self.adapted_params.shape[0], -1)
         jv = self._jacobian_vp(per_task, transpose=False)
-        return self._jacobian_vp(self.fisher_vp(jv), transpose=True).mean(0)
+        return self.task_weight @ self._jacobian_vp(self.fisher_vp(jv), transpose=True)
+
+
+def kept_tasks(batches: Sequence[Batch]) -> th.Tensor:
+    """[M] bool: the tasks with at least one valid step in every one of ``batches``."""
+    kept = batches[0].mask.sum(1) > 0
+    for batch in batches[1:]:
+        kept = kept & (batch.mask.sum(1) > 0)
+    return kept

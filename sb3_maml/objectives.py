@@ -48,17 +48,18 @@ def masked_mean(x: th.Tensor, mask: th.Tensor) -> th.Tensor:
 
 @dataclass
 class StepLoss:
-    """sum_m scale * L_m of a loss ``kind`` on advantages and a mask [M, N].
+    """sum_m scale_m * L_m of a loss ``kind`` on advantages and a mask [M, N].
 
     ``old_log_prob`` [M, N] is the sampling policy's; None means the log-probabilities the loss is
-    evaluated at are the sampling policy's own (the ratio is then exactly 1).
+    evaluated at are the sampling policy's own (the ratio is then exactly 1). ``scale``: one factor for
+    every task, or one per task [M] (the meta-objective's task weights).
     """
 
     kind: str
     advantages: th.Tensor
     mask: th.Tensor
     old_log_prob: th.Tensor | None = None
-    scale: float = 1.0
+    scale: float | th.Tensor = 1.0
 
     def __post_init__(self) -> None:
         if self.kind not in _TERMS:
@@ -69,7 +70,8 @@ class StepLoss:
         old = log_prob.detach() if self.old_log_prob is None else self.old_log_prob[tasks]
         mask = self.mask[tasks]
         weight = self.advantages[tasks] * mask / mask.sum(1, keepdim=True).clamp(min=1)
-        return -self.scale * weight * _TERMS[self.kind](log_prob, old)
+        scale = self.scale[tasks].unsqueeze(1) if isinstance(self.scale, th.Tensor) else self.scale
+        return -scale * weight * _TERMS[self.kind](log_prob, old)
 
     def per_task(self, log_prob: th.Tensor) -> th.Tensor:
         """scale * L_m, [M]."""

@@ -62,6 +62,33 @@ class Episodes:
     # cut at (``terminal_observation``): what a learned value baseline bootstraps from. None: unknown.
     truncated: np.ndarray | None = None  # [M, B] bool
     final_obs: np.ndarray | None = None  # [M, B, obs_dim] float32 (zeros where not truncated)
+    dropped: np.ndarray | None = None  # [M, B] bool, set by drop_nonfinite
+
+    def drop_nonfinite(self) -> int:
+        """Drop, in place, every episode with a non-finite reward or observation (or final observation)
+        at one of its steps: its mask and data become 0 and its flags NaN, so no batch, baseline or rate
+        sees it; a non-finite observation in padding (after an episode's end) is zeroed too, since padding
+        rows are gathered with mask 0 and NaN * 0 is NaN. Returns how many were dropped (also marked in
+        ``dropped``)."""
+        valid = self.mask > 0
+        flat_obs = self.obs.reshape(*self.mask.shape, -1)
+        finite_obs = np.isfinite(flat_obs).all(-1)
+        bad_step = valid & ~(np.isfinite(self.rewards) & finite_obs)
+        bad = bad_step.any(axis=1)
+        self.obs[~valid & ~finite_obs] = 0.0
+        if self.final_obs is not None and self.truncated is not None:
+            bad |= self.truncated & ~np.isfinite(self.final_obs.reshape(*bad.shape, -1)).all(-1)
+        self.dropped = bad if self.dropped is None else self.dropped | bad
+        if bad.any():
+            steps = np.broadcast_to(bad[:, None, :], self.mask.shape)
+            for array in (self.mask, self.rewards, self.obs, self.actions):
+                array[steps] = 0.0
+            self.success[bad] = np.nan
+            self.collision[bad] = np.nan
+            if self.truncated is not None:
+                self.truncated[bad] = False
+                self.final_obs[bad] = 0.0
+        return int(bad.sum())
 
     @property
     def returns(self) -> np.ndarray:
@@ -191,7 +218,10 @@ class TaskSampler:
                 )
             obs_row, act_row, rew_row = buffers.row(t)
             obs_row[...] = obs.reshape(n_envs, -1)
-            actions = act_fn(obs_row, act_row)
+            # A non-finite observation (its episode is dropped later) is acted on as zeros, so the
+            # policy's actions, hence the env's next step, stay finite.
+            finite = np.isfinite(obs_row).all()
+            actions = act_fn(obs_row if finite else np.where(np.isfinite(obs_row), obs_row, 0.0), act_row)
             np.clip(actions, self._low, self._high, out=clipped)
             new_obs, rewards, dones, infos = self.env.step(clipped)
             rew_row[...] = rewards
@@ -220,6 +250,10 @@ class TaskSampler:
         policy = self.policy
         dtype = next(policy.parameters()).dtype
         params = params.detach().to(dtype)
+        if not th.isfinite(params).all():
+            raise ValueError(
+                "the sampler was given non-finite policy parameters (NaN/inf); nothing was stepped"
+            )
         if params.dim() == 2:
             # Group slots by task (contiguous, equal runs in the usual layout) to batch all tasks.
             counts = np.bincount(slot_task)
@@ -248,6 +282,10 @@ class TaskSampler:
             if group_size is not None:
                 obs_t = obs_t.view(-1, group_size, obs_t.shape[-1])
             mean = mean_of(obs_t)
+            if not th.isfinite(mean).all():
+                raise ValueError(
+                    "the policy gave non-finite action means on finite observations; not stepped"
+                )
             th.randn(noise.shape, out=noise).mul_(std)
             if on_cpu and dtype == th.float32:
                 th.add(mean.reshape(noise.shape), noise, out=th.from_numpy(out))
@@ -279,7 +317,8 @@ class TaskSampler:
             columns = (
                 (obs, r.obs),
                 (actions, r.actions),
-                (rewards, r.rewards[:, :n_jobs] * valid),
+                # np.where, not a product: a non-finite reward after an episode's end must not leak in.
+                (rewards, np.where(valid > 0, r.rewards[:, :n_jobs], 0.0).astype(np.float32)),
                 (mask, valid),
             )
             # The round's jobs are consecutive: per task, a run of slots is a run of episodes.
