@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import contextlib
+import glob
 import io
 import numbers
 import os
+import random
 import sys
 import tempfile
 import time
@@ -254,6 +256,7 @@ class MAML(BaseAlgorithm):
         self.vf_batch_size = vf_batch_size
         self.value_baseline: ValueBaseline | None = None
         self._nonfinite_episodes = 0
+        self._rng_state: dict[str, Any] | None = None  # a loaded model's saved generators, for learn
         self._sampler: TaskSampler | None = None
         self._seed_reset_pending: VecEnv | None = None
         if _init_setup_model:
@@ -264,7 +267,8 @@ class MAML(BaseAlgorithm):
         _check_hyperparameters({name: getattr(self, name) for name in _HYPERPARAMETERS})
         self.curvature_dtype = _dtype_name(self.curvature_dtype)
         self._setup_lr_schedule()
-        self.set_random_seed(self.seed)
+        # Not set_random_seed: on load that would discard the generators the zip carries.
+        self._seed(self.seed)
         self.policy = self.policy_class(  # type: ignore[assignment]
             self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
         )
@@ -299,13 +303,27 @@ class MAML(BaseAlgorithm):
     ) -> None:
         """SB3's zip save, atomic for paths: written beside the target, then renamed over it, so an
         interrupted save (a full disk, a killed process) never destroys the previous checkpoint."""
+        # The generators go into the zip's data, so that a run resumed from it continues exactly.
+        self._rng_state = self._capture_rng_state()
+        try:
+            self._save(path, exclude, include)
+        finally:
+            self._rng_state = None
+
+    def _save(
+        self,
+        path: str | Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None,
+        include: Iterable[str] | None,
+    ) -> None:
         if isinstance(path, io.BufferedIOBase):
             super().save(path, exclude, include)
             return
         target = Path(path)
         target = target if target.suffix else target.with_suffix(".zip")  # SB3's naming
         target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+        _remove_stale_temporaries(target)
+        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=_TMP_SUFFIX)
         try:
             with os.fdopen(fd, "wb") as f:
                 super().save(f, exclude, include)
@@ -334,8 +352,39 @@ class MAML(BaseAlgorithm):
         excluded = ("_sampler", "_seed_reset_pending", "value_baseline", "derivatives")
         return [*super()._excluded_save_params(), *excluded]
 
+    def _capture_rng_state(self) -> dict[str, Any]:
+        """Python's, numpy's and torch's global generators and, where the env exposes them
+        (``get_attr("np_random")``), its sub-envs' generators, which draw the tasks and starts."""
+        state: dict[str, Any] = {"python": random.getstate(), "numpy": np.random.get_state()}
+        state["torch"] = th.get_rng_state()
+        if self.env is not None:
+            with contextlib.suppress(AttributeError, NotImplementedError):  # an env without generators
+                state["env"] = self.env.get_attr("np_random")
+        return state
+
+    def _restore_rng_state(self) -> None:
+        """Put back the generators saved with a loaded model, once, so that ``learn`` goes on exactly as the
+        saved run would have; an env of another size keeps its own."""
+        state, self._rng_state = self._rng_state, None
+        if not state:
+            return
+        random.setstate(state["python"])
+        np.random.set_state(state["numpy"])
+        th.set_rng_state(state["torch"])
+        generators = state.get("env")
+        if generators is not None and self.env is not None and len(generators) == self.env.num_envs:
+            for i, generator in enumerate(generators):
+                self.env.set_attr("np_random", generator, indices=[i])
+
     def set_random_seed(self, seed: int | None = None) -> None:
-        """Seed the RNGs and the env; the env's seeds take effect at its next reset (SB3's VecEnv)."""
+        """Seed the RNGs and the env; the env's seeds take effect at its next reset (SB3's VecEnv). A
+        seed given after loading wins over the generators the zip carried."""
+        self._rng_state = None
+        self._seed(seed)
+
+    def _seed(self, seed: int | None) -> None:
+        if self._rng_state is not None:  # a loaded model: learn puts back the generators it saved instead
+            return
         super().set_random_seed(seed)
         if seed is not None and self.env is not None:
             self._seed_reset_pending = self.env
@@ -552,6 +601,7 @@ class MAML(BaseAlgorithm):
             )
             if resets:
                 self._seed_reset_pending = None
+            self._restore_rng_state()  # after _setup_learn's reset, which draws from the env's generators
             callback.on_training_start(locals(), globals())
             while self.num_timesteps < total_timesteps:
                 if not self._meta_iteration(callback):
@@ -630,6 +680,16 @@ class MAML(BaseAlgorithm):
             self._check_spaces(vec_env)
             return vec_env
         return self._get_sampler().env
+
+
+_TMP_SUFFIX = ".tmp"
+
+
+def _remove_stale_temporaries(target: Path) -> None:
+    """Delete what killed saves of ``target`` left (``.<name>.*.tmp`` beside it): a save that finishes
+    renames its temporary file, so any such file is an interrupted one, never the checkpoint."""
+    for stale in target.parent.glob(f".{glob.escape(target.name)}.*{_TMP_SUFFIX}"):
+        stale.unlink(missing_ok=True)
 
 
 def _kept_mean(values: np.ndarray, episodes: Episodes) -> float:

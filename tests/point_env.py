@@ -127,10 +127,15 @@ class PointNavVecEnv(VecEnv):
             return [partial(self.env_method, attr_name, indices=[i]) for i in self._indices(indices)]
         if attr_name == "render_mode":
             return [None] * len(self._indices(indices))
+        if attr_name == "np_random":
+            return [self._rngs[i] for i in self._indices(indices)]
         raise AttributeError(attr_name)
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        raise AttributeError(attr_name)
+        if attr_name != "np_random":
+            raise AttributeError(attr_name)
+        for i in self._indices(indices):
+            self._rngs[i] = value
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
         idx = self._indices(indices)

@@ -133,6 +133,46 @@ def test_save_load_predicts_identically_in_this_and_a_fresh_process_and_learning
     assert not th.equal(loaded.policy.get_flat_actor_params(), params)
 
 
+RESUME_SCRIPT = """
+import sys
+sys.path.insert(0, sys.argv[3])
+import numpy as np
+from point_env import PointNavVecEnv
+from sb3_maml import MAML
+model = MAML.load(sys.argv[1], env=PointNavVecEnv(4))
+model.learn(int(sys.argv[4]), reset_num_timesteps=False)
+np.save(sys.argv[2], model.policy.get_flat_actor_params().numpy())
+"""
+
+
+@pytest.mark.parametrize("baseline", ["linear", "value_net"])
+def test_resume_in_a_fresh_process_is_exact(tmp_path, baseline):
+    """4 meta-iterations straight == 2, save, load in a fresh process, 2 more (reset_num_timesteps=False):
+    the zip carries the generators (global and the env's) and the value net's optimizer."""
+    kwargs = dict(baseline=baseline, policy_kwargs=dict(net_arch=dict(pi=[16], vf=[16])))
+    straight = tiny_model(seed=3, **kwargs)
+    straight.learn(4 * STEPS_PER_ITERATION)
+    half = tiny_model(seed=3, **kwargs)
+    half.learn(2 * STEPS_PER_ITERATION)
+    half.save(tmp_path / "half.zip")
+    tests = str(Path(__file__).resolve().parent)
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    more = str(2 * STEPS_PER_ITERATION)  # reset_num_timesteps=False: SB3 counts the budget on top
+    half_zip, out = str(tmp_path / "half.zip"), str(tmp_path / "p.npy")
+    subprocess.run([sys.executable, "-c", RESUME_SCRIPT, half_zip, out, tests, more], check=True, env=env)
+    expected = straight.policy.get_flat_actor_params().numpy()
+    np.testing.assert_array_equal(np.load(out), expected)
+
+
+def test_a_save_removes_what_killed_saves_of_the_same_file_left(tmp_path):
+    stale = tmp_path / ".maml.zip.abc123.tmp"
+    other = tmp_path / ".other.zip.abc123.tmp"
+    stale.write_bytes(b"partial")
+    other.write_bytes(b"partial")
+    tiny_model().save(tmp_path / "maml.zip")
+    assert not stale.exists() and other.exists() and (tmp_path / "maml.zip").is_file()
+
+
 class NoTaskEnv(gym.Env):
     observation_space = gym.spaces.Box(-1, 1, (2,), np.float32)
     action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
