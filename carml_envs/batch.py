@@ -165,35 +165,43 @@ class NavBatch:
             obs += self._obs_shift
         return obs.astype(np.float32)
 
-    def step(self, action: np.ndarray) -> StepResult:
-        """Advance every world by one step of ``action[N, 2]`` (clipped to [-1, 1]; NaN/inf raise)."""
+    def step(self, action: np.ndarray, rows: np.ndarray | None = None) -> StepResult:
+        """Advance worlds ``rows`` (default all) by one step of ``action[len(rows), 2]`` (clipped to
+        [-1, 1]; NaN/inf raise); the other worlds do not move. The result covers ``rows`` only."""
         action = np.asarray(action, dtype=np.float64)
-        if action.shape != (self.n, 2):
-            raise ValueError(f"actions must have shape ({self.n}, 2), got {action.shape}")
+        n = self.n if rows is None else len(rows)
+        if action.shape != (n, 2):
+            raise ValueError(f"actions must have shape ({n}, 2), got {action.shape}")
         if not np.isfinite(action).all():
             raise ValueError(f"actions must be finite, got {action[~np.isfinite(action).all(axis=1)]}")
         action = np.clip(action, -1.0, 1.0)
         cfg = self.config
-        self.pose = bicycle_step(
-            self.pose, action[:, 0] * cfg.max_speed, action[:, 1] * cfg.max_steer, cfg.dt, cfg.wheelbase
+        sel = slice(None) if rows is None else rows
+        edges = self.edges if rows is None else self.edges[:, rows]
+        valid = self.valid if rows is None else self.valid[rows]
+        goal = self.goal if rows is None else self.goal[rows]
+        pose = bicycle_step(
+            self.pose[sel], action[:, 0] * cfg.max_speed, action[:, 1] * cfg.max_steer, cfg.dt, cfg.wheelbase
         )
-        self.steps += 1
-        local = local_edges(self.pose, self.edges)
+        self.pose[sel] = pose
+        self.steps[sel] += 1
+        local = local_edges(pose, edges)
         clear = clearance(local, cfg.robot_radius)
-        self.ranges = cast(local, self.valid, self.offsets, cfg.lidar_range, cfg.lidar_fov)
-        dist = np.hypot(self.goal[:, 0] - self.pose[:, 0], self.goal[:, 1] - self.pose[:, 1])
+        ranges = cast(local, valid, self.offsets, cfg.lidar_range, cfg.lidar_fov)
+        self.ranges[sel] = ranges
+        dist = np.hypot(goal[:, 0] - pose[:, 0], goal[:, 1] - pose[:, 1])
         collision = clear <= 0
         success = (dist <= cfg.goal_radius) & ~collision
         reward = self._reward_fn(
             dist_to_goal=dist,
-            prev_dist_to_goal=self.dist_to_goal,
+            prev_dist_to_goal=self.dist_to_goal[sel],
             clearance=clear,
             success=success,
             collision=collision,
             **self._reward_params,
         )
-        self.dist_to_goal = dist
+        self.dist_to_goal[sel] = dist
         terminated = collision | success
-        truncated = (self.steps >= cfg.horizon) & ~terminated
-        obs = self._assemble(self.ranges, self.pose, self.goal)
+        truncated = (self.steps[sel] >= cfg.horizon) & ~terminated
+        obs = self._assemble(ranges, pose, goal)
         return StepResult(obs, reward, terminated, truncated, success, collision, dist, clear)

@@ -139,7 +139,22 @@ class CarmlNavVecEnv(VecEnv):
         self._actions = actions
 
     def step_wait(self) -> VecEnvStepReturn:
-        res = self._batch.step(self._actions)
+        return self._step_rows(None, self._actions)
+
+    def step_subset(self, indices: Sequence[int], actions: np.ndarray) -> VecEnvStepReturn:
+        """Step only sub-envs ``indices`` with ``actions[len(indices), 2]``, the others stay where they
+        are: (obs, rewards, dones, infos) of those sub-envs, auto-reset as ``step``. A sampler that
+        collects one episode per sub-env steps only the episodes still running (``sb3_maml``'s does)."""
+        rows = np.asarray(indices, dtype=np.int64)
+        if rows.ndim != 1 or (rows.size and (rows.min() < 0 or rows.max() >= self.num_envs)):
+            raise ValueError(f"indices must be sub-env indices in [0, {self.num_envs}), got {indices!r}")
+        if np.unique(rows).size != rows.size:
+            raise ValueError("indices must not repeat a sub-env")
+        return self._step_rows(rows, actions)
+
+    def _step_rows(self, rows: np.ndarray | None, actions: np.ndarray) -> VecEnvStepReturn:
+        res = self._batch.step(actions, rows)
+        ids = np.arange(self.num_envs) if rows is None else rows
         dones = res.terminated | res.truncated
         obs = res.obs
         infos = [
@@ -153,13 +168,14 @@ class CarmlNavVecEnv(VecEnv):
                 strict=True,
             )
         ]
-        done_idx = np.flatnonzero(dones)
-        if done_idx.size:
-            for i in done_idx.tolist():
-                infos[i]["terminal_observation"] = obs[i].copy()
+        done_pos = np.flatnonzero(dones)
+        if done_pos.size:
+            done_idx = ids[done_pos]
+            for j, i in zip(done_pos.tolist(), done_idx.tolist(), strict=True):
+                infos[j]["terminal_observation"] = obs[j].copy()
                 self._batch.load(i, self._next_task(i))
             reset_obs, clear = self._batch.observe(done_idx)
-            obs[done_idx] = reset_obs
+            obs[done_pos] = reset_obs
             dist = self._batch.dist_to_goal[done_idx]
             for i, d, c in zip(done_idx.tolist(), dist.tolist(), clear.tolist(), strict=True):
                 self.reset_infos[i] = {

@@ -431,10 +431,8 @@ class MAML(BaseAlgorithm):
         )
 
     def _step_hook(self, callback: BaseCallback):
-        n_envs = self._get_sampler().env.num_envs
-
-        def on_step(locals_: dict[str, Any]) -> bool:
-            self.num_timesteps += n_envs
+        def on_step(n_real: int, locals_: dict[str, Any]) -> bool:
+            self.num_timesteps += n_real  # real transitions only (DESIGN: no filler steps)
             callback.update_locals(locals_)
             return callback.on_step()
 

@@ -1,11 +1,14 @@
 """Collect exactly ``n_episodes`` complete episodes per task from a VecEnv, into padded [T, B] arrays.
 
 Episodes are "jobs" (task, episode index) dealt to the VecEnv's slots in rounds: each round sets the
-task of every slot, resets the VecEnv and steps all slots until each has finished one episode. A slot
-whose episode is over keeps being stepped (a VecEnv steps all its envs, and SB3 auto-resets it) but
-its later transitions are discarded, so no batch mixes in a second episode. With as many slots as jobs
-(``CarmlNavVecEnv(meta_batch_size * fast_batch_size)``) one round collects the whole meta-batch, all
-tasks in one batched policy call per step. No subprocesses: nothing to hang.
+task of every slot, resets the VecEnv and steps the slots until each has finished one episode. A VecEnv
+whose class offers ``step_subset(indices, actions)`` (``CarmlNavVecEnv`` does) steps only the slots
+whose episode still runs; any other VecEnv steps all its envs (SB3 auto-resets the finished ones) and
+the finished slots' later transitions are discarded, so no batch mixes in a second episode. Either way
+only real transitions, those of running episodes, are counted (``StepHook``). The policy acts on every
+slot at once (one batched call for all tasks: cheaper than regrouping the running ones). With as many
+slots as jobs (``CarmlNavVecEnv(meta_batch_size * fast_batch_size)``) one round collects the whole
+meta-batch. No subprocesses: nothing to hang.
 """
 
 from __future__ import annotations
@@ -21,8 +24,9 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_maml.policies import MAMLPolicy
 
-# Called once per vectorized step with that step's locals; returning False stops sampling.
-StepHook = Callable[[dict[str, Any]], bool]
+# Called once per vectorized step with its number of real transitions (slots whose episode ran) and
+# the step's locals; returning False stops sampling.
+StepHook = Callable[[int, dict[str, Any]], bool]
 
 # Steps per episode allowed when the env declares no limit (no spec.max_episode_steps, no horizon).
 DEFAULT_MAX_EPISODE_STEPS = 10_000
@@ -156,6 +160,9 @@ class TaskSampler:
         self._low = env.action_space.low
         self._high = env.action_space.high
         self._set_task = "reset_task" if env.has_attr("reset_task") else "set_task"
+        # Only the env's own class: a wrapper forwards attributes, and stepping the env under it would
+        # skip the wrapper's step (VecNormalize, VecMonitor, ...).
+        self._step_subset = callable(getattr(type(env), "step_subset", None))
         self._capacity = 128  # rows of the step buffers: the longest round seen so far
         self.max_episode_steps = episode_step_limit(env) if max_episode_steps is None else max_episode_steps
 
@@ -223,7 +230,11 @@ class TaskSampler:
             finite = np.isfinite(obs_row).all()
             actions = act_fn(obs_row if finite else np.where(np.isfinite(obs_row), obs_row, 0.0), act_row)
             np.clip(actions, self._low, self._high, out=clipped)
-            new_obs, rewards, dones, infos = self.env.step(clipped)
+            n_real = int(active.sum())
+            if self._step_subset:
+                new_obs, rewards, dones, infos = self._step_live(obs, clipped, active)
+            else:
+                new_obs, rewards, dones, infos = self.env.step(clipped)
             rew_row[...] = rewards
             lengths += active
             finished = dones & active
@@ -236,11 +247,29 @@ class TaskSampler:
                         final_obs[i] = np.reshape(infos[i]["terminal_observation"], -1)
                 active &= ~dones
             t += 1
-            if on_step is not None and on_step(locals()) is False:
+            if on_step is not None and on_step(n_real, locals()) is False:
                 return None
             obs = new_obs
         self._capacity = max(self._capacity, t)  # the next rounds' buffers need not grow
         return Round(start, *buffers.view(t), lengths, success, collision, truncated, final_obs)
+
+    def _step_live(
+        self, obs: np.ndarray, actions: np.ndarray, active: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        """``step_subset`` on the running slots, as a full step's arrays: finished slots keep their last
+        observation, reward 0, not done, an empty info (nothing reads them)."""
+        live = np.flatnonzero(active)
+        live_obs, live_rewards, live_dones, live_infos = self.env.step_subset(live, actions[live])
+        new_obs = np.array(obs, copy=True)
+        new_obs[live] = live_obs
+        rewards = np.zeros(len(active), dtype=np.float32)
+        rewards[live] = live_rewards
+        dones = np.zeros(len(active), dtype=bool)
+        dones[live] = live_dones
+        infos: list[dict[str, Any]] = [{} for _ in range(len(active))]
+        for j, i in enumerate(live.tolist()):
+            infos[i] = live_infos[j]
+        return new_obs, rewards, dones, infos
 
     def _actor(
         self, params: th.Tensor, slot_task: np.ndarray

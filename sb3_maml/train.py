@@ -39,6 +39,7 @@ def main(argv: list[str] | None = None) -> None:
     from sb3_maml import MAML
     from sb3_maml.malloc import keep_freed_memory
     from sb3_maml.sampler import episode_step_limit
+    from sb3_maml.zoo import StopAfterMetaIterations
 
     keep_freed_memory()
 
@@ -56,12 +57,16 @@ def main(argv: list[str] | None = None) -> None:
         seed=args.seed,
         verbose=1,
     )
-    # Upper bound of transitions per meta-iteration: every env stepped for a whole horizon, per step.
+    # Upper bound of transitions per meta-iteration (every episode a whole horizon long); the callback
+    # stops at exactly --iterations, since only real transitions count and episodes end early.
     horizon = episode_step_limit(model.env)
-    rounds = -(-args.meta_batch_size * args.fast_batch_size // model.env.num_envs)
-    per_iteration = (args.num_inner_steps + 1) * rounds * model.env.num_envs * horizon
+    per_iteration = (args.num_inner_steps + 1) * args.meta_batch_size * args.fast_batch_size * horizon
     start = time.perf_counter()
-    model.learn(args.iterations * per_iteration, tb_log_name=f"MAML_{args.env.split(':')[-1]}")
+    model.learn(
+        args.iterations * per_iteration,
+        callback=StopAfterMetaIterations(args.iterations),
+        tb_log_name=f"MAML_{args.env.split(':')[-1]}",
+    )
     out = Path(args.out) if args.out else Path(args.logdir) / f"maml_{args.env.split(':')[-1]}.zip"
     out.parent.mkdir(parents=True, exist_ok=True)
     model.save(out)

@@ -108,3 +108,29 @@ def test_gymnasium_vector_entry_point_equals_single_envs(kwargs):
             np.testing.assert_array_equal(obs[i], o)
             assert rewards[i] == r and (terminated[i] or truncated[i]) == done
     assert ended > 0 and vec.unwrapped.config.horizon == 30
+
+
+def test_step_subset_steps_those_sub_envs_as_a_full_step_would_and_leaves_the_others():
+    full, part = CarmlNavVecEnv(4, horizon=5), CarmlNavVecEnv(4, horizon=5)
+    full.seed(3)
+    part.seed(3)
+    np.testing.assert_array_equal(full.reset(), part.reset())
+    rng = np.random.default_rng(0)
+    for _ in range(7):  # past the horizon: auto-resets on both sides
+        actions = rng.uniform(-1, 1, size=(4, 2)).astype(np.float32)
+        obs, rewards, dones, infos = full.step(actions)
+        first = part.step_subset([2, 0], actions[[2, 0]])
+        second = part.step_subset([1, 3], actions[[1, 3]])
+        for (sub_obs, sub_rew, sub_done, sub_infos), rows in ((first, [2, 0]), (second, [1, 3])):
+            np.testing.assert_array_equal(sub_obs, obs[rows])
+            np.testing.assert_array_equal(sub_rew, rewards[rows])
+            np.testing.assert_array_equal(sub_done, dones[rows])
+            assert [i["TimeLimit.truncated"] for i in sub_infos] == [
+                infos[r]["TimeLimit.truncated"] for r in rows
+            ]
+    with pytest.raises(ValueError, match="sub-env indices"):
+        part.step_subset([4], np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="repeat"):
+        part.step_subset([1, 1], np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="actions must have shape"):
+        part.step_subset([1], np.zeros((2, 2)))

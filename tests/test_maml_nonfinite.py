@@ -87,11 +87,11 @@ def test_nan_rewards_and_observations_at_2e_3_neither_crash_nor_stall_carmlnav_t
     model.set_logger(Logger(folder=None, output_formats=[rows]))
     theta = model.policy.get_flat_actor_params()
     with pytest.warns(UserWarning, match="non-finite rewards or observations"):
-        model.learn(6 * 2 * 20 * 60)  # six meta-iterations
-    assert len(rows.rows) == 6 and env.corrupted > 0
+        model.learn(6 * 2 * 20 * 60)  # at least six meta-iterations (real transitions are counted)
+    assert len(rows.rows) >= 6 and env.corrupted > 0
     dropped = sum(r["rollout/nonfinite_episodes"] for r in rows.rows)
     assert dropped > 0
-    assert sum(r["train/step_accepted"] for r in rows.rows) >= 5  # not stalled
+    assert sum(r["train/step_accepted"] for r in rows.rows) >= len(rows.rows) - 1  # not stalled
     assert all(np.isfinite(r["rollout/ep_rew_mean"]) for r in rows.rows)
     after = model.policy.get_flat_actor_params()
     assert th.isfinite(after).all() and not th.equal(after, theta)

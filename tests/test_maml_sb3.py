@@ -206,7 +206,9 @@ def test_works_with_a_plain_gym_env_and_dummy_vec_env_and_schedules():
     assert model.num_timesteps == 3 * 2 * 2 * HORIZON
     model = MAML("MlpPolicy", DummyVecEnv([PointNavEnv] * 3), seed=0, **TINY)
     model.learn(1)
-    assert model.num_timesteps == 2 * 2 * 3 * HORIZON  # 4 jobs on 3 envs: 2 rounds, twice
+    # 4 jobs on 3 envs (2 rounds), inner and validation: 8 point-nav episodes of 100 steps (none reaches
+    # the goal), counted as real transitions, without the second round's 2 idle slots.
+    assert model.num_timesteps == 2 * 4 * HORIZON
 
 
 def test_no_inner_step_trains_the_meta_policy_on_one_batch_per_iteration():
