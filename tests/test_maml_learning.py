@@ -7,6 +7,7 @@ from point_env import PointNavVecEnv
 from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_maml import MAML
+from sb3_maml.zoo import StopAfterMetaIterations
 
 
 class Capture(KVWriter):
@@ -24,7 +25,7 @@ def test_adaptation_and_meta_training_improve_the_return():
     )
     capture = Capture()
     model.set_logger(Logger(folder=None, output_formats=[capture]))
-    model.learn(iterations * 2 * tasks * episodes * 100)
+    model.learn(10**9, callback=StopAfterMetaIterations(iterations))
     before = np.array([r["meta/return_before"] for r in capture.rows])
     after = np.array([r["meta/return_after"] for r in capture.rows])
     assert len(after) == iterations
