@@ -640,3 +640,21 @@ def test_load_errors_name_the_file(tmp_path):
         archive.writestr("other.txt", "not a model")
     with pytest.raises(ValueError, match="empty.zip is not an SB3 checkpoint"):
         MAML.load(empty)
+
+
+def test_subprocess_sampling_through_vec_env_cls_gives_the_same_run():
+    """An env without a batched VecEnv samples in subprocesses with ``vec_env_cls=SubprocVecEnv``, and the
+    run equals the in-process one (same seeds, same episodes)."""
+    from functools import partial
+
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    if "PointPlain-v0" not in gym.registry:
+        gym.register("PointPlain-v0", entry_point=PointNavEnv, max_episode_steps=HORIZON)
+    params = []
+    for vec_env_cls in (DummyVecEnv, partial(SubprocVecEnv, start_method="fork")):
+        model = MAML("MlpPolicy", "PointPlain-v0", vec_env_cls=vec_env_cls, seed=5, **TINY)
+        model.learn(1)
+        params.append(model.policy.get_flat_actor_params())
+        model.env.close()
+    assert th.equal(params[0], params[1])
