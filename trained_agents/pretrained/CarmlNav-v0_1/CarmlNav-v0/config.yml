@@ -1,5 +1,7 @@
 !!python/object/apply:collections.OrderedDict
-- - - callback
+- - - baseline
+    - value_net
+  - - callback
     - - sb3_maml.zoo.StopAfterMetaIterations:
           max_meta_iterations: 800
   - - cg_damping
@@ -39,4 +41,4 @@
   - - policy
     - MlpPolicy
   - - policy_kwargs
-    - dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU, log_std_init=-0.5)
+    - dict(net_arch=dict(pi=[100, 100], vf=[100, 100]), activation_fn=nn.ReLU, log_std_init=-0.5)
