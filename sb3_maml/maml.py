@@ -34,7 +34,7 @@ from sb3_maml.meta_objective import MetaObjective, kept_tasks
 from sb3_maml.objectives import INNER_LOSSES
 from sb3_maml.policies import MAMLPolicy
 from sb3_maml.returns import Batch, process_episodes
-from sb3_maml.sampler import Episodes, TaskSampler
+from sb3_maml.sampler import DEFAULT_MAX_EPISODE_STEPS, Episodes, TaskSampler, episode_step_limit
 from sb3_maml.trpo import trpo_step
 from sb3_maml.value_baseline import ValueBaseline
 from sb3_maml.vec_envs import VecEnvClass, make_meta_vec_env
@@ -43,6 +43,7 @@ SelfMAML = TypeVar("SelfMAML", bound="MAML")
 
 _SET_TASK_NAMES = ("reset_task", "set_task")
 BASELINES = ("linear", "value_net")
+PAPER_META_ITERATIONS = 200  # what learn() runs with no budget: the paper's 200 meta-iterations
 
 
 def _vec_has(env: VecEnv, name: str) -> bool:
@@ -569,29 +570,48 @@ class MAML(BaseAlgorithm):
     # --- public API ------------------------------------------------------------------------------
     def learn(
         self: SelfMAML,
-        total_timesteps: int,
+        total_timesteps: int | None = None,
         callback: MaybeCallback = None,
         log_interval: int = 1,
         tb_log_name: str = "MAML",
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
+        n_meta_iterations: int | None = None,
     ) -> SelfMAML:
-        """Meta-train until ``total_timesteps`` env transitions (inner and validation sampling alike)
-        have been stepped; a meta-iteration that has started is finished.
+        """Meta-train until ``total_timesteps`` real env transitions (inner and validation sampling
+        alike) have been stepped, or ``n_meta_iterations`` meta-iterations have run, whichever comes
+        first; with neither, the paper's ``PAPER_META_ITERATIONS`` (200). A meta-iteration that has
+        started is finished.
 
-        :param total_timesteps: number of env transitions to train on
+        :param total_timesteps: number of env transitions to train on (None: no transition budget)
         :param callback: callback(s) called at every vectorized env step
         :param log_interval: dump the logs every ``log_interval`` meta-iterations
         :param tb_log_name: the name of the run for TensorBoard logging
         :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
         :param progress_bar: display a progress bar using tqdm and rich
+        :param n_meta_iterations: number of meta-iterations to run (None: no iteration budget)
         """
-        # A float such as 1e6 is fine, as with SB3's algorithms; no budget at all is not.
+        if total_timesteps is None and n_meta_iterations is None:
+            n_meta_iterations = PAPER_META_ITERATIONS
+        if n_meta_iterations is not None and (
+            not isinstance(n_meta_iterations, (int, np.integer)) or isinstance(n_meta_iterations, bool)
+        ):
+            raise TypeError(f"n_meta_iterations must be an integer, got {n_meta_iterations!r}")
+        if n_meta_iterations is not None and n_meta_iterations < 1:
+            raise ValueError(f"n_meta_iterations must be >= 1, got {n_meta_iterations!r}")
+        if total_timesteps is None:
+            # The most transitions the iterations can step (every episode a whole horizon long): the
+            # iteration budget then always ends the run first.
+            limit = episode_step_limit(self.env) if self.env is not None else DEFAULT_MAX_EPISODE_STEPS
+            rounds = (self.num_inner_steps + 1) * self.meta_batch_size * self.fast_batch_size
+            total_timesteps = n_meta_iterations * rounds * limit
+        # A float such as 1e6 is fine, as with SB3's algorithms.
         if not _is_real(total_timesteps):
             raise TypeError(f"total_timesteps must be a number, got {total_timesteps!r}")
         if not 1 <= total_timesteps < np.inf:
             raise ValueError(f"total_timesteps must be a finite number >= 1, got {total_timesteps!r}")
         total_timesteps = int(total_timesteps)
+        iterations_at_start = self._n_updates
         with self.using_torch_threads():
             resets = reset_num_timesteps or self._last_obs is None  # _setup_learn then resets the env
             total_timesteps, callback = self._setup_learn(
@@ -601,11 +621,16 @@ class MAML(BaseAlgorithm):
                 self._seed_reset_pending = None
             self._restore_rng_state()  # after _setup_learn's reset, which draws from the env's generators
             callback.on_training_start(locals(), globals())
-            while self.num_timesteps < total_timesteps:
+            while self.num_timesteps < total_timesteps and (
+                n_meta_iterations is None or self._n_updates - iterations_at_start < n_meta_iterations
+            ):
                 if not self._meta_iteration(callback):
                     break
                 release_freed_memory()  # the iteration's batches and curvature data are freed now
                 self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+                if n_meta_iterations is not None:  # the budget nearer its end sets the schedules' progress
+                    done = (self._n_updates - iterations_at_start) / n_meta_iterations
+                    self._current_progress_remaining = min(self._current_progress_remaining, 1.0 - done)
                 if log_interval is not None and self._n_updates % log_interval == 0:
                     self.logger.dump(step=self.num_timesteps)
             callback.on_training_end()

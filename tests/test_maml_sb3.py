@@ -658,3 +658,24 @@ def test_subprocess_sampling_through_vec_env_cls_gives_the_same_run():
         params.append(model.policy.get_flat_actor_params())
         model.env.close()
     assert th.equal(params[0], params[1])
+
+
+def test_learn_takes_a_budget_in_meta_iterations_and_runs_the_papers_200_with_none(monkeypatch):
+    import sb3_maml.maml as maml_module
+
+    model = tiny_model(fast_lr=lambda progress: 0.1 * progress)
+    model.learn(n_meta_iterations=3)
+    assert model._n_updates == 3 and model._current_progress_remaining == pytest.approx(0.0)
+    model.learn(n_meta_iterations=2, reset_num_timesteps=False)  # counted from where it stands
+    assert model._n_updates == 5
+    monkeypatch.setattr(maml_module, "PAPER_META_ITERATIONS", 4)
+    fresh = tiny_model()
+    fresh.learn()  # no budget: the paper's meta-iterations
+    assert fresh._n_updates == 4
+    both = tiny_model()
+    both.learn(STEPS_PER_ITERATION, n_meta_iterations=50)  # whichever budget ends first
+    assert both._n_updates == 1
+    with pytest.raises(ValueError, match="n_meta_iterations"):
+        tiny_model().learn(n_meta_iterations=0)
+    with pytest.raises(TypeError, match="n_meta_iterations"):
+        tiny_model().learn(n_meta_iterations=2.5)
