@@ -679,3 +679,16 @@ def test_learn_takes_a_budget_in_meta_iterations_and_runs_the_papers_200_with_no
         tiny_model().learn(n_meta_iterations=0)
     with pytest.raises(TypeError, match="n_meta_iterations"):
         tiny_model().learn(n_meta_iterations=2.5)
+
+
+def test_a_zip_saved_by_the_previous_release_loads_predicts_identically_and_trains():
+    """tests/data/maml_release_2aa7cd6.zip was saved by release 2aa7cd6 (linear baseline, no value net
+    options, no saved generators): it loads, acts as it did then, and goes on learning."""
+    data = Path(__file__).resolve().parent / "data"
+    saved = np.load(data / "maml_release_2aa7cd6_actions.npz")
+    model = MAML.load(data / "maml_release_2aa7cd6.zip", env=PointNavVecEnv(4))
+    np.testing.assert_array_equal(model.predict(saved["obs"], deterministic=True)[0], saved["deterministic"])
+    assert model.baseline == "linear" and model.value_baseline is None
+    params = model.policy.get_flat_actor_params()
+    model.learn(n_meta_iterations=1, reset_num_timesteps=False)
+    assert not th.equal(model.policy.get_flat_actor_params(), params)
