@@ -45,7 +45,7 @@ def evaluate_adaptation(
     if not steps or steps[0] < 0:
         raise ValueError(f"num_steps must be non-negative integers, got {num_steps!r}")
     results: dict[int, dict[str, float]] = {}
-    vec_env = model.evaluation_env(tasks, env)
+    vec_env = model.evaluation_env(env)
     with model.using_torch_threads():
         path = list(adaptation_path(model, vec_env, list(tasks), steps[-1], n_episodes, fast_lr))
     for k, _, episodes in path:

@@ -12,7 +12,7 @@ import sys
 import tempfile
 import time
 import warnings
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
@@ -694,9 +694,9 @@ class MAML(BaseAlgorithm):
                     f"the env's {name} {getattr(env, name)} differs from the model's {getattr(self, name)}"
                 )
 
-    def evaluation_env(self, tasks: Sequence[Any], env: GymEnv | None) -> VecEnv:
-        """The VecEnv used to evaluate ``tasks``: ``env`` wrapped if given (its spaces must equal the
-        model's), else the model's env."""
+    def evaluation_env(self, env: GymEnv | None = None) -> VecEnv:
+        """The VecEnv to evaluate in: ``env`` wrapped if given (its spaces must equal the model's), else
+        the model's env."""
         if env is not None:
             check_meta_env(env)
             vec_env = self._wrap_env(env, self.verbose)

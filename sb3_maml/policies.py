@@ -95,10 +95,6 @@ class MAMLPolicy(ActorCriticPolicy):
 
     # --- flat actor parameters -------------------------------------------------------------------
     @property
-    def num_actor_params(self) -> int:
-        return sum(self.actor_sizes)
-
-    @property
     def log_std_slice(self) -> slice:
         """Where the log-stds sit in the flat actor parameters."""
         index = self.actor_names.index("log_std")
