@@ -496,12 +496,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def check_model_files(paths: Sequence[str | Path]) -> None:
+    """ValueError naming every path that is missing or not a readable SB3 zip (corrupt, truncated)."""
+    import zipfile
+
+    problems = []
+    for path in paths:
+        if not Path(path).is_file():
+            problems.append(f"model file not found: {path}")
+            continue
+        try:
+            with zipfile.ZipFile(path) as archive:
+                readable = "data" in archive.namelist() and archive.testzip() is None
+        except (zipfile.BadZipFile, OSError):
+            readable = False
+        if not readable:
+            problems.append(f"{path} is corrupt or truncated: not a readable SB3 zip")
+    if problems:
+        raise ValueError("; ".join(problems))
+
+
 def main(argv: Sequence[str] | None = None) -> list[Row]:
     """Evaluate every model on the same held-out tasks; print and write the table."""
     args = build_parser().parse_args(argv)
-    missing = [m for m in args.models if not Path(m).is_file()]
-    if missing:  # before any work, not after the first model's minutes
-        raise ValueError(f"model file not found: {', '.join(missing)}")
+    check_model_files(args.models)  # before any work, not after the first model's minutes
     for name in ("threads", "n_tasks", "episodes_per_task", "adaptation_episodes"):
         value = getattr(args, name)
         if value is not None and value < 1:
@@ -528,4 +546,8 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except ValueError as error:  # bad arguments or model files: one line, status 2 (argparse's convention)
+        print(f"sb3_maml.evaluate: error: {error}", file=sys.stderr)
+        raise SystemExit(2) from None

@@ -348,6 +348,10 @@ class MAML(BaseAlgorithm):
             return super().load(path, *args, **kwargs)
         except AssertionError as error:  # SB3's "No data found in the saved file"
             raise ValueError(f"{path} is not an SB3 checkpoint (no data in the zip): {error}") from error
+        except ValueError as error:
+            if "wasn't a zip-file" in str(error):  # SB3's message for a truncated or corrupt file
+                raise ValueError(f"{path} is corrupt or truncated: not a readable zip file") from error
+            raise
 
     def _excluded_save_params(self) -> list[str]:
         excluded = ("_sampler", "_seed_reset_pending", "value_baseline", "derivatives")

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from collections import OrderedDict
 from types import SimpleNamespace
 
@@ -144,6 +146,19 @@ def test_cli_rejects_missing_model_before_evaluating_any(models, tmp_path):
     for flag in ("--adaptation-episodes", "--episodes-per-task", "--n-tasks"):
         with pytest.raises(ValueError, match=flag):
             main([good, flag, "0", "--out", str(tmp_path / "t")])
+
+
+def test_cli_exits_2_with_one_line_for_missing_or_corrupt_zips(models, tmp_path):
+    good = models[0] / "td3.zip"
+    corrupt = tmp_path / "corrupt.zip"
+    corrupt.write_bytes(good.read_bytes()[:2000])
+    out = subprocess.run(
+        [sys.executable, "-m", "sb3_maml.evaluate", str(good), str(corrupt), str(tmp_path / "nope.zip")],
+        capture_output=True, text=True, cwd=tmp_path,
+    )  # fmt: skip
+    assert out.returncode == 2 and out.stdout == ""
+    (line,) = out.stderr.strip().splitlines()
+    assert "corrupt.zip is corrupt or truncated" in line and "not found" in line and "nope.zip" in line
 
 
 def test_cli_td3_table_is_reproducible(models, tmp_path):

@@ -640,6 +640,11 @@ def test_load_errors_name_the_file(tmp_path):
         archive.writestr("other.txt", "not a model")
     with pytest.raises(ValueError, match="empty.zip is not an SB3 checkpoint"):
         MAML.load(empty)
+    truncated = tmp_path / "truncated.zip"
+    tiny_model().save(tmp_path / "whole.zip")
+    truncated.write_bytes((tmp_path / "whole.zip").read_bytes()[:3000])
+    with pytest.raises(ValueError, match="truncated.zip is corrupt or truncated"):
+        MAML.load(truncated)
 
 
 def test_subprocess_sampling_through_vec_env_cls_gives_the_same_run():
