@@ -353,6 +353,48 @@ class MAML(BaseAlgorithm):
                 raise ValueError(f"{path} is corrupt or truncated: not a readable zip file") from error
             raise
 
+    @classmethod
+    def load_untrusted(
+        cls: type[SelfMAML],
+        path: str | Path,
+        env: GymEnv,
+        policy_kwargs: dict[str, Any] | None = None,
+        device: th.device | str = "auto",
+        **kwargs: Any,
+    ) -> SelfMAML:
+        """Load a zip from someone you do not trust without unpickling anything: an SB3 zip stores
+        some fields as pickles, and unpickling runs whatever code the pickle names. Every pickled field
+        is replaced (SB3's ``custom_objects``): the policy class by ``MAMLPolicy``, the spaces by
+        ``env``'s, ``policy_kwargs`` by the given ones or a rebuild from the zip's readable text
+        (Python literals and the activations of ``torch.nn``), the learning-rate schedule by the zip's
+        plain ``fast_lr``, and the rest (last observations, episode buffers, saved generators) by None.
+        Weights are read with ``torch.load(weights_only=True)``. A zip whose ``fast_lr`` is a schedule
+        needs ``fast_lr=<float>`` among ``kwargs``.
+        """
+        fields = _read_zip_data(path)
+        custom: dict[str, Any] = {}
+        for key, value in fields.items():
+            if isinstance(value, dict) and ":serialized:" in value:
+                custom[key] = None
+        vec_env = cls._wrap_env(env) if not isinstance(env, VecEnv) else env
+        custom.update(
+            policy_class=MAMLPolicy,
+            observation_space=vec_env.observation_space,
+            action_space=vec_env.action_space,
+            policy_kwargs=_literal_policy_kwargs(fields.get("policy_kwargs"))
+            if policy_kwargs is None
+            else policy_kwargs,
+        )
+        for name in ("fast_lr", "learning_rate"):
+            if name in custom and "fast_lr" not in kwargs:
+                raise ValueError(
+                    f"{path}: fast_lr is a schedule, which cannot be loaded without unpickling; pass fast_lr="
+                )
+        if "fast_lr" in kwargs:
+            custom["learning_rate"] = kwargs["fast_lr"]
+        custom.update({k: v for k, v in kwargs.items()})
+        return cls.load(path, env=vec_env, device=device, custom_objects=custom)
+
     def _excluded_save_params(self) -> list[str]:
         excluded = ("_sampler", "_seed_reset_pending", "value_baseline", "derivatives")
         return [*super()._excluded_save_params(), *excluded]
@@ -717,6 +759,50 @@ def _remove_stale_temporaries(target: Path) -> None:
     renames its temporary file, so any such file is an interrupted one, never the checkpoint."""
     for stale in target.parent.glob(f".{glob.escape(target.name)}.*{_TMP_SUFFIX}"):
         stale.unlink(missing_ok=True)
+
+
+def _read_zip_data(path: str | Path) -> dict[str, Any]:
+    """The JSON of an SB3 zip's ``data`` entry, parsed as plain JSON (nothing is unpickled)."""
+    import json
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return json.loads(archive.read("data"))
+    except (zipfile.BadZipFile, KeyError, OSError, ValueError) as error:
+        raise ValueError(f"{path} is corrupt or truncated, or not an SB3 checkpoint: {error}") from error
+
+
+_NN_ACTIVATIONS = ("ReLU", "Tanh", "ELU", "LeakyReLU", "Sigmoid", "GELU", "SiLU", "Softplus", "Identity")
+
+
+def _literal_policy_kwargs(field: Any) -> dict[str, Any]:
+    """``policy_kwargs`` rebuilt from an SB3 zip's readable text of them: Python literals
+    (``ast.literal_eval``) and ``torch.nn`` activations by class name; anything else is a ValueError."""
+    import ast
+
+    if field is None:
+        return {}
+    if not isinstance(field, dict):
+        return dict(field)
+    kwargs: dict[str, Any] = {}
+    for key, text in field.items():
+        if key.startswith(":"):
+            continue
+        if not isinstance(text, str):  # already plain JSON
+            kwargs[key] = text
+            continue
+        name = text.removeprefix("<class '").removesuffix("'>").rpartition(".")[2]
+        if text.startswith("<class 'torch.nn.modules.") and name in _NN_ACTIVATIONS:
+            kwargs[key] = getattr(th.nn, name)
+            continue
+        try:
+            kwargs[key] = ast.literal_eval(text)
+        except (ValueError, SyntaxError) as error:
+            raise ValueError(
+                f"policy_kwargs[{key!r}] = {text} is not a literal: pass policy_kwargs= to load_untrusted"
+            ) from error
+    return kwargs
 
 
 def _kept_mean(values: np.ndarray, episodes: Episodes) -> float:

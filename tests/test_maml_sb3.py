@@ -697,3 +697,48 @@ def test_a_zip_saved_by_the_previous_release_loads_predicts_identically_and_trai
     params = model.policy.get_flat_actor_params()
     model.learn(n_meta_iterations=1, reset_num_timesteps=False)
     assert not th.equal(model.policy.get_flat_actor_params(), params)
+
+
+class _Touch:
+    """A pickle that creates a file when unpickled: what a stranger's zip could do."""
+
+    def __init__(self, marker: str) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (Path(self.marker),))
+
+
+def test_load_untrusted_unpickles_nothing_and_loads_the_same_policy(tmp_path):
+    import base64
+    import json
+    import zipfile
+
+    import cloudpickle
+
+    model = tiny_model(policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[]), activation_fn=th.nn.Tanh))
+    model.learn(n_meta_iterations=1)
+    model.save(tmp_path / "good.zip")
+    marker = tmp_path / "pwned"
+    with zipfile.ZipFile(tmp_path / "good.zip") as source:
+        entries = {name: source.read(name) for name in source.namelist()}
+    data = json.loads(entries["data"])
+    evil = base64.b64encode(cloudpickle.dumps(_Touch(str(marker)))).decode()
+    for key in ("lr_schedule", "policy_kwargs", "_last_obs"):
+        data[key][":serialized:"] = evil
+    entries["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(tmp_path / "evil.zip", "w") as target:
+        for name, content in entries.items():
+            target.writestr(name, content)
+
+    safe = MAML.load_untrusted(tmp_path / "evil.zip", env=PointNavVecEnv(4))
+    assert not marker.exists()
+    obs = np.random.default_rng(1).normal(size=(8, 2)).astype(np.float32)
+    np.testing.assert_array_equal(
+        safe.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
+    )
+    assert safe.policy_kwargs["activation_fn"] is th.nn.Tanh and safe.fast_lr == model.fast_lr
+    safe.learn(n_meta_iterations=1)  # and it trains
+    with pytest.raises(TypeError):  # the unpickled fields are None here, after the code ran
+        MAML.load(tmp_path / "evil.zip")
+    assert marker.exists()  # the ordinary load ran the stranger's code: the reason for load_untrusted
