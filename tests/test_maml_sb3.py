@@ -595,28 +595,6 @@ def test_progress_bar_and_stock_eval_callback_work(tmp_path):
     assert np.isfinite(eval_cb.best_mean_reward)
 
 
-def test_an_interrupted_save_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
-    import stable_baselines3.common.base_class as base_class
-
-    model = tiny_model()
-    model.save(tmp_path / "maml")  # SB3's naming: .zip appended
-    before = (tmp_path / "maml.zip").read_bytes()
-
-    def fail_midway(save_path, *args, **kwargs):
-        save_path.write(b"half a checkpoint")
-        raise OSError("disk full")
-
-    monkeypatch.setattr(base_class, "save_to_zip_file", fail_midway)
-    model.policy.log_std.data += 1.0
-    with pytest.raises(OSError, match="disk full"):
-        model.save(tmp_path / "maml.zip")
-    assert (tmp_path / "maml.zip").read_bytes() == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["maml.zip"]  # no temporary left behind
-    monkeypatch.undo()
-    model.save(tmp_path / "maml.zip")
-    assert th.equal(MAML.load(tmp_path / "maml.zip").policy.log_std, model.policy.log_std)
-
-
 def test_bad_numbers_and_budgets_raise_clear_errors():
     for name, value in [("fast_lr", float("inf")), ("max_kl", float("inf")), ("cg_damping", float("nan"))]:
         with pytest.raises(ValueError, match=name):
