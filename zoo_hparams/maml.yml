@@ -11,8 +11,8 @@
 CarmlNav-v0:
   n_timesteps: !!float 9.6e7
   policy: "MlpPolicy"
-  # 2x100 ReLU actor, tanh on the action mean (MAMLPolicy), and a 2x100 value net (the baseline below).
-  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[100, 100]), activation_fn=nn.ReLU, log_std_init=-0.5)"
+  # 2x100 ReLU actor, tanh on the action mean (MAMLPolicy); no value net: MAML fits a linear baseline.
+  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU, log_std_init=-0.5)"
   # One CarmlNavVecEnv slot per (task, episode): a meta-batch is sampled in one batched round.
   n_envs: 400
   meta_batch_size: 20
@@ -21,9 +21,9 @@ CarmlNav-v0:
   fast_lr: 0.05
   gamma: 0.99
   gae_lambda: 0.95
-  # A 2x100 value net shared by all tasks (the policy's vf head, as PPO's critic) in place of the
-  # per-task linear baseline, which cannot represent a value that hinges on the nearest obstacle.
-  baseline: "value_net"
+  # The linear baseline (MAML's): with baseline "value_net" (a shared 2x100 critic, as pretrained.yml uses)
+  # the same recipe reached 59 % after adaptation on the held-out layouts, not 66 % (README, Results).
+  baseline: "linear"
   max_kl: 0.05
   cg_iters: 10
   cg_damping: !!float 1e-5
