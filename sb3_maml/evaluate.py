@@ -527,9 +527,13 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     import torch as th
 
     th.set_num_threads(args.threads)
+    from tqdm.auto import tqdm
+
     rows: list[Row] = []
-    for model_path in args.models:
-        print(f"evaluating {model_path} on {args.n_tasks} held-out tasks", file=sys.stderr, flush=True)
+    # A progress bar on a terminal (tqdm leaves it out when stderr is not one), one line per model anyway.
+    bar = tqdm(args.models, desc="models", unit="model", file=sys.stderr, disable=not sys.stderr.isatty())
+    for model_path in bar:
+        tqdm.write(f"evaluating {model_path} on {args.n_tasks} held-out tasks", file=sys.stderr)
         algo = detect_algo(model_path) if args.algo == "auto" else args.algo
         env_kwargs = {**saved_env_kwargs(model_path), **parse_kwargs(args.env_kwargs)}
         tasks = held_out_tasks(args.n_tasks, env_kwargs, args.seed)
