@@ -23,7 +23,7 @@ test: $(STAMP)
 	$(PY) -m pytest tests
 
 train: $(STAMP)
-	$(PY) -m sb3_maml.train
+	$(PY) -m carml_tools.train
 
 bench: $(STAMP)
 	$(PY) benchmarks/env_speed.py
@@ -41,15 +41,15 @@ clean:
 
 # The paper's experiments, one command each (rl_zoo3 layout: logs/$(EXP)/<algo>/CarmlNav-v0_<n>/, TensorBoard
 # in runs/$(EXP)/): make reproduce EXP=td3_exp1 (td3_exp1..3, maml_exp1..3; td3, maml, pretrained, ppo: our
-# recommended). TD3 runs on stock rl_zoo3; the others through sb3_maml.zoo, which registers MAML and batches
+# recommended). TD3 runs on stock rl_zoo3; the others through carml_tools.zoo, which registers MAML and batches
 # CarmlNav envs. Extra rl_zoo3 flags: ZOO_FLAGS=...
 EXP ?= td3_exp1
 SEED ?= 0
 ZOO_FLAGS ?=
 EXP_ALGO = $(firstword $(subst _, ,$(EXP)))
-ZOO_TRAIN = $(if $(filter td3,$(EXP_ALGO)),-m rl_zoo3.train,-m sb3_maml.zoo train)
+ZOO_TRAIN = $(if $(filter td3,$(EXP_ALGO)),-m rl_zoo3.train,-m carml_tools.zoo train)
 # No periodic EvalCallback: for MAML it would score the unadapted meta-policy ~10 times per meta-iteration,
-# and stock rl_zoo3 2.9 builds its evaluation env without the YAML's env_kwargs (sb3_maml.zoo mends that,
+# and stock rl_zoo3 2.9 builds its evaluation env without the YAML's env_kwargs (carml_tools.zoo mends that,
 # see _eval_env_gets_yaml_env_kwargs), so for TD3 it scores the wrong observation. Every agent is scored
 # on held-out layouts by `make evaluate` instead; the shipped zip is the run's final model.
 ZOO_EVAL = --eval-freq -1
@@ -68,13 +68,13 @@ reproduce: check-exp $(STAMP)
 
 evaluate: $(STAMP)
 	@test -n "$(MODELS)" || { echo "no model under logs/; run make reproduce first or pass MODELS=path.zip"; exit 2; }
-	$(PY) -m sb3_maml.evaluate $(MODELS) --out results/evaluation
+	$(PY) -m carml_tools.evaluate $(MODELS) --out results/evaluation
 
 figures: $(STAMP)
-	$(PY) -m sb3_maml.figures --runs runs --out docs/figures $(if $(MODELS),--model $(MODELS))
+	$(PY) -m carml_tools.figures --runs runs --out docs/figures $(if $(MODELS),--model $(MODELS))
 
 # Copy the latest run of EXP (its final zip, for off-policy algorithms without the critics' weights, see
-# sb3_maml.zoo.strip_for_acting; rl_zoo3's config.yml / args.yml; no logs) to
+# carml_tools.zoo.strip_for_acting; rl_zoo3's config.yml / args.yml; no logs) to
 # trained_agents/<algo>/CarmlNav-v0_1/, the layout `enjoy -f trained_agents --exp-id 1` reads. Only the
 # recommended recipes ship; the copy is built beside the folder and moved in, so a failure keeps the old one.
 SHIP_DIR = trained_agents/$(EXP_ALGO)/CarmlNav-v0_1
@@ -84,6 +84,6 @@ ship: check-exp
 	run=$$(ls -d logs/$(EXP)/$(EXP_ALGO)/CarmlNav-v0_* 2>/dev/null | sort -V | tail -n 1); \
 	test -f "$$run/CarmlNav-v0.zip" || { echo "no finished run under logs/$(EXP)/$(EXP_ALGO)/; run make reproduce EXP=$(EXP) first"; exit 2; }; \
 	tmp=$(SHIP_DIR).new && rm -rf $$tmp && mkdir -p $$tmp/CarmlNav-v0 && \
-	$(PY) -c "from sb3_maml.zoo import strip_for_acting; strip_for_acting('$(EXP_ALGO)', '$$run/CarmlNav-v0.zip', '$$tmp/CarmlNav-v0.zip')" && \
+	$(PY) -c "from carml_tools.zoo import strip_for_acting; strip_for_acting('$(EXP_ALGO)', '$$run/CarmlNav-v0.zip', '$$tmp/CarmlNav-v0.zip')" && \
 	cp $$run/CarmlNav-v0/config.yml $$run/CarmlNav-v0/args.yml $$tmp/CarmlNav-v0/ && \
 	rm -rf $(SHIP_DIR) && mv $$tmp $(SHIP_DIR) && echo "shipped $$run -> $(SHIP_DIR)"

@@ -55,7 +55,7 @@ def run(
     env_kwargs: dict,
 ) -> None:
     from sb3_maml import MAML
-    from sb3_maml.zoo import StopAfterMetaIterations
+    from sb3_maml.callbacks import StopAfterMetaIterations
 
     model = MAML(
         "MlpPolicy",

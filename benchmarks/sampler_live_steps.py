@@ -34,8 +34,8 @@ def main() -> None:
     th.set_num_threads(1)
 
     import carml_envs
+    from carml_tools.evaluate import saved_env_kwargs
     from sb3_maml import MAML
-    from sb3_maml.evaluate import saved_env_kwargs
     from sb3_maml.sampler import TaskSampler
 
     env_kwargs = saved_env_kwargs(args.model)

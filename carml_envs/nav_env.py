@@ -98,7 +98,7 @@ class CarmlNavEnv(gym.Env):
 
     metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
     # The batched SB3 VecEnv of this env, as a ``vec_env_cls`` (env factories -> VecEnv): what sb3_maml
-    # and sb3_maml.zoo build for a CarmlNav id, found on the env class, so they need not know this package.
+    # and carml_tools.zoo build for a CarmlNav id, found on the env class, so they need not know this package.
     sb3_vec_env_cls = staticmethod(batched_vec_env)
 
     def __init__(self, render_mode: str | None = None, **kwargs: Any) -> None:

@@ -232,7 +232,7 @@ class CarmlNavVecEnv(VecEnv):
 def batched_vec_env(env_fns: Sequence[Callable[[], gym.Env]], **vec_env_kwargs: Any) -> VecEnv:
     """SB3's ``vec_env_cls`` for CarmlNav: one `CarmlNavVecEnv` in place of a list of single envs.
 
-    `CarmlNavEnv` names it as its ``sb3_vec_env_cls``, so ``sb3_maml`` and ``sb3_maml.zoo`` batch
+    `CarmlNavEnv` names it as its ``sb3_vec_env_cls``, so ``sb3_maml`` and ``carml_tools.zoo`` batch
     CarmlNav ids without knowing this package. One factory is called to read the env's kwargs (the
     registration's and ``gym.make``'s) and, when ``make_vec_env`` wrapped it in a ``Monitor``, that
     monitor's file and info keywords (the batch then gets a ``VecMonitor`` writing there); then it is

@@ -5,7 +5,7 @@ Torch allocates CPU tensors with the C library's malloc. glibc serves blocks abo
 back to the OS; a meta-iteration allocates thousands of 16-64 MB temporaries (activations of 20 tasks
 x 6000 steps), each then zero-filled page by page on first touch. Measured on the 2-D point benchmark:
 ~75,000 minor page faults per KL-Hessian-vector product and 22% more CPU time than with the thresholds
-raised. This is process-wide, so it is opt-in: ``python -m sb3_maml.train`` and the benchmark call it.
+raised. This is process-wide, so it is opt-in: ``python -m carml_tools.train`` and the benchmark call it.
 
 ``release_freed_memory`` (``malloc_trim``) hands the free pages back, holes included; MAML calls it after
 every meta-iteration, so that a kept heap does not grow by fragmentation from one iteration to the next

@@ -1,4 +1,4 @@
-"""``sb3_maml.evaluate`` on real models: batched rollouts against single-env episodes, MAML rows against
+"""``carml_tools.evaluate`` on real models: batched rollouts against single-env episodes, MAML rows against
 ``evaluate_adaptation``, algorithm detection and rl_zoo3's saved settings."""
 
 from __future__ import annotations
@@ -16,9 +16,7 @@ import yaml
 from stable_baselines3 import PPO, SAC, TD3
 
 import carml_envs
-from sb3_maml import MAML, AdaptedPolicy, evaluate_adaptation
-from sb3_maml.adaptation import adaptation_path
-from sb3_maml.evaluate import (
+from carml_tools.evaluate import (
     detect_algo,
     evaluate_maml,
     evaluate_policy_on_tasks,
@@ -27,6 +25,8 @@ from sb3_maml.evaluate import (
     make_eval_env,
     saved_env_kwargs,
 )
+from sb3_maml import MAML, AdaptedPolicy, evaluate_adaptation
+from sb3_maml.adaptation import adaptation_path
 
 ENV_KWARGS = {"reward": "r1", "goal_bonus": 0.0, "horizon": 40}
 
@@ -153,7 +153,7 @@ def test_cli_exits_2_with_one_line_for_missing_or_corrupt_zips(models, tmp_path)
     corrupt = tmp_path / "corrupt.zip"
     corrupt.write_bytes(good.read_bytes()[:2000])
     out = subprocess.run(
-        [sys.executable, "-m", "sb3_maml.evaluate", str(good), str(corrupt), str(tmp_path / "nope.zip")],
+        [sys.executable, "-m", "carml_tools.evaluate", str(good), str(corrupt), str(tmp_path / "nope.zip")],
         capture_output=True, text=True, cwd=tmp_path,
     )  # fmt: skip
     assert out.returncode == 2 and out.stdout == ""

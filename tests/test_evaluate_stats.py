@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from sb3_maml.evaluate import (
+from carml_tools.evaluate import (
     Episode,
     markdown_table,
     mean_interval,

@@ -1,4 +1,4 @@
-"""``sb3_maml.figures`` on real, short TensorBoard logs of TD3 and MAML trained on CarmlNav-v0."""
+"""``carml_tools.figures`` on real, short TensorBoard logs of TD3 and MAML trained on CarmlNav-v0."""
 
 from __future__ import annotations
 
@@ -8,8 +8,7 @@ from matplotlib import image as mpimg
 from PIL import Image
 from stable_baselines3 import TD3
 
-from sb3_maml import MAML
-from sb3_maml.figures import (
+from carml_tools.figures import (
     GIF_PX,
     main,
     model_episodes,
@@ -19,7 +18,8 @@ from sb3_maml.figures import (
     run_name,
     running_mean,
 )
-from sb3_maml.zoo import EpisodeReturnLogger
+from sb3_maml import MAML
+from sb3_maml.callbacks import EpisodeReturnLogger
 
 ENV_KWARGS = {"reward": "r2", "horizon": 30}
 
@@ -120,8 +120,8 @@ def test_normalized_paths_are_drawn_in_world_metres():
     import gymnasium as gym
     import matplotlib.pyplot as plt
 
-    from sb3_maml.evaluate import Episode
-    from sb3_maml.figures import draw_episode
+    from carml_tools.evaluate import Episode
+    from carml_tools.figures import draw_episode
 
     env = gym.make("CarmlNav-v0", normalize_obs=True)
     obs, _ = env.reset(seed=3)

@@ -7,7 +7,7 @@ from point_env import PointNavVecEnv
 from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_maml import MAML
-from sb3_maml.zoo import StopAfterMetaIterations
+from sb3_maml.callbacks import StopAfterMetaIterations
 
 
 class Capture(KVWriter):

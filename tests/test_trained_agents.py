@@ -11,10 +11,10 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENTS = ROOT / "trained_agents"
-# algo -> the enjoy module that knows it (stock rl_zoo3 for SB3's algorithms, sb3_maml.zoo for MAML's).
+# algo -> the enjoy module that knows it (stock rl_zoo3 for SB3's algorithms, carml_tools.zoo for MAML's).
 SHIPPED = {
-    "maml": ["-m", "sb3_maml.zoo", "enjoy"],
-    "pretrained": ["-m", "sb3_maml.zoo", "enjoy"],
+    "maml": ["-m", "carml_tools.zoo", "enjoy"],
+    "pretrained": ["-m", "carml_tools.zoo", "enjoy"],
     "td3": ["-m", "rl_zoo3.enjoy"],
     "ppo": ["-m", "rl_zoo3.enjoy"],
 }
@@ -42,7 +42,7 @@ def test_shipped_maml_adapts_in_a_fresh_process():
     # The adapted policy, the result the README reports: one inner step on a held-out layout, then acts.
     script = """
 import numpy as np
-from sb3_maml.evaluate import held_out_tasks, saved_env_kwargs
+from carml_tools.evaluate import held_out_tasks, saved_env_kwargs
 import carml_envs
 zip_path = "trained_agents/maml/CarmlNav-v0_1/CarmlNav-v0.zip"
 kwargs = saved_env_kwargs(zip_path)

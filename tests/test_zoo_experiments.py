@@ -1,8 +1,8 @@
 """The six paper experiments end to end at a tiny budget, through the same commands as the full runs.
 
-Each config trains in a subprocess (``python -m rl_zoo3.train`` for TD3, ``python -m sb3_maml.zoo train``
+Each config trains in a subprocess (``python -m rl_zoo3.train`` for TD3, ``python -m carml_tools.zoo train``
 for MAML) with only the budget shrunk (n_timesteps, batch sizes, horizon); the saved zips are then loaded
-and evaluated on held-out tasks in one fresh ``python -m sb3_maml.evaluate`` process, and replayed by
+and evaluated on held-out tasks in one fresh ``python -m carml_tools.evaluate`` process, and replayed by
 rl_zoo3's ``enjoy``.
 """
 
@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from sb3_maml.evaluate import saved_env_kwargs
+from carml_tools.evaluate import saved_env_kwargs
 
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ("td3_exp1", "td3_exp2", "td3_exp3", "maml_exp1", "maml_exp2", "maml_exp3")
@@ -36,7 +36,7 @@ TINY = {
         "meta_batch_size:2",
         "fast_batch_size:2",
         "n_envs:4",
-        "callback:[{'sb3_maml.zoo.StopAfterMetaIterations':{'max_meta_iterations':2}}]",
+        "callback:[{'sb3_maml.callbacks.StopAfterMetaIterations':{'max_meta_iterations':2}}]",
     ],
     "ppo": ["-n", "64", "--hyperparams", "n_envs:4", "n_steps:8", "batch_size:16"],
 }
@@ -51,7 +51,7 @@ def yaml_env_kwargs(exp: str) -> dict:
 
 def train_command(exp: str) -> list[str]:
     algo = exp.split("_")[0]
-    launcher = ["-m", "rl_zoo3.train"] if algo == "td3" else ["-m", "sb3_maml.zoo", "train"]
+    launcher = ["-m", "rl_zoo3.train"] if algo == "td3" else ["-m", "carml_tools.zoo", "train"]
     # --env-kwargs replaces the YAML's env_kwargs in rl_zoo3, so the experiment's own are passed again.
     env_kwargs = {**yaml_env_kwargs(exp), "horizon": HORIZON}
     return [
@@ -119,7 +119,7 @@ def recipes(tmp_path_factory) -> Path:
 
 @pytest.mark.parametrize("exp", RECIPES)
 def test_recommended_recipe_trains_and_loads_with_its_settings(recipes, exp):
-    from sb3_maml.evaluate import detect_algo, load_model
+    from carml_tools.evaluate import detect_algo, load_model
 
     zip_path = model_zip(recipes, exp)
     assert saved_env_kwargs(zip_path) == {**yaml_env_kwargs(exp), "horizon": HORIZON}
@@ -145,7 +145,7 @@ def test_experiment_trains_with_its_settings(trained, exp):
 
 
 def test_maml_stops_at_the_meta_iteration_budget(trained):
-    from sb3_maml.figures import find_runs, read_scalars
+    from carml_tools.figures import find_runs, read_scalars
 
     for exp in ("maml_exp1", "maml_exp2", "maml_exp3"):
         (run,) = find_runs(trained / "runs" / exp)
@@ -154,7 +154,7 @@ def test_maml_stops_at_the_meta_iteration_budget(trained):
 
 def test_fresh_process_evaluates_every_experiment(trained):
     zips = [str(model_zip(trained, exp)) for exp in EXPERIMENTS]
-    cmd = [sys.executable, "-m", "sb3_maml.evaluate", *zips, "--n-tasks", "3", "--out", "results/eval"]
+    cmd = [sys.executable, "-m", "carml_tools.evaluate", *zips, "--n-tasks", "3", "--out", "results/eval"]
     cmd += ["--episodes-per-task", "2", "--adaptation-episodes", "2"]
     out = subprocess.run(cmd, cwd=trained, env=ENV, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
@@ -175,7 +175,7 @@ def test_fresh_process_evaluates_every_experiment(trained):
 
 @pytest.mark.parametrize(
     ("exp", "launcher"),
-    [("td3_exp1", ["-m", "rl_zoo3.enjoy"]), ("maml_exp1", ["-m", "sb3_maml.zoo", "enjoy"])],
+    [("td3_exp1", ["-m", "rl_zoo3.enjoy"]), ("maml_exp1", ["-m", "carml_tools.zoo", "enjoy"])],
 )
 def test_enjoy_replays_the_model(trained, exp, launcher):
     algo = exp.split("_")[0]

@@ -1,4 +1,4 @@
-"""``sb3_maml.zoo``: MAML in rl_zoo3's table, the batched env it swaps in, its callbacks, the Makefile."""
+"""``carml_tools.zoo``: MAML in rl_zoo3's table, the batched env it swaps in, its callbacks, the Makefile."""
 
 from __future__ import annotations
 
@@ -11,8 +11,10 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 import carml_envs
+from carml_tools.zoo import main, register_maml, sample_maml_params
 from sb3_maml import MAML
-from sb3_maml.zoo import StopAfterMetaIterations, auto_vec_env, main, register_maml, sample_maml_params
+from sb3_maml.callbacks import StopAfterMetaIterations
+from sb3_maml.vec_envs import auto_vec_env
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -124,9 +126,9 @@ def test_launcher_rejects_unknown_scripts(argv):
     ("exp", "module"),
     [
         ("td3_exp3", "-m rl_zoo3.train --algo td3"),
-        ("maml_exp2", "-m sb3_maml.zoo train --algo maml"),
-        ("pretrained", "-m sb3_maml.zoo train --algo pretrained"),
-        ("ppo", "-m sb3_maml.zoo train --algo ppo"),
+        ("maml_exp2", "-m carml_tools.zoo train --algo maml"),
+        ("pretrained", "-m carml_tools.zoo train --algo pretrained"),
+        ("ppo", "-m carml_tools.zoo train --algo ppo"),
     ],
 )
 def test_make_reproduce_runs_the_experiment_yaml(exp, module):
@@ -146,7 +148,7 @@ def test_stripped_td3_copy_acts_identically_and_is_small(tmp_path):
     import gymnasium as gym
     from stable_baselines3 import TD3
 
-    from sb3_maml.zoo import strip_for_acting
+    from carml_tools.zoo import strip_for_acting
 
     model = TD3("MlpPolicy", gym.make("CarmlNav-v0"), learning_starts=10, batch_size=8, seed=0)
     model.learn(20)

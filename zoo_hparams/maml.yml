@@ -7,7 +7,7 @@
 #   inner gradient of a Gaussian mean scales with 1 / std^2 (0.05 / 0.61^2 ~ 0.1 / 1^2: the same step);
 # - max_kl 0.05 and GAE lambda 0.95 (lower-variance advantages over a 300-step horizon);
 # - the conjugate gradient's curvature on 20 % of the episodes, in bfloat16 (2x faster, same curves).
-# python -m sb3_maml.zoo train --algo maml --env CarmlNav-v0 --conf-file zoo_hparams/maml.yml
+# python -m carml_tools.zoo train --algo maml --env CarmlNav-v0 --conf-file zoo_hparams/maml.yml
 CarmlNav-v0:
   n_timesteps: !!float 9.6e7
   policy: "MlpPolicy"
@@ -34,7 +34,7 @@ CarmlNav-v0:
   curvature_dtype: "bfloat16"
   # Ends the run at exactly 400 meta-iterations when episodes are shorter than the horizon.
   callback:
-    - sb3_maml.zoo.StopAfterMetaIterations:
+    - sb3_maml.callbacks.StopAfterMetaIterations:
         max_meta_iterations: 400
   # Goal in the robot's frame and fixed scaling: from world-frame coordinates an MLP must first learn the
   # bearing to the goal (TD3, no obstacles, 30k steps: 0% of goals reached without, 100% with).

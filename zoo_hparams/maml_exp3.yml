@@ -4,7 +4,7 @@
 # Budget: rl_zoo3 counts env transitions, and one meta-iteration steps at most
 # 20 tasks x 20 episodes x 300 steps x 2 (pre- and post-adaptation) = 240,000 transitions, so
 # n_timesteps = 200 x 240,000 = 4.8e7 is the budget of 200 full-length meta-iterations.
-# python -m sb3_maml.zoo train --algo maml --env CarmlNav-v0 --conf-file zoo_hparams/maml_exp3.yml
+# python -m carml_tools.zoo train --algo maml --env CarmlNav-v0 --conf-file zoo_hparams/maml_exp3.yml
 CarmlNav-v0:
   n_timesteps: !!float 4.8e7
   policy: "MlpPolicy"
@@ -26,7 +26,7 @@ CarmlNav-v0:
   first_order: false
   # Ends the run at exactly 200 meta-iterations when episodes are shorter than the horizon.
   callback:
-    - sb3_maml.zoo.StopAfterMetaIterations:
+    - sb3_maml.callbacks.StopAfterMetaIterations:
         max_meta_iterations: 200
   env_kwargs:
     reward: "r2"

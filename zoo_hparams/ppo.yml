@@ -2,8 +2,8 @@
 # what a practitioner would train instead of meta-learning. The same 2x100 ReLU actor and initial action
 # std as zoo_hparams/maml.yml (plus a 2x100 value net, PPO's critic), the same observation, about MAML's
 # budget of real transitions (maml.yml steps ~5e7 real transitions in its 400 iterations).
-# Through sb3_maml.zoo so that the 400 envs are one batched CarmlNavVecEnv:
-# python -m sb3_maml.zoo train --algo ppo --env CarmlNav-v0 --conf-file zoo_hparams/ppo.yml
+# Through carml_tools.zoo so that the 400 envs are one batched CarmlNavVecEnv:
+# python -m carml_tools.zoo train --algo ppo --env CarmlNav-v0 --conf-file zoo_hparams/ppo.yml
 CarmlNav-v0:
   n_timesteps: !!float 5e7
   policy: "MlpPolicy"
@@ -17,7 +17,7 @@ CarmlNav-v0:
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
-  callback: sb3_maml.zoo.EpisodeReturnLogger
+  callback: sb3_maml.callbacks.EpisodeReturnLogger
   env_kwargs:
     normalize_obs: true
     relative_goal: true

@@ -1,10 +1,10 @@
 # The MAML paper's "pretrained" baseline (Finn et al. 2017, Sec. 5.3): the same network and the same TRPO
 # outer step as zoo_hparams/maml.yml, trained on the task distribution with no inner step
 # (num_inner_steps: 0, so each iteration's 20 x 20 episodes are the meta-policy's own), then fine-tuned on
-# a new layout at test time with MAML's inner step on as many episodes (python -m sb3_maml.evaluate, steps
+# a new layout at test time with MAML's inner step on as many episodes (python -m carml_tools.evaluate, steps
 # 0 and 1). Same transition budget as maml.yml (9.6e7 counted env steps): an iteration samples once, not
 # twice, so 800 iterations.
-# python -m sb3_maml.zoo train --algo pretrained --env CarmlNav-v0 --conf-file zoo_hparams/pretrained.yml
+# python -m carml_tools.zoo train --algo pretrained --env CarmlNav-v0 --conf-file zoo_hparams/pretrained.yml
 CarmlNav-v0:
   n_timesteps: !!float 9.6e7
   policy: "MlpPolicy"
@@ -28,7 +28,7 @@ CarmlNav-v0:
   cg_subsample: 0.2
   curvature_dtype: "bfloat16"
   callback:
-    - sb3_maml.zoo.StopAfterMetaIterations:
+    - sb3_maml.callbacks.StopAfterMetaIterations:
         max_meta_iterations: 800
   env_kwargs:
     normalize_obs: true

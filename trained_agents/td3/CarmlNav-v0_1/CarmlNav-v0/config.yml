@@ -4,7 +4,7 @@
   - - buffer_size
     - 350000
   - - callback
-    - sb3_maml.zoo.EpisodeReturnLogger
+    - sb3_maml.callbacks.EpisodeReturnLogger
   - - env_kwargs
     - normalize_obs: true
       relative_goal: true

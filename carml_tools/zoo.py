@@ -1,4 +1,4 @@
-"""rl_zoo3 launcher for MAML: ``python -m sb3_maml.zoo train|enjoy [rl_zoo3 flags]``.
+"""rl_zoo3 launcher for MAML: ``python -m carml_tools.zoo train|enjoy [rl_zoo3 flags]``.
 
 rl_zoo3 runs any algorithm found in its ``rl_zoo3.utils.ALGOS`` table, so an external algorithm only has
 to be added to that table before rl_zoo3's own ``train``/``enjoy`` parse the command line (the pattern
@@ -27,9 +27,6 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.logger import TensorBoardOutputFormat
-
 from sb3_maml.vec_envs import auto_vec_env
 
 SCRIPTS = ("train", "enjoy")
@@ -55,7 +52,7 @@ def sample_maml_params(trial: Any, n_actions: int, n_envs: int, additional_args:
     """rl_zoo3's optuna sampler for MAML (``-optimize``): the levers that mattered on CarmlNav (README):
     the inner step, the trust region, the action noise and the advantages' bias-variance trade-off.
     The network stays the paper's 2x100 ReLU. rl_zoo3's objective is its ``TrialEvalCallback``, which
-    scores the meta-policy before adaptation; rank the best trials again with ``sb3_maml.evaluate``."""
+    scores the meta-policy before adaptation; rank the best trials again with ``carml_tools.evaluate``."""
     del n_actions, n_envs, additional_args
     return convert_maml_params(
         {
@@ -84,62 +81,6 @@ def convert_maml_params(sampled: dict[str, Any]) -> dict[str, Any]:
             "log_std_init": sampled["log_std_init"],
         },
     }
-
-
-class EpisodeReturnLogger(BaseCallback):
-    """Write every finished episode's return and length to TensorBoard, indexed by episode number.
-
-    SB3 logs only ``rollout/ep_rew_mean`` (a running mean, against timesteps) and keeps the episode count
-    out of TensorBoard; the paper plots TD3's return per episode. The zoo YAMLs add this callback
-    (``callback: sb3_maml.zoo.EpisodeReturnLogger``); it reads the ``episode`` info that Monitor and
-    VecMonitor add, so it works with any SB3 algorithm.
-    """
-
-    def __init__(self, verbose: int = 0) -> None:
-        super().__init__(verbose)
-        self.n_episodes = 0
-
-    def _on_step(self) -> bool:
-        writers = [f.writer for f in self.logger.output_formats if isinstance(f, TensorBoardOutputFormat)]
-        for info in self.locals.get("infos", []):
-            episode = info.get("episode")
-            if episode is None:
-                continue
-            self.n_episodes += 1
-            for writer in writers:
-                writer.add_scalar("episode/return", float(episode["r"]), self.n_episodes)
-                writer.add_scalar("episode/length", float(episode["l"]), self.n_episodes)
-        return True
-
-    def _on_training_end(self) -> None:
-        for f in self.logger.output_formats:
-            if isinstance(f, TensorBoardOutputFormat):
-                f.writer.flush()
-
-
-class StopAfterMetaIterations(BaseCallback):
-    """Stop MAML after ``max_meta_iterations`` meta-iterations (the paper's budget is 200).
-
-    rl_zoo3 budgets in ``n_timesteps``; a meta-iteration steps a varying number of transitions (episodes
-    end early on collisions), so the MAML YAMLs give the timestep bound of 200 full-length iterations and
-    this callback ends the run at the 200th. MAML calls ``on_rollout_start`` once per meta-iteration and
-    abandons an iteration whose ``on_step`` returns False, so only one vectorized step is wasted.
-    """
-
-    def __init__(self, max_meta_iterations: int, verbose: int = 0) -> None:
-        super().__init__(verbose)
-        if isinstance(max_meta_iterations, bool) or not isinstance(max_meta_iterations, int):
-            raise TypeError(f"max_meta_iterations must be an int, got {max_meta_iterations!r}")
-        if max_meta_iterations < 1:
-            raise ValueError(f"max_meta_iterations must be >= 1, got {max_meta_iterations}")
-        self.max_meta_iterations = max_meta_iterations
-        self.meta_iterations_started = 0
-
-    def _on_rollout_start(self) -> None:
-        self.meta_iterations_started += 1
-
-    def _on_step(self) -> bool:
-        return self.meta_iterations_started <= self.max_meta_iterations
 
 
 def strip_for_acting(algo: str, src: str, dst: str) -> None:
@@ -206,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     if not args or args[0] not in SCRIPTS:
         got = args[0] if args else "nothing"
         raise ValueError(
-            f"usage: python -m sb3_maml.zoo {{{'|'.join(SCRIPTS)}}} [rl_zoo3 flags]; got {got!r}"
+            f"usage: python -m carml_tools.zoo {{{'|'.join(SCRIPTS)}}} [rl_zoo3 flags]; got {got!r}"
         )
     script, zoo_args = args[0], args[1:]
     register_maml()
@@ -217,7 +158,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     if script == "train":
         ExperimentManager.default_vec_env_cls = staticmethod(auto_vec_env)  # type: ignore[assignment]
         _eval_env_gets_yaml_env_kwargs(ExperimentManager)
-    sys.argv = [f"sb3_maml.zoo {script}", *zoo_args]
+    sys.argv = [f"carml_tools.zoo {script}", *zoo_args]
     {"train": train, "enjoy": enjoy}[script]()
 
 

@@ -1,10 +1,10 @@
-"""Held-out evaluation of trained CarmlNav agents: ``python -m sb3_maml.evaluate MODEL.zip [MODEL.zip ...]``.
+"""Held-out evaluation of trained CarmlNav agents: ``python -m carml_tools.evaluate MODEL.zip [...]``.
 
 One command for every agent. A TD3 / PPO / TRPO model acts with ``predict``, deterministic unless
 ``--stochastic``, one episode per task (``--episodes-per-task``). A MAML model follows the MAML paper's test
 protocol (``evaluate_maml``): per task, ``fast_batch_size`` sampled episodes of the meta-policy, an inner
 step on them, and so on; row k scores theta^k with one deterministic episode per task, or with
-``--stochastic`` the sampled episodes themselves (the means of ``sb3_maml.evaluate_adaptation``).
+``--stochastic`` the sampled episodes themselves (the means of ``carml_tools.evaluate_adaptation``).
 Every model meets the same held-out test tasks (``sample_tasks(n, split="test")`` after
 ``reset(seed=seed)``), so rows compare. Per row: success, collision and timeout rates with 95 % Wilson
 score intervals (episodes taken as independent Bernoulli draws) and the mean return with a 95 % normal
@@ -463,7 +463,9 @@ def write_csv(rows: Sequence[Row], path: Path) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sb3_maml.evaluate", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m carml_tools.evaluate", description=__doc__.split("\n")[0]
+    )
     parser.add_argument("models", nargs="+", help="model zips (rl_zoo3's logs/<algo>/<env>_<n>/<env>.zip)")
     parser.add_argument("--algo", choices=["auto", *SB3_ALGOS, "maml"], default="auto")
     parser.add_argument("--n-tasks", type=int, default=100, help="held-out test tasks (default 100)")
@@ -553,5 +555,5 @@ if __name__ == "__main__":
     try:
         main()
     except ValueError as error:  # bad arguments or model files: one line, status 2 (argparse's convention)
-        print(f"sb3_maml.evaluate: error: {error}", file=sys.stderr)
+        print(f"carml_tools.evaluate: error: {error}", file=sys.stderr)
         raise SystemExit(2) from None

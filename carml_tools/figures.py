@@ -1,11 +1,11 @@
-"""The paper's figures from TensorBoard logs, and pictures of trained agents: ``python -m sb3_maml.figures``.
+"""The paper's figures from TensorBoard logs, and pictures of agents: ``python -m carml_tools.figures``.
 
 Learning curves (one PNG per TensorBoard run found under ``--runs``): a MAML run (it logs
 ``meta/return_before``/``meta/return_after``) gives the average return per meta-iteration before and after
 adaptation, the paper's Figures for MAML-1..3; a TD3 run
-gives every episode's return (``episode/return``, written by ``sb3_maml.zoo.EpisodeReturnLogger``, which the
-TD3 YAMLs enable) with its running mean over the last 100 episodes, the paper's Figures for TD3-1..3; a run
-without it falls back to SB3's ``rollout/ep_rew_mean`` against timesteps.
+gives every episode's return (``episode/return``, written by ``sb3_maml.callbacks.EpisodeReturnLogger``,
+which the TD3 YAMLs enable) with its running mean over the last 100 episodes, the paper's Figures for
+TD3-1..3; a run without it falls back to SB3's ``rollout/ep_rew_mean`` against timesteps.
 
 For each ``--model`` zip: the robot's paths on a few held-out test layouts (obstacles, start, goal, path;
 MAML after one adaptation step) and, unless ``--no-gif``, one episode as a GIF through carml_envs' renderer.
@@ -24,7 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sb3_maml import evaluate  # noqa: E402
+from carml_tools import evaluate  # noqa: E402
 
 Scalars = dict[str, tuple[np.ndarray, np.ndarray]]  # tag -> (steps, values)
 MAML_TAGS = ("meta/return_before", "meta/return_after")
@@ -294,7 +294,7 @@ def model_stem(model_path: str | Path) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="python -m sb3_maml.figures", description=__doc__.split("\n")[0])
+    parser = argparse.ArgumentParser(prog="python -m carml_tools.figures", description=__doc__.split("\n")[0])
     parser.add_argument("--runs", default="runs", help="TensorBoard root (rl_zoo3's -tb folder)")
     parser.add_argument("--out", default="docs/figures", help="where the PNGs (and GIFs) go")
     parser.add_argument(

@@ -2,7 +2,7 @@
 
 The default is small enough for about a minute on 2 CPU cores (10 tasks x 10 episodes, 5 meta-iterations
 worth of transitions); the flags scale it up to the paper's 20 x 20 and 200 meta-iterations.
-Example: ``python -m sb3_maml.train --meta-batch-size 20 --fast-batch-size 20 --iterations 200``.
+Example: ``python -m carml_tools.train --meta-batch-size 20 --fast-batch-size 20 --iterations 200``.
 """
 
 from __future__ import annotations
@@ -37,9 +37,9 @@ def main(argv: list[str] | None = None) -> None:
     th.set_num_threads(args.threads)
 
     from sb3_maml import MAML
+    from sb3_maml.callbacks import StopAfterMetaIterations
     from sb3_maml.malloc import keep_freed_memory
     from sb3_maml.sampler import episode_step_limit
-    from sb3_maml.zoo import StopAfterMetaIterations
 
     keep_freed_memory()
 
