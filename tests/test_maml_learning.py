@@ -3,19 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+from log_capture import capture_logs
 from point_env import PointNavVecEnv
-from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_maml import MAML
 from sb3_maml.callbacks import StopAfterMetaIterations
-
-
-class Capture(KVWriter):
-    def __init__(self) -> None:
-        self.rows: list[dict] = []
-
-    def write(self, key_values, key_excluded, step=0) -> None:
-        self.rows.append(dict(key_values))
 
 
 def test_adaptation_and_meta_training_improve_the_return():
@@ -23,8 +15,7 @@ def test_adaptation_and_meta_training_improve_the_return():
     model = MAML(
         "MlpPolicy", PointNavVecEnv(tasks * episodes), meta_batch_size=tasks, fast_batch_size=episodes, seed=0
     )
-    capture = Capture()
-    model.set_logger(Logger(folder=None, output_formats=[capture]))
+    capture = capture_logs(model)
     model.learn(10**9, callback=StopAfterMetaIterations(iterations))
     before = np.array([r["meta/return_before"] for r in capture.rows])
     after = np.array([r["meta/return_after"] for r in capture.rows])

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
+from log_capture import capture_logs
 from point_env import PointNavVecEnv
-from stable_baselines3.common.logger import KVWriter, Logger
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from test_maml_processing import random_episodes
 
@@ -37,19 +37,6 @@ class Corrupting(VecEnvWrapper):
         obs[bad_obs, 0] = np.nan
         self.corrupted += int(bad_reward.sum() + bad_obs.sum())
         return obs, rewards, dones, infos
-
-
-class Rows(KVWriter):
-    """An SB3 logger output that keeps every dumped row."""
-
-    def __init__(self) -> None:
-        self.rows: list[dict] = []
-
-    def write(self, key_values, key_excluded, step=0) -> None:
-        self.rows.append(dict(key_values))
-
-    def close(self) -> None:
-        pass
 
 
 def test_drop_nonfinite_masks_and_zeroes_exactly_the_corrupt_episodes():
@@ -83,8 +70,7 @@ def test_nan_rewards_and_observations_at_2e_3_neither_crash_nor_stall_carmlnav_t
     venv = carml_envs.CarmlNavVecEnv(20, horizon=60, normalize_obs=True, relative_goal=True)
     env = Corrupting(venv, rate=2e-3, seed=1)
     model = MAML("MlpPolicy", env, meta_batch_size=4, fast_batch_size=5, seed=0, cg_subsample=0.5)
-    rows = Rows()
-    model.set_logger(Logger(folder=None, output_formats=[rows]))
+    rows = capture_logs(model)
     theta = model.policy.get_flat_actor_params()
     with pytest.warns(UserWarning, match="non-finite rewards or observations"):
         model.learn(6 * 2 * 20 * 60)  # at least six meta-iterations (real transitions are counted)

@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from log_capture import capture_logs
 from point_env import HORIZON, PointNavEnv, PointNavVecEnv
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.monitor import Monitor
@@ -264,18 +265,8 @@ class NaNValidationMAML(MAML):
 
 
 def test_a_nan_meta_loss_is_rejected_logged_and_leaves_parameters_unchanged():
-    from stable_baselines3.common.logger import KVWriter, Logger
-
-    class Capture(KVWriter):
-        def __init__(self) -> None:
-            self.rows: list[dict] = []
-
-        def write(self, key_values, key_excluded, step=0) -> None:
-            self.rows.append(dict(key_values))
-
     model = NaNValidationMAML("MlpPolicy", PointNavVecEnv(4), seed=0, **TINY)
-    capture = Capture()
-    model.set_logger(Logger(folder=None, output_formats=[capture]))
+    capture = capture_logs(model)
     params = model.policy.get_flat_actor_params()
     with pytest.warns(UserWarning, match="rejected"):
         model.learn(STEPS_PER_ITERATION)
@@ -470,16 +461,7 @@ def test_sampling_an_env_that_never_ends_raises_instead_of_hanging():
 
 
 def test_all_non_finite_line_search_is_warned_and_logged(monkeypatch):
-    from stable_baselines3.common.logger import KVWriter, Logger
-
     import sb3_maml.maml
-
-    class Capture(KVWriter):
-        def __init__(self) -> None:
-            self.rows: list[dict] = []
-
-        def write(self, key_values, key_excluded, step=0) -> None:
-            self.rows.append(dict(key_values))
 
     real_trpo_step = sb3_maml.maml.trpo_step
 
@@ -488,8 +470,7 @@ def test_all_non_finite_line_search_is_warned_and_logged(monkeypatch):
 
     monkeypatch.setattr(sb3_maml.maml, "trpo_step", nan_trials)
     model = tiny_model()
-    capture = Capture()
-    model.set_logger(Logger(folder=None, output_formats=[capture]))
+    capture = capture_logs(model)
     params = model.policy.get_flat_actor_params()
     with pytest.warns(UserWarning, match="non-finite"):
         model.learn(STEPS_PER_ITERATION)
