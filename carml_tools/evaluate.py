@@ -22,7 +22,7 @@ import csv
 import math
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,22 +32,11 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_maml.evaluation import OUTCOMES, Episode, classify, episode_records
+
 ENV_ID = "CarmlNav-v0"
 Z95 = 1.959963984540054  # two-sided 95 % standard normal quantile
-OUTCOMES = ("success", "collision", "timeout")
 Predictor = Callable[[np.ndarray], np.ndarray]
-
-
-@dataclass(frozen=True)
-class Episode:
-    """One evaluation episode: which task, its return, how it ended and the robot's observed (x, y) path
-    (``obs[config.position_slice]``, so scaled to [-1, 1] when the env has ``normalize_obs=True``)."""
-
-    task: int
-    ret: float
-    outcome: str
-    length: int
-    path: np.ndarray = field(repr=False)
 
 
 @dataclass(frozen=True)
@@ -106,15 +95,6 @@ def summarize(episodes: Sequence[Episode], model: str, algo: str, adaptation_ste
         per_task.setdefault(e.task, []).append(e.ret)
     task_means = [float(np.mean(v)) for v in per_task.values()]
     return Row(model, algo, adaptation_steps, len(per_task), n, rates, mean_interval(task_means))
-
-
-def classify(info: dict[str, Any]) -> str:
-    """How an episode ended, from the env's final ``info`` (collision wins, as in the env)."""
-    if info.get("collision", False):
-        return "collision"
-    if info.get("is_success", False):
-        return "success"
-    return "timeout"
 
 
 def rollout(venv: VecEnv, predictor: Predictor, task_ids: Sequence[int]) -> list[Episode]:
@@ -229,19 +209,6 @@ def evaluate_model(
     return [summarize(episodes, name, algo, "-")]
 
 
-def maml_episodes(episodes: Any, xy: slice) -> list[Episode]:
-    """sb3_maml's padded ``Episodes`` [task, t, episode] as a flat list of ``Episode`` records; ``xy``: where
-    the robot's position sits in an observation."""
-    returns, lengths = episodes.returns, episodes.lengths
-    out = []
-    for m in range(returns.shape[0]):
-        for b in range(returns.shape[1]):
-            info = {"collision": episodes.collision[m, b] == 1, "is_success": episodes.success[m, b] == 1}
-            path = episodes.obs[m, : lengths[m, b], b, xy].astype(np.float64)
-            out.append(Episode(m, float(returns[m, b]), classify(info), int(lengths[m, b]), path))
-    return out
-
-
 def evaluate_maml(
     model: Any, name: str, tasks: Sequence[Any], env_kwargs: dict[str, Any], args: argparse.Namespace
 ) -> list[Row]:
@@ -267,7 +234,7 @@ def evaluate_maml(
         if k not in steps:
             continue
         if args.stochastic:
-            records = maml_episodes(episodes, venv.config.position_slice)
+            records = episode_records(episodes, venv.config.position_slice)
         else:
             records = episodes_on_tasks(
                 per_task_predictor(model.policy, params), tasks, env_kwargs, args.seed

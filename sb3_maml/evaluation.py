@@ -1,17 +1,60 @@
-"""How well the meta-policy adapts: return, success and collision rates after 0, 1, ... inner steps."""
+"""How well the meta-policy adapts: return, success and collision rates after 0, 1, ... inner steps; and the
+one per-episode record (``Episode``) that evaluations report, made from the sampler's ``Episodes``."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from stable_baselines3.common.type_aliases import GymEnv
 
 from sb3_maml.adaptation import adaptation_path
+from sb3_maml.sampler import Episodes
 
 if TYPE_CHECKING:
     from sb3_maml.maml import MAML
+
+
+OUTCOMES = ("success", "collision", "timeout")
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One evaluated episode: which task, its return, how it ended (``OUTCOMES``), its length and, where
+    the evaluation tracks one, the observed position path (CarmlNav: ``obs[config.position_slice]``)."""
+
+    task: int
+    ret: float
+    outcome: str
+    length: int
+    path: np.ndarray | None = field(default=None, repr=False)
+
+
+def classify(info: dict[str, Any]) -> str:
+    """How an episode ended, from the env's final ``info`` (collision wins, as in the env)."""
+    if info.get("collision", False):
+        return "collision"
+    if info.get("is_success", False):
+        return "success"
+    return "timeout"
+
+
+def episode_records(episodes: Episodes, xy: slice | None = None) -> list[Episode]:
+    """Padded ``Episodes`` [task, t, episode] as a flat list of ``Episode`` records; ``xy``: where a
+    position sits in an observation, for the records' paths (None: no paths). Episodes dropped as
+    non-finite get no record."""
+    returns, lengths = episodes.returns, episodes.lengths
+    out = []
+    for m in range(returns.shape[0]):
+        for b in range(returns.shape[1]):
+            if episodes.dropped is not None and episodes.dropped[m, b]:
+                continue  # non-finite data: no record
+            info = {"collision": episodes.collision[m, b] == 1, "is_success": episodes.success[m, b] == 1}
+            path = None if xy is None else episodes.obs[m, : lengths[m, b], b, xy].astype(np.float64)
+            out.append(Episode(m, float(returns[m, b]), classify(info), int(lengths[m, b]), path))
+    return out
 
 
 def _rate(flags: np.ndarray) -> float:

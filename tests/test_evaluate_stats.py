@@ -117,3 +117,25 @@ def test_parse_kwargs_reads_literals_like_rl_zoo3():
     }
     with pytest.raises(ValueError, match="key:value"):
         parse_kwargs(["reward"])
+
+
+def test_episode_records_are_the_sampler_episodes_one_by_one_without_dropped_ones():
+    from test_maml_processing import random_episodes
+
+    from sb3_maml.evaluation import episode_records
+
+    episodes = random_episodes(2, m=2, t=6, b=3, d=3)
+    episodes.success = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    episodes.collision = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0]])
+    episodes.rewards[1, 0, 1] = np.nan
+    assert episodes.drop_nonfinite() == 1
+    records = episode_records(episodes, xy=slice(1, 3))
+    assert [(r.task, r.outcome) for r in records] == [
+        (0, "success"), (0, "collision"), (0, "timeout"), (1, "timeout"), (1, "success")
+    ]  # fmt: skip
+    kept = [(m, b) for m in range(2) for b in range(3) if (m, b) != (1, 1)]
+    for record, (m, b) in zip(records, kept, strict=True):
+        assert record.ret == pytest.approx(float(episodes.returns[m, b]))
+        assert record.length == episodes.lengths[m, b] == len(record.path)
+        np.testing.assert_array_equal(record.path, episodes.obs[m, : record.length, b, 1:3])
+    assert all(r.path is None for r in episode_records(episodes))
