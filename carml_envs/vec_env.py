@@ -252,8 +252,11 @@ def batched_vec_env(env_fns: Sequence[Callable[[], gym.Env]], **vec_env_kwargs: 
     if not isinstance(base, CarmlNavEnv) or spec is None or not plain:
         return DummyVecEnv([lambda: probe, *env_fns[1:]], **vec_env_kwargs)
     kwargs = dict(spec.kwargs)
-    if spec.max_episode_steps is not None and "horizon" not in kwargs:
-        kwargs["horizon"] = spec.max_episode_steps  # as gym.make's TimeLimit would cut it
+    # gym.make's TimeLimit (whose limit only the outer spec carries) cuts episodes at max_episode_steps:
+    # the batched env's horizon must not run past it.
+    limit = getattr(probe.spec, "max_episode_steps", None)
+    if limit is not None:
+        kwargs["horizon"] = min(int(kwargs.get("horizon", limit)), int(limit))
     monitor = probe if isinstance(probe, Monitor) else None
     writer = None if monitor is None else monitor.results_writer
     filename = writer.file_handler.name if writer is not None else None

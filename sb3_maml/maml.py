@@ -267,6 +267,7 @@ class MAML(BaseAlgorithm):
         # Again here: MAML.load(..., name=value) sets attributes without the constructor.
         _check_hyperparameters({name: getattr(self, name) for name in _HYPERPARAMETERS})
         self.curvature_dtype = _dtype_name(self.curvature_dtype)
+        self.learning_rate = self.fast_lr  # the schedule follows fast_lr, also when load overrides it
         self._setup_lr_schedule()
         # Not set_random_seed: on load that would discard the generators the zip carries.
         self._seed(self.seed)
@@ -290,6 +291,27 @@ class MAML(BaseAlgorithm):
             )
         self._sampler = None
 
+    def set_parameters(
+        self,
+        load_path_or_dict: str | dict[str, Any],
+        exact_match: bool = True,
+        device: th.device | str = "auto",
+    ) -> None:
+        """SB3's ``set_parameters``, across baselines: a zip saved with the other baseline loads (the value
+        net's Adam moments start fresh, or are ignored), and the value net's step size is this model's
+        ``vf_learning_rate`` (Adam's saved state would bring back the saved one)."""
+        if isinstance(load_path_or_dict, dict):
+            params = dict(load_path_or_dict)
+            if self.value_baseline is None:
+                params.pop("value_baseline.optimizer", None)
+            elif "value_baseline.optimizer" not in params:
+                exact_match = False  # saved with the linear baseline: a fresh optimizer
+            load_path_or_dict = params
+        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
+        if self.value_baseline is not None:
+            for group in self.value_baseline.optimizer.param_groups:
+                group["lr"] = self.vf_learning_rate
+
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         if self.value_baseline is not None:  # Adam's moments: a resumed run fits on as it would have
@@ -304,12 +326,14 @@ class MAML(BaseAlgorithm):
     ) -> None:
         """SB3's zip save, atomic for paths: written beside the target, then renamed over it, so an
         interrupted save (a full disk, a killed process) never destroys the previous checkpoint."""
-        # The generators go into the zip's data, so that a run resumed from it continues exactly.
-        self._rng_state = self._capture_rng_state()
+        # The generators go into the zip's data, so that a run resumed from it continues exactly (a
+        # loaded model that has not trained yet saves the ones it loaded, still to be restored).
+        pending = self._rng_state
+        self._rng_state = pending if pending is not None else self._capture_rng_state()
         try:
             self._save(path, exclude, include)
         finally:
-            self._rng_state = None
+            self._rng_state = pending
 
     def _save(
         self,
@@ -324,7 +348,9 @@ class MAML(BaseAlgorithm):
         target = target if target.suffix else target.with_suffix(".zip")  # SB3's naming
         target.parent.mkdir(parents=True, exist_ok=True)
         _remove_stale_temporaries(target)
-        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=_TMP_SUFFIX)
+        fd, tmp = tempfile.mkstemp(
+            dir=target.parent, prefix=f".{target.name}.{os.getpid()}.", suffix=_TMP_SUFFIX
+        )
         try:
             with os.fdopen(fd, "wb") as f:
                 super().save(f, exclude, include)
@@ -392,8 +418,8 @@ class MAML(BaseAlgorithm):
                 )
         if "fast_lr" in kwargs:
             custom["learning_rate"] = kwargs["fast_lr"]
-        custom.update({k: v for k, v in kwargs.items()})
-        return cls.load(path, env=vec_env, device=device, custom_objects=custom)
+        custom.update(kwargs)
+        return cls.load(path, env=vec_env, device=device, custom_objects=custom, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
         excluded = ("_sampler", "_seed_reset_pending", "value_baseline", "derivatives")
@@ -404,6 +430,8 @@ class MAML(BaseAlgorithm):
         (``get_attr("np_random")``), its sub-envs' generators, which draw the tasks and starts."""
         state: dict[str, Any] = {"python": random.getstate(), "numpy": np.random.get_state()}
         state["torch"] = th.get_rng_state()
+        if th.cuda.is_available() and th.cuda.is_initialized():  # the sampler's noise on a GPU policy
+            state["cuda"] = th.cuda.get_rng_state_all()
         if self.env is not None:
             with contextlib.suppress(AttributeError, NotImplementedError):  # an env without generators
                 state["env"] = self.env.get_attr("np_random")
@@ -418,6 +446,12 @@ class MAML(BaseAlgorithm):
         random.setstate(state["python"])
         np.random.set_state(state["numpy"])
         th.set_rng_state(state["torch"])
+        if (
+            state.get("cuda") is not None
+            and th.cuda.is_available()
+            and len(state["cuda"]) == th.cuda.device_count()
+        ):
+            th.cuda.set_rng_state_all(state["cuda"])
         generators = state.get("env")
         if generators is not None and self.env is not None and len(generators) == self.env.num_envs:
             for i, generator in enumerate(generators):
@@ -637,6 +671,8 @@ class MAML(BaseAlgorithm):
         :param progress_bar: display a progress bar using tqdm and rich
         :param n_meta_iterations: number of meta-iterations to run (None: no iteration budget)
         """
+        if self.env is None:
+            raise ValueError("this MAML model has no env: pass one to MAML.load(..., env=) or set_env()")
         if total_timesteps is None and n_meta_iterations is None:
             n_meta_iterations = PAPER_META_ITERATIONS
         if n_meta_iterations is not None and (
@@ -755,10 +791,27 @@ _TMP_SUFFIX = ".tmp"
 
 
 def _remove_stale_temporaries(target: Path) -> None:
-    """Delete what killed saves of ``target`` left (``.<name>.*.tmp`` beside it): a save that finishes
-    renames its temporary file, so any such file is an interrupted one, never the checkpoint."""
-    for stale in target.parent.glob(f".{glob.escape(target.name)}.*{_TMP_SUFFIX}"):
+    """Delete what killed saves of ``target`` left beside it (``.<name>.<pid>.*.tmp``): a save that finishes
+    renames its temporary file, so one whose process is gone is an interrupted save. A temporary of a
+    process still running (another save of the same path under way) is left alone."""
+    prefix = f".{target.name}."
+    for stale in target.parent.glob(f"{glob.escape(prefix)}*{_TMP_SUFFIX}"):
+        pid = stale.name[len(prefix) :].partition(".")[0]
+        if pid.isdigit() and _process_alive(int(pid)):
+            continue
         stale.unlink(missing_ok=True)
+
+
+def _process_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return False  # this process saves one file at a time: its own leftovers are stale
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _read_zip_data(path: str | Path) -> dict[str, Any]:

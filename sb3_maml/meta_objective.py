@@ -83,6 +83,8 @@ class MetaObjective:
         adapted = steps[-1].adapted if steps else self.theta_old.expand(n_tasks, -1)
         self.adapted_params = adapted
         curvatures: list[Curvature] = [] if first_order else [step.curvature for step in steps]
+        for step in self.steps:  # the objective owns the curvature now: one copy, converted in place
+            step.curvature = None
 
         # The meta-gradient J^T (d surrogate / d theta'), on the full batches; the pass also gives the
         # sampling policies' means and log-probabilities, which the surrogate's ratio and the line

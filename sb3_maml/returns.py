@@ -28,19 +28,24 @@ class Batch:
     returns: th.Tensor | None = None  # [M, N] TD(lambda) returns, the value net's targets (else None)
 
     def subsample_episodes(self, fraction: float) -> tuple[Batch, th.Tensor]:
-        """The rows of ``round(fraction * B)`` (at least one) episodes of each task, drawn with the
-        global torch RNG, packed again; and their indices [M, n] into this batch's rows. Without
-        ``episode`` ids (a hand-made batch) each valid row counts as an episode."""
+        """The rows of ``round(fraction * B_m)`` (at least one) of the B_m episodes with valid rows of
+        each task m (dropped episodes have none), drawn with the global torch RNG, packed again; and their
+        indices [M, n] into this batch's rows. Without ``episode`` ids (a hand-made batch) each valid row
+        counts as an episode."""
         n_tasks, n_rows = self.mask.shape
         if self.episode is None:
             episode = th.arange(n_rows, device=self.mask.device).expand(n_tasks, -1)
         else:
             episode = self.episode
         n_episodes = int(episode.max()) + 1 if episode.numel() else 1
-        keep = max(1, round(fraction * n_episodes))
-        chosen_ids = th.rand(n_tasks, n_episodes).argsort(dim=1)[:, :keep].to(episode.device)
-        chosen = th.zeros(n_tasks, n_episodes, dtype=th.bool, device=episode.device)
-        chosen.scatter_(1, chosen_ids, True)
+        # Episodes with valid rows per task (a dropped episode has none): the draw is among these.
+        rows = th.zeros(n_tasks, n_episodes, dtype=self.mask.dtype, device=episode.device)
+        rows.scatter_add_(1, episode, self.mask)
+        has_rows = rows > 0
+        keep = th.clamp(th.round(fraction * has_rows.sum(1)), min=1).unsqueeze(1)
+        keys = th.rand(n_tasks, n_episodes).to(episode.device).masked_fill(~has_rows, 2.0)
+        rank = keys.argsort(dim=1).argsort(dim=1)  # each episode's place in its task's random order
+        chosen = (rank < keep) & has_rows
         sub_mask = self.mask * th.gather(chosen, 1, episode).to(self.mask.dtype)
         index, packed = _pack(sub_mask)
         batch = Batch(
@@ -155,7 +160,8 @@ def _bootstrap(
     if episodes.truncated is None or not episodes.truncated.any():
         return bootstrap
     truncated = th.as_tensor(episodes.truncated, device=mask.device)
-    final_values = value_fn(th.as_tensor(episodes.final_obs).to(**to)).to(mask.dtype) * truncated
+    values = value_fn(th.as_tensor(episodes.final_obs).to(**to)).to(mask.dtype)
+    final_values = th.where(truncated, values, th.zeros_like(values))  # not NaN * 0 where not truncated
     last = (mask.sum(1).long() - 1).clamp(min=0)  # [M, B]
     bootstrap.scatter_(1, last.unsqueeze(1), final_values.unsqueeze(1))
     return bootstrap

@@ -41,8 +41,11 @@ class ValueBaseline:
         return self._values(obs)
 
     def _values(self, obs: th.Tensor) -> th.Tensor:
+        # The critic's modules directly: SB3's predict_values casts observations to float32, which a
+        # float64 policy cannot multiply.
         flat = obs.reshape(-1, obs.shape[-1])
-        return self.policy.predict_values(flat).view(obs.shape[:-1])
+        latent = self.policy.mlp_extractor.forward_critic(self.policy.vf_features_extractor(flat))
+        return self.policy.value_net(latent).view(obs.shape[:-1])
 
     def fit(self, batches: Sequence[Batch]) -> float:
         """Regress V on the ``returns`` of every valid step of ``batches`` (shuffled with the global

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import importlib
 import importlib.metadata
+import inspect
+import warnings
 from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
@@ -38,9 +40,12 @@ def find_spec(env_id: str) -> EnvSpec:
         return gym.spec(env_id)
     except gym.error.Error:
         for entry_point in importlib.metadata.entry_points(group=ENV_PLUGIN_GROUP):
-            loaded = entry_point.load()  # a module registers its ids on import; a function when called
-            if callable(loaded):
-                loaded()
+            try:  # a module registers its ids on import, a function when called
+                loaded = entry_point.load()
+                if inspect.isfunction(loaded):
+                    loaded()
+            except Exception as error:  # one broken plugin must not hide the others (gymnasium's rule)
+                warnings.warn(f"env plugin {entry_point.name!r} failed to load: {error}", stacklevel=2)
         return gym.spec(env_id)
 
 

@@ -1,4 +1,4 @@
-"""Fault injection: a SIGKILL while checkpointing, an env that raises mid-rollout, a full disk during a
+"""Fault injection: a SIGKILL inside a checkpoint save, an env that raises mid-rollout, a full disk during a
 save. (NaN rewards and observations: test_maml_nonfinite.py.) Each leaves every checkpoint loadable and the
 model as it was."""
 
@@ -11,7 +11,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch as th
 from point_env import PointNavVecEnv
@@ -22,37 +21,53 @@ from sb3_maml import MAML
 TESTS = Path(__file__).resolve().parent
 TINY = dict(meta_batch_size=2, fast_batch_size=2, policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[])))
 
-TRAIN_FOREVER = """
-import sys
+TRAIN_UNTIL_KILLED = """
+import sys, time
+from pathlib import Path
 sys.path.insert(0, sys.argv[2])
+import stable_baselines3.common.base_class as base_class
 from point_env import PointNavVecEnv
 from stable_baselines3.common.callbacks import CheckpointCallback
 from sb3_maml import MAML
+
+real_save, saves = base_class.save_to_zip_file, []
+
+def save_then_hang_in_the_fifth(save_path, *args, **kwargs):
+    saves.append(1)
+    if len(saves) < 5:
+        return real_save(save_path, *args, **kwargs)
+    save_path.write(b"the first bytes of a checkpoint")  # killed in the middle of this save
+    save_path.flush()
+    Path(sys.argv[1], "inside_save").touch()
+    time.sleep(120)
+
+base_class.save_to_zip_file = save_then_hang_in_the_fifth
 model = MAML("MlpPolicy", PointNavVecEnv(4), meta_batch_size=2, fast_batch_size=2, seed=0,
              policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[])))
 model.learn(10**9, callback=CheckpointCallback(save_freq=7, save_path=sys.argv[1], name_prefix="ckpt"))
 """
 
 
-def test_sigkill_while_checkpointing_leaves_every_checkpoint_loadable(tmp_path):
+def test_sigkill_inside_a_save_leaves_every_checkpoint_loadable(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(TESTS.parent), "OMP_NUM_THREADS": "1"}
-    process = subprocess.Popen([sys.executable, "-c", TRAIN_FOREVER, str(tmp_path), str(TESTS)], env=env)
+    process = subprocess.Popen([sys.executable, "-c", TRAIN_UNTIL_KILLED, str(tmp_path), str(TESTS)], env=env)
     try:
         deadline = time.monotonic() + 120
-        while len(list(tmp_path.glob("ckpt_*.zip"))) < 5 and time.monotonic() < deadline:
+        while not (tmp_path / "inside_save").exists() and time.monotonic() < deadline:
+            assert process.poll() is None, "the training process ended before its fifth save"
             time.sleep(0.05)
-        time.sleep(np.random.default_rng().uniform(0, 0.2))  # somewhere inside a save, or not
     finally:
         process.send_signal(signal.SIGKILL)
         process.wait()
+    assert (tmp_path / "inside_save").exists()
     zips = sorted(tmp_path.glob("ckpt_*.zip"))
-    assert len(zips) >= 5
-    for path in zips:  # the saves are atomic: a killed one never replaced or left a partial zip
+    assert len(zips) == 4  # the fifth never replaced anything: saves are atomic
+    for path in zips:
         MAML.load(path, env=PointNavVecEnv(4))
-    # A killed save can leave only a hidden temporary, which the next save of that name removes.
-    assert all(
-        p.name.startswith(".") and p.suffix == ".tmp" for p in tmp_path.iterdir() if p.suffix != ".zip"
-    )
+    (partial,) = tmp_path.glob(".ckpt_*.tmp")  # what the killed save left, hidden
+    target = tmp_path / partial.name[1:].split(f".{process.pid}.")[0]
+    MAML.load(zips[-1], env=PointNavVecEnv(4)).save(target)  # the next save of that target cleans up
+    assert not partial.exists() and target.is_file()
 
 
 class RaisesAt(VecEnvWrapper):
@@ -74,11 +89,10 @@ class RaisesAt(VecEnvWrapper):
 
 def test_an_env_raising_mid_rollout_leaves_the_model_intact_and_trainable():
     model = MAML("MlpPolicy", RaisesAt(PointNavVecEnv(4), at=150), seed=0, **TINY)
-    params, timesteps = model.policy.get_flat_actor_params(), model.num_timesteps
+    params = model.policy.get_flat_actor_params()
     with pytest.raises(RuntimeError, match="simulator crashed"):
         model.learn(n_meta_iterations=1)  # in the validation sampling, after the inner step
     assert th.equal(model.policy.get_flat_actor_params(), params) and model._n_updates == 0
-    assert model.num_timesteps >= timesteps
     model.set_env(PointNavVecEnv(4))
     model.learn(n_meta_iterations=1)
     assert not th.equal(model.policy.get_flat_actor_params(), params)

@@ -95,3 +95,14 @@ def test_the_sampler_steps_only_running_episodes_and_counts_real_transitions():
         np.testing.assert_array_equal(getattr(direct, name), getattr(whole, name))
     assert direct_count == whole_count == direct.lengths.sum()
     assert direct_steps == direct.lengths.sum() < whole_steps  # subset stepping did no filler steps
+
+
+def test_gym_makes_time_limit_bounds_the_batched_horizon():
+    short = MAML(
+        "MlpPolicy", "CarmlNav-v0", meta_batch_size=1, fast_batch_size=2, env_kwargs={"max_episode_steps": 50}
+    )
+    assert short.env.config.horizon == 50
+    longer = MAML(
+        "MlpPolicy", "CarmlNav-v0", meta_batch_size=1, fast_batch_size=2, env_kwargs={"horizon": 500}
+    )
+    assert longer.env.config.horizon == 300  # the registration's max_episode_steps, as gym.make would cut it

@@ -415,3 +415,49 @@ def test_subsampled_kl_hvp_is_the_kl_hessian_on_the_chosen_episodes(kind, n_step
     hvp = objective.kl_hvp(v)
     assert th.linalg.norm(hvp - fd) / th.linalg.norm(fd) < 1e-4
     assert th.linalg.norm(full.kl_hvp(v) - fd) / th.linalg.norm(fd) > 1e-3  # it is a different matrix
+
+
+def _select_tasks(batch: Batch, keep: list[int]) -> Batch:
+    return dataclasses.replace(
+        batch,
+        obs=batch.obs[keep],
+        actions=batch.actions[keep],
+        advantages=batch.advantages[keep],
+        mask=batch.mask[keep],
+        episode=None if batch.episode is None else batch.episode[keep],
+    )
+
+
+@pytest.mark.parametrize(("kind", "where"), [("lvc", "valid"), ("lvc", "inner"), ("reinforce", "inner")])
+@pytest.mark.parametrize("closed_form", [None, False])
+def test_a_task_without_data_leaves_the_meta_objective(kind, where, closed_form):
+    """A task whose validation or inner batch has no valid step (all its episodes dropped) weighs 0: the
+    objective equals the one built on the other tasks alone."""
+    policy = small_policy(0)
+    theta = policy.get_flat_actor_params()
+    inner, valid = [random_batch(10), random_batch(11)], random_batch(99)
+    emptied = valid if where == "valid" else inner[1]
+    emptied.mask[1] = 0
+    emptied.advantages[1] = 0
+    full = make_objective(policy, kind, False, inner, valid, closed_form)
+    keep = [0, 2]
+    ref = make_objective(
+        policy, kind, False, [_select_tasks(b, keep) for b in inner], _select_tasks(valid, keep), closed_form
+    )
+    v = th.randn(theta.shape, generator=th.Generator().manual_seed(1), dtype=th.float64)
+    th.testing.assert_close(full.gradient(), ref.gradient(), rtol=1e-10, atol=1e-12)
+    th.testing.assert_close(full.kl_hvp(v), ref.kl_hvp(v), rtol=1e-10, atol=1e-12)
+    assert full.loss_old == pytest.approx(ref.loss_old, rel=1e-12, abs=1e-14)
+    for a, b in zip(full.loss_and_kl(theta + 1e-2 * v), ref.loss_and_kl(theta + 1e-2 * v), strict=True):
+        assert a == pytest.approx(b, rel=1e-10, abs=1e-14)
+
+
+def test_subsampling_draws_only_episodes_that_have_rows():
+    batch = dataclasses.replace(random_batch(3), episode=(th.arange(N) // 5).expand(N_TASKS, -1))
+    batch.mask[0, 5:] = 0  # task 0 keeps one episode of 8 (the others were dropped)
+    batch.mask[0, :5] = 1
+    for seed in range(20):
+        th.manual_seed(seed)
+        sub, _ = batch.subsample_episodes(0.25)
+        assert sub.mask[0].sum() == 5  # that episode, every time: never an empty draw
+        assert all(sub.mask[m].sum() > 0 for m in range(N_TASKS))

@@ -701,3 +701,52 @@ def test_load_untrusted_unpickles_nothing_and_loads_the_same_policy(tmp_path):
     with pytest.raises(TypeError):  # the unpickled fields are None here, after the code ran
         MAML.load(tmp_path / "evil.zip")
     assert marker.exists()  # the ordinary load ran the stranger's code: the reason for load_untrusted
+
+
+def test_load_overrides_take_effect_and_a_zip_of_the_other_baseline_loads(tmp_path):
+    data = Path(__file__).resolve().parent / "data"
+    linear_zip = data / "maml_release_2aa7cd6.zip"
+    faster = MAML.load(linear_zip, env=PointNavVecEnv(4), fast_lr=0.5)
+    assert faster.lr_schedule(1.0) == 0.5 and faster.inner_loop().fast_lr == 0.5
+    # A linear-baseline zip fine-tuned with the value net: fresh Adam moments, this model's step size.
+    vf = dict(baseline="value_net", vf_learning_rate=1e-4)
+    switched = MAML.load(linear_zip, env=PointNavVecEnv(4), **vf)
+    assert switched.value_baseline is not None
+    assert switched.value_baseline.optimizer.param_groups[0]["lr"] == 1e-4
+    switched.learn(n_meta_iterations=1)
+    switched.save(tmp_path / "vf.zip")
+    again = MAML.load(tmp_path / "vf.zip", env=PointNavVecEnv(4), vf_learning_rate=3e-4)
+    assert again.value_baseline.optimizer.param_groups[0]["lr"] == 3e-4
+    back = MAML.load(tmp_path / "vf.zip", env=PointNavVecEnv(4), baseline="linear")
+    assert back.value_baseline is None
+    back.learn(n_meta_iterations=1)
+    untrusted = MAML.load_untrusted(linear_zip, env=PointNavVecEnv(4), vf_epochs=3)
+    assert untrusted.vf_epochs == 3
+
+
+def test_saving_a_loaded_model_before_it_trains_keeps_its_generators(tmp_path):
+    straight = tiny_model(seed=3)
+    straight.learn(n_meta_iterations=3)
+    half = tiny_model(seed=3)
+    half.learn(n_meta_iterations=1)
+    half.save(tmp_path / "half.zip")
+    loaded = MAML.load(tmp_path / "half.zip", env=PointNavVecEnv(4))
+    loaded.save(tmp_path / "copy.zip")  # before learning: the loaded generators are still pending
+    copy = MAML.load(tmp_path / "copy.zip", env=PointNavVecEnv(4))
+    for model in (loaded, copy):
+        model.learn(n_meta_iterations=2, reset_num_timesteps=False)
+    expected = straight.policy.get_flat_actor_params()
+    assert th.equal(copy.policy.get_flat_actor_params(), expected)
+
+
+def test_learn_without_an_env_names_the_problem(tmp_path):
+    tiny_model().save(tmp_path / "m.zip")
+    with pytest.raises(ValueError, match="no env"):
+        MAML.load(tmp_path / "m.zip").learn(n_meta_iterations=1)
+
+
+def test_a_save_keeps_the_temporary_of_another_live_save(tmp_path):
+    live = tmp_path / f".maml.zip.{os.getppid()}.abc.tmp"  # the parent process: alive
+    live.write_bytes(b"being written")
+    tiny_model().save(tmp_path / "maml.zip")
+    assert live.exists()

@@ -121,3 +121,12 @@ def test_value_net_model_trains_resumes_and_validates(tmp_path):
         MAML("MlpPolicy", PointNavVecEnv(6), baseline="value_net", vf_learning_rate=float("inf"))
     with pytest.raises(ValueError, match="vf_batch_size"):
         MAML("MlpPolicy", PointNavVecEnv(6), baseline="value_net", vf_batch_size=0)
+
+
+def test_the_value_net_runs_in_float64():
+    model = MAML("MlpPolicy", PointNavVecEnv(4), baseline="value_net", seed=0)
+    model.policy.double()
+    episodes = random_episodes(1, m=2, t=10, b=3, d=2)
+    batch = process_episodes(episodes, GAMMA, LAMBDA, True, dtype=th.float64, value_fn=model.value_baseline)
+    assert batch.returns.dtype == th.float64 and th.isfinite(batch.returns).all()
+    assert np.isfinite(model.value_baseline.fit([batch]))
