@@ -7,7 +7,7 @@ the mean of the first and of the last ``--window`` iterations, the mean pre-adap
 last window, and seconds per meta-iteration. Both runs of a seed see the same tasks at the first
 iteration; after that their parameters differ, so their episodes do too.
 
-Cases: ``point`` (the MAML paper's 2-D point navigation, ``tests/point_env.py``, 20 x 20 x 100) and
+Cases: ``point`` (the MAML paper's 2-D point navigation, ``sb3_maml/envs/navigation.py``, 20 x 20 x 100) and
 ``carml`` (CarmlNav-v0 with ``normalize_obs`` and ``relative_goal``, 20 x 20 x up to 300).
 
 Usage: ``python benchmarks/learning_maml.py --case point --iterations 20 --seeds 0 1 2
@@ -36,9 +36,9 @@ ROOT = Path(__file__).resolve().parents[1]
 def make_env(case: str, env_kwargs: dict):
     if case == "point":
         sys.path.insert(0, str(ROOT / "tests"))
-        from point_env import PointNavVecEnv
+        from sb3_maml.envs.navigation import Navigation2DVecEnv
 
-        return PointNavVecEnv(400)
+        return Navigation2DVecEnv(400)
     import carml_envs
 
     return carml_envs.CarmlNavVecEnv(400, **{"normalize_obs": True, "relative_goal": True, **env_kwargs})

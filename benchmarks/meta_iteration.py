@@ -2,7 +2,7 @@
 
 Cases (second-order, LVC inner loss, TRPO max_kl 0.01, cg_iters 10, cg_damping 1e-5, line search 15/0.8):
 - ``point``: the MAML paper's 2-D point navigation with pytorch-maml-rl's settings, 20 tasks x 20
-  episodes x 100 steps, fast_lr 0.1 (``tests/point_env.py``, 400 points stepped by one numpy VecEnv).
+  episodes x 100 steps, fast_lr 0.1 (``sb3_maml/envs/navigation.py``, 400 points stepped by one numpy VecEnv).
 - ``carml``: the CARML paper's scale on CarmlNav-v0, 20 tasks x 20 episodes x up to 300 steps, in one
   ``CarmlNavVecEnv(400)``.
 
@@ -64,9 +64,9 @@ def run_case(
     tuned = keep_freed_memory() if malloc_tuning else False
     if case == "point":
         sys.path.insert(0, str(ROOT / "tests"))
-        from point_env import PointNavVecEnv
+        from sb3_maml.envs.navigation import Navigation2DVecEnv
 
-        env = PointNavVecEnv(400)
+        env = Navigation2DVecEnv(400)
     else:
         import carml_envs
 

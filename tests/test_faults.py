@@ -13,10 +13,10 @@ from pathlib import Path
 
 import pytest
 import torch as th
-from point_env import PointNavVecEnv
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from sb3_maml import MAML
+from sb3_maml.envs.navigation import Navigation2DVecEnv
 
 TESTS = Path(__file__).resolve().parent
 TINY = dict(meta_batch_size=2, fast_batch_size=2, policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[])))
@@ -26,7 +26,7 @@ import sys, time
 from pathlib import Path
 sys.path.insert(0, sys.argv[2])
 import stable_baselines3.common.base_class as base_class
-from point_env import PointNavVecEnv
+from sb3_maml.envs.navigation import Navigation2DVecEnv
 from stable_baselines3.common.callbacks import CheckpointCallback
 from sb3_maml import MAML
 
@@ -42,7 +42,7 @@ def save_then_hang_in_the_fifth(save_path, *args, **kwargs):
     time.sleep(120)
 
 base_class.save_to_zip_file = save_then_hang_in_the_fifth
-model = MAML("MlpPolicy", PointNavVecEnv(4), meta_batch_size=2, fast_batch_size=2, seed=0,
+model = MAML("MlpPolicy", Navigation2DVecEnv(4), meta_batch_size=2, fast_batch_size=2, seed=0,
              policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[])))
 model.learn(10**9, callback=CheckpointCallback(save_freq=7, save_path=sys.argv[1], name_prefix="ckpt"))
 """
@@ -63,10 +63,10 @@ def test_sigkill_inside_a_save_leaves_every_checkpoint_loadable(tmp_path):
     zips = sorted(tmp_path.glob("ckpt_*.zip"))
     assert len(zips) == 4  # the fifth never replaced anything: saves are atomic
     for path in zips:
-        MAML.load(path, env=PointNavVecEnv(4))
+        MAML.load(path, env=Navigation2DVecEnv(4))
     (partial,) = tmp_path.glob(".ckpt_*.tmp")  # what the killed save left, hidden
     target = tmp_path / partial.name[1:].split(f".{process.pid}.")[0]
-    MAML.load(zips[-1], env=PointNavVecEnv(4)).save(target)  # the next save of that target cleans up
+    MAML.load(zips[-1], env=Navigation2DVecEnv(4)).save(target)  # the next save of that target cleans up
     assert not partial.exists() and target.is_file()
 
 
@@ -88,12 +88,12 @@ class RaisesAt(VecEnvWrapper):
 
 
 def test_an_env_raising_mid_rollout_leaves_the_model_intact_and_trainable():
-    model = MAML("MlpPolicy", RaisesAt(PointNavVecEnv(4), at=150), seed=0, **TINY)
+    model = MAML("MlpPolicy", RaisesAt(Navigation2DVecEnv(4), at=150), seed=0, **TINY)
     params = model.policy.get_flat_actor_params()
     with pytest.raises(RuntimeError, match="simulator crashed"):
         model.learn(n_meta_iterations=1)  # in the validation sampling, after the inner step
     assert th.equal(model.policy.get_flat_actor_params(), params) and model._n_updates == 0
-    model.set_env(PointNavVecEnv(4))
+    model.set_env(Navigation2DVecEnv(4))
     model.learn(n_meta_iterations=1)
     assert not th.equal(model.policy.get_flat_actor_params(), params)
 
@@ -101,7 +101,7 @@ def test_an_env_raising_mid_rollout_leaves_the_model_intact_and_trainable():
 def test_a_full_disk_during_save_keeps_the_previous_checkpoint(tmp_path, monkeypatch):
     import stable_baselines3.common.base_class as base_class
 
-    model = MAML("MlpPolicy", PointNavVecEnv(4), seed=0, **TINY)
+    model = MAML("MlpPolicy", Navigation2DVecEnv(4), seed=0, **TINY)
     model.save(tmp_path / "maml")  # SB3's naming: .zip appended
     before = (tmp_path / "maml.zip").read_bytes()
 

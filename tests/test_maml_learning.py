@@ -4,16 +4,20 @@ from __future__ import annotations
 
 import numpy as np
 from log_capture import capture_logs
-from point_env import PointNavVecEnv
 
 from sb3_maml import MAML
 from sb3_maml.callbacks import StopAfterMetaIterations
+from sb3_maml.envs.navigation import Navigation2DVecEnv
 
 
 def test_adaptation_and_meta_training_improve_the_return():
     tasks, episodes, iterations = 10, 10, 6
     model = MAML(
-        "MlpPolicy", PointNavVecEnv(tasks * episodes), meta_batch_size=tasks, fast_batch_size=episodes, seed=0
+        "MlpPolicy",
+        Navigation2DVecEnv(tasks * episodes),
+        meta_batch_size=tasks,
+        fast_batch_size=episodes,
+        seed=0,
     )
     capture = capture_logs(model)
     model.learn(10**9, callback=StopAfterMetaIterations(iterations))

@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 import torch as th
 from log_capture import capture_logs
-from point_env import PointNavVecEnv
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from test_maml_processing import random_episodes
 
 import carml_envs
 from sb3_maml import MAML
+from sb3_maml.envs.navigation import Navigation2DVecEnv
 from sb3_maml.sampler import TaskSampler
 
 
@@ -57,7 +57,7 @@ def test_drop_nonfinite_masks_and_zeroes_exactly_the_corrupt_episodes():
 
 
 def test_non_finite_parameters_never_reach_the_env():
-    env = PointNavVecEnv(4)
+    env = Navigation2DVecEnv(4)
     model = MAML("MlpPolicy", env, meta_batch_size=2, fast_batch_size=2, seed=0)
     params = model.policy.get_flat_actor_params()
     params[3] = float("nan")

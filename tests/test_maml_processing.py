@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
-from point_env import PointNavVecEnv
 from torch import nn
 
 from sb3_maml.baseline import (
@@ -16,6 +15,7 @@ from sb3_maml.baseline import (
     fit_linear_baseline,
     linear_baseline_values,
 )
+from sb3_maml.envs.navigation import Navigation2DVecEnv
 from sb3_maml.policies import MAMLPolicy
 from sb3_maml.returns import discounted_returns, gae_advantages, process_episodes
 from sb3_maml.sampler import Episodes, Round, TaskSampler
@@ -228,7 +228,7 @@ def test_assemble_puts_each_job_of_each_round_in_its_column():
 @pytest.mark.parametrize("layout", ["grouped", "interleaved", "shared"])
 def test_sampler_actions_are_mean_plus_std_times_standard_normal_draws(layout):
     th.manual_seed(0)
-    env = PointNavVecEnv(6)
+    env = Navigation2DVecEnv(6)
     policy = MAMLPolicy(
         env.observation_space,
         env.action_space,

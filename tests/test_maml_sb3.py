@@ -12,19 +12,19 @@ import numpy as np
 import pytest
 import torch as th
 from log_capture import capture_logs
-from point_env import HORIZON, PointNavEnv, PointNavVecEnv
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_maml import MAML, AdaptedPolicy, evaluate_adaptation
+from sb3_maml.envs.navigation import HORIZON, Navigation2DEnv, Navigation2DVecEnv
 
 TINY = dict(meta_batch_size=2, fast_batch_size=2, policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[])))
 STEPS_PER_ITERATION = 2 * 4 * HORIZON  # (inner + validation) x 4 envs x 100 steps
 
 
 def tiny_model(seed: int = 0, **kwargs) -> MAML:
-    return MAML("MlpPolicy", PointNavVecEnv(4), seed=seed, **{**TINY, **kwargs})
+    return MAML("MlpPolicy", Navigation2DVecEnv(4), seed=seed, **{**TINY, **kwargs})
 
 
 class CountingCallback(BaseCallback):
@@ -127,7 +127,7 @@ def test_save_load_predicts_identically_in_this_and_a_fresh_process_and_learning
     )  # fmt: skip
     np.testing.assert_array_equal(np.load(tmp_path / "act.npy"), expected)
 
-    loaded.set_env(PointNavVecEnv(4))
+    loaded.set_env(Navigation2DVecEnv(4))
     params = loaded.policy.get_flat_actor_params()
     loaded.learn(STEPS_PER_ITERATION, reset_num_timesteps=False)
     assert loaded.num_timesteps == 2 * STEPS_PER_ITERATION
@@ -138,9 +138,9 @@ RESUME_SCRIPT = """
 import sys
 sys.path.insert(0, sys.argv[3])
 import numpy as np
-from point_env import PointNavVecEnv
+from sb3_maml.envs.navigation import Navigation2DVecEnv
 from sb3_maml import MAML
-model = MAML.load(sys.argv[1], env=PointNavVecEnv(4))
+model = MAML.load(sys.argv[1], env=Navigation2DVecEnv(4))
 model.learn(int(sys.argv[4]), reset_num_timesteps=False)
 np.save(sys.argv[2], model.policy.get_flat_actor_params().numpy())
 """
@@ -179,7 +179,7 @@ class NoTaskEnv(gym.Env):
     action_space = gym.spaces.Box(-1, 1, (2,), np.float32)
 
 
-class DiscreteTaskEnv(PointNavEnv):
+class DiscreteTaskEnv(Navigation2DEnv):
     def __init__(self) -> None:
         super().__init__()
         self.action_space = gym.spaces.Discrete(3)
@@ -195,17 +195,17 @@ def test_bad_envs_raise_clear_errors():
     with pytest.raises(TypeError, match="env"):
         MAML("MlpPolicy", 42)
     with pytest.raises(ValueError, match="inner_loss"):
-        MAML("MlpPolicy", PointNavEnv(), inner_loss="dice")
+        MAML("MlpPolicy", Navigation2DEnv(), inner_loss="dice")
     with pytest.raises(ValueError, match="num_inner_steps"):
-        MAML("MlpPolicy", PointNavEnv(), num_inner_steps=-1)
+        MAML("MlpPolicy", Navigation2DEnv(), num_inner_steps=-1)
 
 
 def test_works_with_a_plain_gym_env_and_dummy_vec_env_and_schedules():
     # One env: episodes in several rounds; a callable fast_lr (as rl_zoo3 passes) and 2 inner steps.
-    model = MAML("MlpPolicy", PointNavEnv(), seed=0, num_inner_steps=2, fast_lr=lambda p: 0.1 * p, **TINY)
+    model = MAML("MlpPolicy", Navigation2DEnv(), seed=0, num_inner_steps=2, fast_lr=lambda p: 0.1 * p, **TINY)
     model.learn(1)
     assert model.num_timesteps == 3 * 2 * 2 * HORIZON
-    model = MAML("MlpPolicy", DummyVecEnv([PointNavEnv] * 3), seed=0, **TINY)
+    model = MAML("MlpPolicy", DummyVecEnv([Navigation2DEnv] * 3), seed=0, **TINY)
     model.learn(1)
     # 4 jobs on 3 envs (2 rounds), inner and validation: 8 point-nav episodes of 100 steps (none reaches
     # the goal), counted as real transitions, without the second round's 2 idle slots.
@@ -238,7 +238,7 @@ def test_adapt_changes_the_policy_but_not_the_model():
     assert action.shape == (2,) and state is None
     np.testing.assert_array_equal(model.adapt(task, num_steps=0).predict(obs, deterministic=True)[0],
                                   model.predict(obs, deterministic=True)[0])  # fmt: skip
-    single = PointNavEnv()
+    single = Navigation2DEnv()
     single.reset_task(task)
     assert not th.equal(model.adapt(single, n_episodes=3).params, params)
 
@@ -265,7 +265,7 @@ class NaNValidationMAML(MAML):
 
 
 def test_a_nan_meta_loss_is_rejected_logged_and_leaves_parameters_unchanged():
-    model = NaNValidationMAML("MlpPolicy", PointNavVecEnv(4), seed=0, **TINY)
+    model = NaNValidationMAML("MlpPolicy", Navigation2DVecEnv(4), seed=0, **TINY)
     capture = capture_logs(model)
     params = model.policy.get_flat_actor_params()
     with pytest.warns(UserWarning, match="rejected"):
@@ -399,24 +399,24 @@ def test_seeded_models_sample_the_same_tasks_before_learning():
 def test_adapt_refuses_an_env_without_a_task():
     model = tiny_model()
     with pytest.raises(ValueError, match="no task set"):
-        model.adapt(PointNavEnv())  # get_task() is None: every reset would draw a new goal
+        model.adapt(Navigation2DEnv())  # get_task() is None: every reset would draw a new goal
     with pytest.raises(ValueError, match="no task set"):
-        model.adapt(PointNavVecEnv(2))
+        model.adapt(Navigation2DVecEnv(2))
 
 
-class WideObsEnv(PointNavEnv):
+class WideObsEnv(Navigation2DEnv):
     def __init__(self) -> None:
         super().__init__()
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)
 
 
-class DiscreteObsEnv(PointNavEnv):
+class DiscreteObsEnv(Navigation2DEnv):
     def __init__(self) -> None:
         super().__init__()
         self.observation_space = gym.spaces.Discrete(4)
 
 
-class WideActionEnv(PointNavEnv):
+class WideActionEnv(Navigation2DEnv):
     def __init__(self) -> None:
         super().__init__()
         self.action_space = gym.spaces.Box(-2.0, 2.0, (2,), np.float32)
@@ -436,7 +436,7 @@ def test_observation_space_must_be_a_box_and_match_the_model():
             evaluate_adaptation(model, [task], env=env_class())
 
 
-class NeverEndingEnv(PointNavEnv):
+class NeverEndingEnv(Navigation2DEnv):
     """Claims a 20-step limit in its spec but never ends an episode (no TimeLimit)."""
 
     def __init__(self) -> None:
@@ -451,7 +451,7 @@ class NeverEndingEnv(PointNavEnv):
 def test_sampling_an_env_that_never_ends_raises_instead_of_hanging():
     from sb3_maml.sampler import DEFAULT_MAX_EPISODE_STEPS, episode_step_limit
 
-    assert episode_step_limit(PointNavVecEnv(2)) == DEFAULT_MAX_EPISODE_STEPS
+    assert episode_step_limit(Navigation2DVecEnv(2)) == DEFAULT_MAX_EPISODE_STEPS
     model = MAML("MlpPolicy", DummyVecEnv([NeverEndingEnv] * 2), seed=0, **TINY)
     with pytest.raises(ValueError, match="never ended an episode within 20 steps"):
         model.learn(1)
@@ -500,27 +500,36 @@ def test_hyperparameters_accept_numpy_reals_but_not_bools():
         tiny_model(fast_lr=np.bool_(True))
 
 
-class BatchedPointNavEnv(PointNavEnv):
+class PlainNavigation2DEnv(Navigation2DEnv):
+    """The point env declaring no batched VecEnv, as most env packages."""
+
+    sb3_vec_env_cls = None
+
+
+class BatchedNavigation2DEnv(Navigation2DEnv):
     """The point env declaring a batched VecEnv, as an env package would (``sb3_vec_env_cls``)."""
 
-    sb3_vec_env_cls = staticmethod(lambda env_fns, **kwargs: PointNavVecEnv(len(env_fns)))
+    sb3_vec_env_cls = staticmethod(lambda env_fns, **kwargs: Navigation2DVecEnv(len(env_fns)))
 
 
 def test_an_id_gets_the_meta_batch_of_its_declared_batched_vec_env_else_fast_batch_size_copies():
-    for name, entry_point in (("PointPlain-v0", PointNavEnv), ("PointBatched-v0", BatchedPointNavEnv)):
+    for name, entry_point in (
+        ("PointPlain-v0", PlainNavigation2DEnv),
+        ("PointBatched-v0", BatchedNavigation2DEnv),
+    ):
         if name not in gym.registry:
             gym.register(name, entry_point=entry_point, max_episode_steps=HORIZON)
     plain = MAML("MlpPolicy", "PointPlain-v0", meta_batch_size=3, fast_batch_size=2)
     assert isinstance(plain.env, DummyVecEnv) and plain.env.num_envs == 2
     batched = MAML("MlpPolicy", "PointBatched-v0", meta_batch_size=3, fast_batch_size=2)
-    assert isinstance(batched.env, PointNavVecEnv) and batched.env.num_envs == 6
+    assert isinstance(batched.env, Navigation2DVecEnv) and batched.env.num_envs == 6
     # vec_env_cls overrides the declared one; env_kwargs reach gym.make.
     chosen = MAML("MlpPolicy", "PointBatched-v0", fast_batch_size=2, vec_env_cls=DummyVecEnv,
                   env_kwargs={"max_episode_steps": 7})  # fmt: skip
     assert isinstance(chosen.env, DummyVecEnv) and chosen.env.num_envs == 2
     assert chosen.env.envs[0].spec.max_episode_steps == 7
     with pytest.raises(ValueError, match="env id only"):
-        MAML("MlpPolicy", PointNavVecEnv(2), env_kwargs={"max_episode_steps": 7})
+        MAML("MlpPolicy", Navigation2DVecEnv(2), env_kwargs={"max_episode_steps": 7})
     with pytest.raises(TypeError, match="env_kwargs must be a dict"):
         MAML("MlpPolicy", "PointPlain-v0", env_kwargs=[("max_episode_steps", 7)])
 
@@ -530,7 +539,7 @@ class TaskWrapper(gym.Wrapper):
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
-        self._point = PointNavEnv()
+        self._point = Navigation2DEnv()
 
     def sample_tasks(self, n: int) -> list:
         return self._point.sample_tasks(n)
@@ -540,9 +549,14 @@ class TaskWrapper(gym.Wrapper):
 
 
 def test_a_wrapper_that_adds_the_task_api_is_accepted_as_an_env_and_inside_a_vec_env():
-    model = MAML("MlpPolicy", TaskWrapper(PointNavEnv()), meta_batch_size=2, fast_batch_size=2, seed=0)
+    model = MAML("MlpPolicy", TaskWrapper(Navigation2DEnv()), meta_batch_size=2, fast_batch_size=2, seed=0)
     model.learn(1)
-    MAML("MlpPolicy", DummyVecEnv([lambda: TaskWrapper(PointNavEnv())]), meta_batch_size=2, fast_batch_size=2)
+    MAML(
+        "MlpPolicy",
+        DummyVecEnv([lambda: TaskWrapper(Navigation2DEnv())]),
+        meta_batch_size=2,
+        fast_batch_size=2,
+    )
 
 
 def test_the_algorithm_core_imports_no_env_package_and_finds_carmlnav_through_its_entry_point():
@@ -560,9 +574,9 @@ def test_the_algorithm_core_imports_no_env_package_and_finds_carmlnav_through_it
 def test_progress_bar_and_stock_eval_callback_work(tmp_path):
     from stable_baselines3.common.callbacks import EvalCallback
 
-    model = MAML("MlpPolicy", DummyVecEnv([PointNavEnv] * 4), seed=0, **TINY)
+    model = MAML("MlpPolicy", DummyVecEnv([Navigation2DEnv] * 4), seed=0, **TINY)
     eval_cb = EvalCallback(
-        DummyVecEnv([lambda: Monitor(PointNavEnv())]),
+        DummyVecEnv([lambda: Monitor(Navigation2DEnv())]),
         n_eval_episodes=2,
         eval_freq=100,
         log_path=str(tmp_path),
@@ -579,7 +593,7 @@ def test_progress_bar_and_stock_eval_callback_work(tmp_path):
 def test_bad_numbers_and_budgets_raise_clear_errors():
     for name, value in [("fast_lr", float("inf")), ("max_kl", float("inf")), ("cg_damping", float("nan"))]:
         with pytest.raises(ValueError, match=name):
-            MAML("MlpPolicy", PointNavEnv(), **{name: value})
+            MAML("MlpPolicy", Navigation2DEnv(), **{name: value})
     model = tiny_model()
     for budget in (0, -5, float("inf")):
         with pytest.raises(ValueError, match="total_timesteps"):
@@ -614,7 +628,7 @@ def test_subprocess_sampling_through_vec_env_cls_gives_the_same_run():
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     if "PointPlain-v0" not in gym.registry:
-        gym.register("PointPlain-v0", entry_point=PointNavEnv, max_episode_steps=HORIZON)
+        gym.register("PointPlain-v0", entry_point=PlainNavigation2DEnv, max_episode_steps=HORIZON)
     params = []
     for vec_env_cls in (DummyVecEnv, partial(SubprocVecEnv, start_method="fork")):
         model = MAML("MlpPolicy", "PointPlain-v0", vec_env_cls=vec_env_cls, seed=5, **TINY)
@@ -650,7 +664,7 @@ def test_a_zip_saved_by_the_previous_release_loads_predicts_identically_and_trai
     options, no saved generators): it loads, acts as it did then, and goes on learning."""
     data = Path(__file__).resolve().parent / "data"
     saved = np.load(data / "maml_release_2aa7cd6_actions.npz")
-    model = MAML.load(data / "maml_release_2aa7cd6.zip", env=PointNavVecEnv(4))
+    model = MAML.load(data / "maml_release_2aa7cd6.zip", env=Navigation2DVecEnv(4))
     np.testing.assert_array_equal(model.predict(saved["obs"], deterministic=True)[0], saved["deterministic"])
     assert model.baseline == "linear" and model.value_baseline is None
     params = model.policy.get_flat_actor_params()
@@ -690,7 +704,7 @@ def test_load_untrusted_unpickles_nothing_and_loads_the_same_policy(tmp_path):
         for name, content in entries.items():
             target.writestr(name, content)
 
-    safe = MAML.load_untrusted(tmp_path / "evil.zip", env=PointNavVecEnv(4))
+    safe = MAML.load_untrusted(tmp_path / "evil.zip", env=Navigation2DVecEnv(4))
     assert not marker.exists()
     obs = np.random.default_rng(1).normal(size=(8, 2)).astype(np.float32)
     np.testing.assert_array_equal(
@@ -706,21 +720,21 @@ def test_load_untrusted_unpickles_nothing_and_loads_the_same_policy(tmp_path):
 def test_load_overrides_take_effect_and_a_zip_of_the_other_baseline_loads(tmp_path):
     data = Path(__file__).resolve().parent / "data"
     linear_zip = data / "maml_release_2aa7cd6.zip"
-    faster = MAML.load(linear_zip, env=PointNavVecEnv(4), fast_lr=0.5)
+    faster = MAML.load(linear_zip, env=Navigation2DVecEnv(4), fast_lr=0.5)
     assert faster.lr_schedule(1.0) == 0.5 and faster.inner_loop().fast_lr == 0.5
     # A linear-baseline zip fine-tuned with the value net: fresh Adam moments, this model's step size.
     vf = dict(baseline="value_net", vf_learning_rate=1e-4)
-    switched = MAML.load(linear_zip, env=PointNavVecEnv(4), **vf)
+    switched = MAML.load(linear_zip, env=Navigation2DVecEnv(4), **vf)
     assert switched.value_baseline is not None
     assert switched.value_baseline.optimizer.param_groups[0]["lr"] == 1e-4
     switched.learn(n_meta_iterations=1)
     switched.save(tmp_path / "vf.zip")
-    again = MAML.load(tmp_path / "vf.zip", env=PointNavVecEnv(4), vf_learning_rate=3e-4)
+    again = MAML.load(tmp_path / "vf.zip", env=Navigation2DVecEnv(4), vf_learning_rate=3e-4)
     assert again.value_baseline.optimizer.param_groups[0]["lr"] == 3e-4
-    back = MAML.load(tmp_path / "vf.zip", env=PointNavVecEnv(4), baseline="linear")
+    back = MAML.load(tmp_path / "vf.zip", env=Navigation2DVecEnv(4), baseline="linear")
     assert back.value_baseline is None
     back.learn(n_meta_iterations=1)
-    untrusted = MAML.load_untrusted(linear_zip, env=PointNavVecEnv(4), vf_epochs=3)
+    untrusted = MAML.load_untrusted(linear_zip, env=Navigation2DVecEnv(4), vf_epochs=3)
     assert untrusted.vf_epochs == 3
 
 
@@ -730,9 +744,9 @@ def test_saving_a_loaded_model_before_it_trains_keeps_its_generators(tmp_path):
     half = tiny_model(seed=3)
     half.learn(n_meta_iterations=1)
     half.save(tmp_path / "half.zip")
-    loaded = MAML.load(tmp_path / "half.zip", env=PointNavVecEnv(4))
+    loaded = MAML.load(tmp_path / "half.zip", env=Navigation2DVecEnv(4))
     loaded.save(tmp_path / "copy.zip")  # before learning: the loaded generators are still pending
-    copy = MAML.load(tmp_path / "copy.zip", env=PointNavVecEnv(4))
+    copy = MAML.load(tmp_path / "copy.zip", env=Navigation2DVecEnv(4))
     for model in (loaded, copy):
         model.learn(n_meta_iterations=2, reset_num_timesteps=False)
     expected = straight.policy.get_flat_actor_params()

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
-from point_env import PointNavVecEnv
 from test_maml_processing import GAMMA, LAMBDA, random_episodes
 
 from sb3_maml import MAML
+from sb3_maml.envs.navigation import Navigation2DVecEnv
 from sb3_maml.returns import process_episodes
 from sb3_maml.sampler import TaskSampler
 from sb3_maml.value_baseline import ValueBaseline
@@ -51,7 +51,7 @@ def test_fit_regresses_the_value_head_on_the_returns():
     th.manual_seed(0)
     model = MAML(
         "MlpPolicy",
-        PointNavVecEnv(4),
+        Navigation2DVecEnv(4),
         baseline="value_net",
         seed=0,
         policy_kwargs=dict(net_arch=dict(pi=[16], vf=[32, 32])),
@@ -70,13 +70,13 @@ def test_fit_regresses_the_value_head_on_the_returns():
 
 
 def test_fit_rejects_batches_without_value_targets():
-    model = MAML("MlpPolicy", PointNavVecEnv(4), baseline="value_net")
+    model = MAML("MlpPolicy", Navigation2DVecEnv(4), baseline="value_net")
     with pytest.raises(ValueError, match="TD\\(lambda\\) returns"):
         model.value_baseline.fit([process_episodes(random_episodes(0, d=2), GAMMA, LAMBDA, True)])
 
 
 def test_sampler_records_truncation_and_the_observation_it_was_cut_at():
-    env = PointNavVecEnv(6)
+    env = Navigation2DVecEnv(6)
     model = MAML("MlpPolicy", env, seed=0, fast_batch_size=3)
     sampler = TaskSampler(env, model.policy)
     tasks = model.sample_tasks(2)
@@ -100,13 +100,13 @@ def test_value_net_model_trains_resumes_and_validates(tmp_path):
         seed=1,
         policy_kwargs=dict(net_arch=dict(pi=[16], vf=[16])),
     )
-    model = MAML("MlpPolicy", PointNavVecEnv(6), **kwargs)
+    model = MAML("MlpPolicy", Navigation2DVecEnv(6), **kwargs)
     before = [p.detach().clone() for p in model.policy.value_net.parameters()]
     model.learn(1)
     after = list(model.policy.value_net.parameters())
     assert any(not th.equal(a, b) for a, b in zip(after, before, strict=True))
     model.save(tmp_path / "vf.zip")
-    loaded = MAML.load(tmp_path / "vf.zip", env=PointNavVecEnv(6))
+    loaded = MAML.load(tmp_path / "vf.zip", env=Navigation2DVecEnv(6))
     assert loaded.baseline == "value_net" and loaded.value_baseline is not None
     for a, b in zip(loaded.policy.state_dict().values(), model.policy.state_dict().values(), strict=True):
         assert th.equal(a, b)
@@ -116,15 +116,15 @@ def test_value_net_model_trains_resumes_and_validates(tmp_path):
     for key in saved_state:
         assert th.equal(saved_state[key]["exp_avg"], loaded_state[key]["exp_avg"])
     with pytest.raises(ValueError, match="baseline"):
-        MAML("MlpPolicy", PointNavVecEnv(6), baseline="critic")
+        MAML("MlpPolicy", Navigation2DVecEnv(6), baseline="critic")
     with pytest.raises(ValueError, match="vf_learning_rate"):
-        MAML("MlpPolicy", PointNavVecEnv(6), baseline="value_net", vf_learning_rate=float("inf"))
+        MAML("MlpPolicy", Navigation2DVecEnv(6), baseline="value_net", vf_learning_rate=float("inf"))
     with pytest.raises(ValueError, match="vf_batch_size"):
-        MAML("MlpPolicy", PointNavVecEnv(6), baseline="value_net", vf_batch_size=0)
+        MAML("MlpPolicy", Navigation2DVecEnv(6), baseline="value_net", vf_batch_size=0)
 
 
 def test_the_value_net_runs_in_float64():
-    model = MAML("MlpPolicy", PointNavVecEnv(4), baseline="value_net", seed=0)
+    model = MAML("MlpPolicy", Navigation2DVecEnv(4), baseline="value_net", seed=0)
     model.policy.double()
     episodes = random_episodes(1, m=2, t=10, b=3, d=2)
     batch = process_episodes(episodes, GAMMA, LAMBDA, True, dtype=th.float64, value_fn=model.value_baseline)

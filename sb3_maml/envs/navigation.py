@@ -1,14 +1,18 @@
-"""The MAML paper's 2-D point navigation with the task API, for tests and benchmarks.
+"""``Navigation2D-v0``: the MAML paper's 2-D point navigation, with the task API.
 
 A point starts at the origin and moves by ``0.1 * action`` per step; each task is a goal drawn
 uniformly from [-0.5, 0.5]^2, the reward is minus the distance to the goal, and an episode ends when
 the point is within 0.01 of the goal in both coordinates or after 100 steps (as in Finn et al. 2017 and
 pytorch-maml-rl's ``2DNavigation-v0``, whose action box is [-0.1, 0.1]; here the unit box is scaled).
-``PointNavVecEnv`` steps many such points in one numpy call, with the same transitions.
+``Navigation2DVecEnv`` steps many such points in one numpy call, with the same transitions; the env class
+declares it (``sb3_vec_env_cls``), so ``MAML("MlpPolicy", "Navigation2D-v0")`` samples a whole meta-batch
+in one batched round. Tasks: ``sample_tasks(n, split="train"|"test")``; both splits are goals uniform in
+the square (the MAML paper tests on fresh goals of the training distribution), drawn from separate streams.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
 
@@ -22,11 +26,21 @@ STEP_SIZE = 0.1
 GOAL_TOLERANCE = 0.01
 
 
-def _sample_goals(rng: np.random.Generator, n: int) -> list[dict[str, np.ndarray]]:
-    return [{"goal": g} for g in rng.uniform(-0.5, 0.5, size=(n, 2))]
+SPLITS = ("train", "test")
+_TEST_STREAM = 0x7E57  # the test split's goals come from their own stream, keyed by the env's generator
 
 
-class PointNavEnv(gym.Env):
+def _sample_goals(rng: np.random.Generator, n: int, split: str = "train") -> list[dict[str, np.ndarray]]:
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; valid splits: {', '.join(SPLITS)}")
+    if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
+        raise ValueError(f"n must be a non-negative integer, got {n!r}")
+    if split == "test":
+        rng = np.random.default_rng([_TEST_STREAM, int(rng.integers(2**32))])
+    return [{"goal": g} for g in rng.uniform(-0.5, 0.5, size=(int(n), 2))]
+
+
+class Navigation2DEnv(gym.Env):
     """2-D point navigation: observation = position, action = unit-box velocity, reward = -distance."""
 
     def __init__(self) -> None:
@@ -37,8 +51,9 @@ class PointNavEnv(gym.Env):
         self._state = np.zeros(2)
         self._t = 0
 
-    def sample_tasks(self, n: int) -> list[dict[str, np.ndarray]]:
-        return _sample_goals(self.np_random, n)
+    def sample_tasks(self, n: int, split: str = "train") -> list[dict[str, np.ndarray]]:
+        """``n`` goals of ``split``, drawn from this env's generator."""
+        return _sample_goals(self.np_random, n, split)
 
     def reset_task(self, task: dict[str, np.ndarray] | None) -> None:
         self._task = task
@@ -65,11 +80,11 @@ class PointNavEnv(gym.Env):
         return self._state.astype(np.float32), reward, reached, self._t >= HORIZON, {"is_success": reached}
 
 
-class PointNavVecEnv(VecEnv):
+class Navigation2DVecEnv(VecEnv):
     """``n_envs`` point navigators stepped in one numpy call; SB3 auto-reset semantics."""
 
     def __init__(self, n_envs: int) -> None:
-        env = PointNavEnv()
+        env = Navigation2DEnv()
         super().__init__(n_envs, env.observation_space, env.action_space)
         self._rngs = [np.random.default_rng() for _ in range(n_envs)]
         self._tasks: list[dict[str, np.ndarray] | None] = [None] * n_envs
@@ -111,8 +126,8 @@ class PointNavVecEnv(VecEnv):
             self._reset_one(i)
         return self._states.astype(np.float32), rewards.astype(np.float32), dones, infos
 
-    def sample_tasks(self, n: int) -> list[dict[str, np.ndarray]]:
-        return _sample_goals(self._rngs[0], n)
+    def sample_tasks(self, n: int, split: str = "train") -> list[dict[str, np.ndarray]]:
+        return _sample_goals(self._rngs[0], n, split)
 
     def close(self) -> None:
         pass
@@ -151,3 +166,14 @@ class PointNavVecEnv(VecEnv):
 
     def env_is_wrapped(self, wrapper_class, indices=None) -> list[bool]:
         return [False] * len(self._indices(indices))
+
+
+def batched_vec_env(env_fns: Sequence[Callable[[], gym.Env]], **vec_env_kwargs: Any) -> Navigation2DVecEnv:
+    """SB3's ``vec_env_cls`` for Navigation2D: one ``Navigation2DVecEnv`` of ``len(env_fns)`` points (the
+    env has no kwargs, so no factory needs calling)."""
+    if not env_fns:
+        raise ValueError("batched_vec_env needs at least one env factory")
+    return Navigation2DVecEnv(len(env_fns))
+
+
+Navigation2DEnv.sb3_vec_env_cls = staticmethod(batched_vec_env)

@@ -1,0 +1,17 @@
+"""Standard meta-RL benchmark envs for ``sb3_maml``, with the task API (``sample_tasks(n, split=...)``,
+``reset_task``, ``get_task``). Importing this package registers them with gymnasium; the algorithm core
+never imports it (an unregistered id finds it through the ``gymnasium.envs`` entry point).
+
+- ``Navigation2D-v0``: the MAML paper's 2-D point navigation, horizon 100 (``navigation.py``).
+"""
+
+from gymnasium.envs.registration import register, registry
+
+from sb3_maml.envs.navigation import Navigation2DEnv, Navigation2DVecEnv
+
+if "Navigation2D-v0" not in registry:
+    register(
+        id="Navigation2D-v0", entry_point="sb3_maml.envs.navigation:Navigation2DEnv", max_episode_steps=100
+    )
+
+__all__ = ["Navigation2DEnv", "Navigation2DVecEnv"]
