@@ -17,7 +17,7 @@ from __future__ import annotations
 import torch as th
 
 _OBS_CLIP = 10.0
-_RIDGES = (1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
+RIDGES = (1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 
 
 def baseline_features(obs: th.Tensor, t: th.Tensor) -> th.Tensor:
@@ -94,19 +94,19 @@ def _fit_system(system: th.Tensor, counts: list[int]) -> th.Tensor:
     for m, n in enumerate(counts):
         th.matmul(system[m, :n].mT, system[m, :n], out=gram[m])
     gram = gram.to(th.float64)
-    return _ridge_solve(gram[:, :-1, :-1], gram[:, :-1, -1])
+    return ridge_solve(gram[:, :-1, :-1], gram[:, :-1, -1])
 
 
-def _ridge_solve(xtx: th.Tensor, xty: th.Tensor) -> th.Tensor:
+def ridge_solve(xtx: th.Tensor, xty: th.Tensor) -> th.Tensor:
     """Solutions [M, F] of (xtx + r I) w = xty (float64, [M, F, F] and [M, F]) with each task's smallest
-    ridge r of _RIDGES that gives a finite solution; 0 for a task that has none."""
+    ridge r of RIDGES that gives a finite solution; 0 for a task that has none."""
     n_tasks = xtx.shape[0]
-    ridges = th.tensor(_RIDGES, dtype=th.float64, device=xtx.device)
+    ridges = th.tensor(RIDGES, dtype=th.float64, device=xtx.device)
     weights = th.zeros_like(xty)
-    # Bisection for each task's smallest working ridge in _RIDGES (a larger ridge only makes the system
+    # Bisection for each task's smallest working ridge in RIDGES (a larger ridge only makes the system
     # better conditioned): 3-4 factorizations per task where trying them in turn takes up to 8.
     lo = th.zeros(n_tasks, dtype=th.long, device=xtx.device)
-    hi = th.full_like(lo, len(_RIDGES))  # the smallest ridge known to work; len(_RIDGES): none yet
+    hi = th.full_like(lo, len(RIDGES))  # the smallest ridge known to work; len(RIDGES): none yet
     while (todo := th.nonzero(lo < hi).squeeze(1)).numel():
         mid = (lo[todo] + hi[todo]) // 2
         # Cholesky (the ridge system is symmetric positive definite): batched LU (solve_ex) through

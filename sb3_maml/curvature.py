@@ -40,7 +40,7 @@ from sb3_maml.returns import Batch
 _ACTIVATIONS = {nn.ReLU: "relu", nn.Tanh: "tanh", nn.Identity: "identity"}
 # Rows (tasks x steps) processed at once: bounds the temporaries of a product to ~6.5 MB per
 # 100-unit layer without making the batched matrix products small.
-_CHUNK_ROWS = 1 << 14
+CHUNK_ROWS = 1 << 14
 
 
 def _slope(kind: str, x: th.Tensor, slope: th.Tensor) -> th.Tensor:
@@ -147,7 +147,7 @@ class MLPDerivatives:
 
     @staticmethod
     def _chunks(n_tasks: int, n_rows: int) -> list[slice]:
-        size = max(1, _CHUNK_ROWS // max(n_rows, 1))
+        size = max(1, CHUNK_ROWS // max(n_rows, 1))
         return [slice(i, min(i + size, n_tasks)) for i in range(0, n_tasks, size)]
 
     # --- the passes ------------------------------------------------------------------------------

@@ -188,7 +188,7 @@ class TaskSampler:
             if result is None:
                 return None
             rounds.append(result)
-        return self._assemble(rounds, len(tasks), n_episodes)
+        return self.assemble(rounds, len(tasks), n_episodes)
 
     def _run_round(
         self,
@@ -205,7 +205,7 @@ class TaskSampler:
             if tasks[m] is not None:
                 self.env.env_method(self._set_task, tasks[m], indices=[i])
         obs = self.env.reset()
-        act_fn = self._actor(params, slot_task)
+        act_fn = self.actor(params, slot_task)
         active = np.arange(n_envs) < n_jobs
         lengths = np.zeros(n_envs, dtype=np.int64)
         success = np.full(n_envs, np.nan)
@@ -271,7 +271,7 @@ class TaskSampler:
             infos[i] = live_infos[j]
         return new_obs, rewards, dones, infos
 
-    def _actor(
+    def actor(
         self, params: th.Tensor, slot_task: np.ndarray
     ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         """Sampling function (obs [n_envs, d], out [n_envs, A]) -> actions written into ``out``, under
@@ -325,7 +325,7 @@ class TaskSampler:
         return act
 
     @staticmethod
-    def _assemble(rounds: list[Round], n_tasks: int, n_episodes: int) -> Episodes:
+    def assemble(rounds: list[Round], n_tasks: int, n_episodes: int) -> Episodes:
         """The padded [task, t, episode] arrays of the rounds."""
         horizon = max(r.obs.shape[0] for r in rounds)
         obs_dim, act_dim = rounds[0].obs.shape[2:], rounds[0].actions.shape[2:]

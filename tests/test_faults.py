@@ -13,6 +13,7 @@ from pathlib import Path
 
 import pytest
 import torch as th
+from log_capture import capture_logs
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
 from sb3_maml import MAML
@@ -89,10 +90,11 @@ class RaisesAt(VecEnvWrapper):
 
 def test_an_env_raising_mid_rollout_leaves_the_model_intact_and_trainable():
     model = MAML("MlpPolicy", RaisesAt(Navigation2DVecEnv(4), at=150), seed=0, **TINY)
+    rows = capture_logs(model)
     params = model.policy.get_flat_actor_params()
     with pytest.raises(RuntimeError, match="simulator crashed"):
         model.learn(n_meta_iterations=1)  # in the validation sampling, after the inner step
-    assert th.equal(model.policy.get_flat_actor_params(), params) and model._n_updates == 0
+    assert th.equal(model.policy.get_flat_actor_params(), params) and rows.rows == []  # no step taken
     model.set_env(Navigation2DVecEnv(4))
     model.learn(n_meta_iterations=1)
     assert not th.equal(model.policy.get_flat_actor_params(), params)

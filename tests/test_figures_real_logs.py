@@ -53,7 +53,8 @@ def test_td3_episode_returns_in_tensorboard_are_monitors(runs):
     (run,) = (root / "runs" / "td3_exp2" / "CarmlNav-v0").iterdir()
     scalars = read_scalars(run)
     episodes, returns = scalars["episode/return"]
-    assert logger.n_episodes == td3._episode_num >= 5
+    monitor_episodes = len(td3.get_env().env_method("get_episode_rewards")[0])  # Monitor's count
+    assert logger.n_episodes == monitor_episodes >= 5
     np.testing.assert_array_equal(episodes, np.arange(1, logger.n_episodes + 1))
     monitor = [info["r"] for info in td3.ep_info_buffer]  # Monitor's own record of the same episodes
     np.testing.assert_allclose(returns[-len(monitor) :], monitor, rtol=1e-6)

@@ -65,13 +65,17 @@ def sample_counting(wrapped: bool):
     model = MAML("MlpPolicy", env, meta_batch_size=2, fast_batch_size=3, seed=4)
     tasks = model.sample_tasks(2)
     stepped, counted = [], []
-    original = venv._batch.step
+    step_subset, step_wait = venv.step_subset, venv.step_wait  # the env's two public ways to step
 
-    def step(action, rows=None):
-        stepped.append(venv.num_envs if rows is None else len(rows))
-        return original(action, rows)
+    def counted_subset(indices, actions):
+        stepped.append(len(indices))
+        return step_subset(indices, actions)
 
-    venv._batch.step = step
+    def counted_whole():
+        stepped.append(venv.num_envs)
+        return step_wait()
+
+    venv.step_subset, venv.step_wait = counted_subset, counted_whole
     th.manual_seed(0)
     sampler = TaskSampler(env, model.policy)
     episodes = sampler.sample(tasks, model.policy.get_flat_actor_params(), 3, lambda n, _: counted.append(n))

@@ -77,7 +77,7 @@ def make_objective(policy, theta, kind, first_order, inner, valid, closed_form=N
 @pytest.fixture(params=[False, True], ids=["one-chunk", "task-per-chunk"])
 def chunking(request, monkeypatch):
     if request.param:  # every task its own chunk: the per-chunk bookkeeping must agree too
-        monkeypatch.setattr(curvature, "_CHUNK_ROWS", 1)
+        monkeypatch.setattr(curvature, "CHUNK_ROWS", 1)
 
 
 @pytest.mark.parametrize("activation", ACTIVATIONS)

@@ -9,11 +9,11 @@ import torch as th
 from torch import nn
 
 from sb3_maml.baseline import (
-    _RIDGES,
-    _ridge_solve,
+    RIDGES,
     baseline_features,
     fit_linear_baseline,
     linear_baseline_values,
+    ridge_solve,
 )
 from sb3_maml.envs.navigation import Navigation2DVecEnv
 from sb3_maml.policies import MAMLPolicy
@@ -131,10 +131,10 @@ def test_ridge_solve_takes_the_smallest_ridge_that_works_in_turn():
     eigenvalues = np.concatenate([np.array(smallest)[:, None], rng.uniform(1.0, 5.0, (6, 5))], axis=1)
     xtx = np.einsum("mij,mj,mkj->mik", q, eigenvalues, q)
     xty = rng.normal(size=(6, 6))
-    weights = _ridge_solve(th.as_tensor(xtx), th.as_tensor(xty)).numpy()
+    weights = ridge_solve(th.as_tensor(xtx), th.as_tensor(xty)).numpy()
     for m in range(6):
         expected = np.zeros(6)
-        for ridge in _RIDGES:
+        for ridge in RIDGES:
             try:
                 np.linalg.cholesky(xtx[m] + ridge * np.eye(6))
             except np.linalg.LinAlgError:
@@ -143,7 +143,7 @@ def test_ridge_solve_takes_the_smallest_ridge_that_works_in_turn():
             break
         np.testing.assert_allclose(weights[m], expected, rtol=1e-9, atol=1e-12)
     assert (weights[-1] == 0).all()  # -1e3: beyond the largest ridge
-    nan = _ridge_solve(th.full((1, 3, 3), float("nan"), dtype=th.float64), th.ones(1, 3, dtype=th.float64))
+    nan = ridge_solve(th.full((1, 3, 3), float("nan"), dtype=th.float64), th.ones(1, 3, dtype=th.float64))
     assert (nan == 0).all()
 
 
@@ -204,7 +204,7 @@ def test_assemble_puts_each_job_of_each_round_in_its_column():
         flags = rng.random(n_envs), rng.random(n_envs), rng.random(n_envs) < 0.5
         final = rng.normal(size=(n_envs, d)).astype(np.float32)
         rounds.append(Round(start, *buffers, lengths, *flags, final))
-    episodes = TaskSampler._assemble(rounds, n_tasks, n_eps)
+    episodes = TaskSampler.assemble(rounds, n_tasks, n_eps)
     horizon = 9
     assert episodes.obs.shape == (n_tasks, horizon, n_eps, d)
     for r in rounds:
@@ -242,7 +242,7 @@ def test_sampler_actions_are_mean_plus_std_times_standard_normal_draws(layout):
     slot_task = {"grouped": [0, 0, 1, 1, 2, 2], "interleaved": [0, 1, 2, 0, 1, 2], "shared": [0] * 6}[layout]
     if layout == "shared":
         params = params[0]
-    act = sampler._actor(params, np.array(slot_task))
+    act = sampler.actor(params, np.array(slot_task))
     obs = np.random.default_rng(8).normal(size=(6, 2)).astype(np.float32)
     th.manual_seed(1)
     actions = act(obs, np.empty((6, 2), np.float32)).copy()

@@ -642,17 +642,20 @@ def test_learn_takes_a_budget_in_meta_iterations_and_runs_the_papers_200_with_no
     import sb3_maml.maml as maml_module
 
     model = tiny_model(fast_lr=lambda progress: 0.1 * progress)
+    rows = capture_logs(model)  # one row per meta-iteration
     model.learn(n_meta_iterations=3)
-    assert model._n_updates == 3 and model._current_progress_remaining == pytest.approx(0.0)
+    assert len(rows.rows) == 3 and model.inner_loop().fast_lr == pytest.approx(0.0)  # schedule at its end
     model.learn(n_meta_iterations=2, reset_num_timesteps=False)  # counted from where it stands
-    assert model._n_updates == 5
+    assert len(rows.rows) == 5
     monkeypatch.setattr(maml_module, "PAPER_META_ITERATIONS", 4)
     fresh = tiny_model()
+    rows = capture_logs(fresh)
     fresh.learn()  # no budget: the paper's meta-iterations
-    assert fresh._n_updates == 4
+    assert len(rows.rows) == 4
     both = tiny_model()
+    rows = capture_logs(both)
     both.learn(STEPS_PER_ITERATION, n_meta_iterations=50)  # whichever budget ends first
-    assert both._n_updates == 1
+    assert len(rows.rows) == 1
     with pytest.raises(ValueError, match="n_meta_iterations"):
         tiny_model().learn(n_meta_iterations=0)
     with pytest.raises(TypeError, match="n_meta_iterations"):

@@ -14,6 +14,7 @@ import carml_envs
 from carml_tools.zoo import main, register_maml, sample_maml_params
 from sb3_maml import MAML
 from sb3_maml.callbacks import StopAfterMetaIterations
+from sb3_maml.envs.navigation import Navigation2DVecEnv
 from sb3_maml.vec_envs import auto_vec_env
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -105,10 +106,11 @@ def test_other_envs_keep_rl_zoo3s_default():
 
 def test_stop_after_meta_iterations_counts_rollouts():
     callback = StopAfterMetaIterations(max_meta_iterations=2)
+    callback.init_callback(MAML("MlpPolicy", Navigation2DVecEnv(2), meta_batch_size=1, fast_batch_size=2))
     verdicts = []
     for _ in range(3):
         callback.on_rollout_start()
-        verdicts.append(callback._on_step())
+        verdicts.append(callback.on_step())
     assert verdicts == [True, True, False]
     with pytest.raises(ValueError, match=">= 1"):
         StopAfterMetaIterations(0)
