@@ -108,25 +108,6 @@ class MetaObjective:
         weight = curvature_batch.mask / curvature_batch.mask.sum(1, keepdim=True).clamp(min=1)
         self._fisher = self.engine.fisher(adapted, curvature_batch.obs, weight, curvature_dtype)
 
-    @classmethod
-    def build(
-        cls,
-        inner_loop: InnerLoop,
-        theta_old: th.Tensor,
-        inner_batches: Sequence[Batch],
-        valid_batch: Batch,
-        first_order: bool = False,
-        cg_subsample: float = 1.0,
-        curvature_dtype: th.dtype | None = None,
-    ) -> MetaObjective:
-        """The objective of inner batches given up front (each taken as sampled where its step starts)."""
-        steps: list[InnerStep] = []
-        params = theta_old
-        for batch in inner_batches:
-            steps.append(inner_loop.step(params, batch, keep_curvature=not first_order))
-            params = steps[-1].adapted
-        return cls(inner_loop, theta_old, steps, valid_batch, first_order, cg_subsample, curvature_dtype)
-
     def _subsample_curvature(self, fraction: float) -> Batch:
         """Rebuild the inner Hessian products on episode subsets (at the same theta^k; the full-batch
         ones, whose only other use, the gradient, is done, are freed) and return the validation

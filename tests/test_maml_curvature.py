@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from objective_from_batches import objective_from_batches
 from torch import nn
 
 import sb3_maml.curvature as curvature
 from sb3_maml.curvature import MLPDerivatives
 from sb3_maml.derivatives import derivatives_for
 from sb3_maml.inner_loop import InnerLoop
-from sb3_maml.meta_objective import MetaObjective
 from sb3_maml.objectives import StepLoss, inner_loss
 from sb3_maml.policies import MAMLPolicy, gaussian_log_prob
 from sb3_maml.returns import Batch
@@ -71,7 +71,7 @@ def reference_inner_gradient(policy, params, batch, kind, old) -> tuple[th.Tenso
 
 def make_objective(policy, theta, kind, first_order, inner, valid, closed_form=None, **kwargs):
     loop = InnerLoop(derivatives_for(policy, closed_form), 0.3, kind)
-    return MetaObjective.build(loop, theta, inner, valid, first_order, **kwargs)
+    return objective_from_batches(loop, theta, inner, valid, first_order, **kwargs)
 
 
 @pytest.fixture(params=[False, True], ids=["one-chunk", "task-per-chunk"])

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
+from objective_from_batches import objective_from_batches
 from torch import nn
 
 from sb3_maml.baseline import baseline_features, fit_linear_baseline
@@ -67,7 +68,7 @@ def make_objective(
 ) -> MetaObjective:
     loop = InnerLoop(derivatives_for(policy, closed_form), ALPHA, kind)
     theta = policy.get_flat_actor_params()
-    return MetaObjective.build(loop, theta, inner_batches, valid, first_order, **kwargs)
+    return objective_from_batches(loop, theta, inner_batches, valid, first_order, **kwargs)
 
 
 def build_objective(kind: str, first_order: bool, n_steps: int = 1, seed: int = 0):
