@@ -767,3 +767,19 @@ def test_a_save_keeps_the_temporary_of_another_live_save(tmp_path):
     live.write_bytes(b"being written")
     tiny_model().save(tmp_path / "maml.zip")
     assert live.exists()
+
+
+@pytest.mark.skipif(not th.cuda.is_available(), reason="needs a CUDA device")
+@pytest.mark.parametrize("baseline", ["linear", "value_net"])
+def test_the_gpu_path_trains_with_envs_on_the_cpu(tmp_path, baseline):
+    model = MAML("MlpPolicy", Navigation2DVecEnv(4), device="cuda", seed=0, baseline=baseline, **TINY)
+    params = model.policy.get_flat_actor_params()
+    model.learn(n_meta_iterations=2)
+    after = model.policy.get_flat_actor_params()
+    assert after.device.type == "cuda" and th.isfinite(after).all() and not th.equal(after, params)
+    obs = np.zeros((3, 2), dtype=np.float32)
+    action = model.predict(obs, deterministic=True)[0]
+    model.save(tmp_path / "gpu.zip")
+    np.testing.assert_allclose(
+        MAML.load(tmp_path / "gpu.zip", device="cpu").predict(obs, deterministic=True)[0], action, atol=1e-5
+    )
