@@ -32,6 +32,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_maml.checkpoint import check_checkpoint
 from sb3_maml.evaluation import OUTCOMES, Episode, classify, episode_records
 
 ENV_ID = "CarmlNav-v0"
@@ -467,20 +468,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 def check_model_files(paths: Sequence[str | Path]) -> None:
     """ValueError naming every path that is missing or not a readable SB3 zip (corrupt, truncated)."""
-    import zipfile
-
     problems = []
     for path in paths:
-        if not Path(path).is_file():
+        if not Path(path).is_file():  # the CLI takes exact paths: no SB3 ``.zip`` guessing
             problems.append(f"model file not found: {path}")
             continue
         try:
-            with zipfile.ZipFile(path) as archive:
-                readable = "data" in archive.namelist() and archive.testzip() is None
-        except (zipfile.BadZipFile, OSError):
-            readable = False
-        if not readable:
-            problems.append(f"{path} is corrupt or truncated: not a readable SB3 zip")
+            check_checkpoint(path)
+        except ValueError as error:
+            problems.append(str(error))
     if problems:
         raise ValueError("; ".join(problems))
 

@@ -32,6 +32,13 @@ GIF_FRAME_SKIP, GIF_PX = 4, 200  # a full 300-step episode in under 1 MB
 RUNNING_MEAN_EPISODES = 100  # SB3's ep_info_buffer length, so the curve matches rollout/ep_rew_mean
 
 
+def _save(fig: Any, out_png: Path) -> None:
+    """Write a figure (its folder made if needed) and free it."""
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_png)
+    plt.close(fig)
+
+
 def read_scalars(run_dir: str | Path, wall_times: Scalars | None = None) -> Scalars:
     """Every scalar series of one TensorBoard run folder, sorted by step; ``wall_times``, if given, gets
     each tag's (steps, seconds since the run's first event)."""
@@ -105,9 +112,7 @@ def plot_learning_curve(scalars: Scalars, title: str, out_png: Path) -> Path:
     ax.set_title(title)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png)
-    plt.close(fig)
+    _save(fig, out_png)
     return out_png
 
 
@@ -164,9 +169,7 @@ def compare_runs(runs: dict[str, str | Path], out_png: Path) -> Path:
         ax.grid(alpha=0.3)
     by_time.legend(loc="lower right")
     fig.tight_layout()
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png)
-    plt.close(fig)
+    _save(fig, out_png)
     return out_png
 
 
@@ -238,9 +241,7 @@ def plot_trajectories(
         ax.axis("off")
     fig.suptitle(f"{model_stem(model_path)}: held-out test layouts", fontsize=9)
     fig.tight_layout()
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png)
-    plt.close(fig)
+    _save(fig, out_png)
     return out_png
 
 

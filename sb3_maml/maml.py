@@ -27,6 +27,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_maml.adaptation import AdaptedPolicy, adaptation_path
+from sb3_maml.checkpoint import check_checkpoint, read_checkpoint_data
 from sb3_maml.derivatives import derivatives_for
 from sb3_maml.inner_loop import InnerLoop
 from sb3_maml.malloc import release_freed_memory
@@ -34,7 +35,7 @@ from sb3_maml.meta_objective import MetaObjective, kept_tasks
 from sb3_maml.objectives import INNER_LOSSES
 from sb3_maml.policies import MAMLPolicy
 from sb3_maml.returns import Batch, process_episodes
-from sb3_maml.sampler import DEFAULT_MAX_EPISODE_STEPS, Episodes, TaskSampler, episode_step_limit
+from sb3_maml.sampler import Episodes, TaskSampler, episode_step_limit
 from sb3_maml.trpo import trpo_step
 from sb3_maml.value_baseline import ValueBaseline
 from sb3_maml.vec_envs import VecEnvClass, make_meta_vec_env
@@ -364,20 +365,12 @@ class MAML(BaseAlgorithm):
     def load(  # type: ignore[override]
         cls: type[SelfMAML], path: str | Path | io.BufferedIOBase, *args: Any, **kwargs: Any
     ) -> SelfMAML:
-        """SB3's ``load``, with errors that name the file: a missing path is reported as given (SB3 says
-        ``<path>.zip`` when the path already ends in .zip) and a zip without SB3's data is a ValueError."""
+        """SB3's ``load``, with errors that name the file (``check_checkpoint``): a missing path is
+        reported as given (SB3 says ``<path>.zip`` when the path already ends in .zip), a corrupt or
+        truncated zip or one without SB3's data is a ValueError."""
         if isinstance(path, (str, Path)):
-            given = Path(path)
-            if not given.is_file() and not given.with_name(given.name + ".zip").is_file():
-                raise FileNotFoundError(f"no MAML checkpoint at {path} (nor {given.name}.zip)")
-        try:
-            return super().load(path, *args, **kwargs)
-        except AssertionError as error:  # SB3's "No data found in the saved file"
-            raise ValueError(f"{path} is not an SB3 checkpoint (no data in the zip): {error}") from error
-        except ValueError as error:
-            if "wasn't a zip-file" in str(error):  # SB3's message for a truncated or corrupt file
-                raise ValueError(f"{path} is corrupt or truncated: not a readable zip file") from error
-            raise
+            path = check_checkpoint(path)
+        return super().load(path, *args, **kwargs)
 
     @classmethod
     def load_untrusted(
@@ -397,7 +390,7 @@ class MAML(BaseAlgorithm):
         Weights are read with ``torch.load(weights_only=True)``. A zip whose ``fast_lr`` is a schedule
         needs ``fast_lr=<float>`` among ``kwargs``.
         """
-        fields = _read_zip_data(path)
+        fields = read_checkpoint_data(path)
         custom: dict[str, Any] = {}
         for key, value in fields.items():
             if isinstance(value, dict) and ":serialized:" in value:
@@ -684,7 +677,7 @@ class MAML(BaseAlgorithm):
         if total_timesteps is None:
             # The most transitions the iterations can step (every episode a whole horizon long): the
             # iteration budget then always ends the run first.
-            limit = episode_step_limit(self.env) if self.env is not None else DEFAULT_MAX_EPISODE_STEPS
+            limit = episode_step_limit(self.env)
             rounds = (self.num_inner_steps + 1) * self.meta_batch_size * self.fast_batch_size
             total_timesteps = n_meta_iterations * rounds * limit
         # A float such as 1e6 is fine, as with SB3's algorithms.
@@ -812,18 +805,6 @@ def _process_alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
-
-
-def _read_zip_data(path: str | Path) -> dict[str, Any]:
-    """The JSON of an SB3 zip's ``data`` entry, parsed as plain JSON (nothing is unpickled)."""
-    import json
-    import zipfile
-
-    try:
-        with zipfile.ZipFile(path) as archive:
-            return json.loads(archive.read("data"))
-    except (zipfile.BadZipFile, KeyError, OSError, ValueError) as error:
-        raise ValueError(f"{path} is corrupt or truncated, or not an SB3 checkpoint: {error}") from error
 
 
 _NN_ACTIVATIONS = ("ReLU", "Tanh", "ELU", "LeakyReLU", "Sigmoid", "GELU", "SiLU", "Softplus", "Identity")

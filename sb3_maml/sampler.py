@@ -255,9 +255,10 @@ class TaskSampler:
 
     def _step_live(
         self, obs: np.ndarray, actions: np.ndarray, active: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[int, dict[str, Any]]]:
         """``step_subset`` on the running slots, as a full step's arrays: finished slots keep their last
-        observation, reward 0, not done, an empty info (nothing reads them)."""
+        observation, reward 0, not done. Infos come by slot for the episodes that ended (the only ones
+        read), so no per-slot Python work is done on steps where nothing ends."""
         live = np.flatnonzero(active)
         live_obs, live_rewards, live_dones, live_infos = self.env.step_subset(live, actions[live])
         new_obs = np.array(obs, copy=True)
@@ -266,9 +267,7 @@ class TaskSampler:
         rewards[live] = live_rewards
         dones = np.zeros(len(active), dtype=bool)
         dones[live] = live_dones
-        infos: list[dict[str, Any]] = [{} for _ in range(len(active))]
-        for j, i in enumerate(live.tolist()):
-            infos[i] = live_infos[j]
+        infos = {int(live[j]): live_infos[j] for j in np.flatnonzero(live_dones)}
         return new_obs, rewards, dones, infos
 
     def actor(
