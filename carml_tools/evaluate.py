@@ -230,7 +230,9 @@ def evaluate_maml(
     venv = make_eval_env(len(tasks) * n_episodes, env_kwargs, args.seed)
     th.manual_seed(args.seed)
     rows = []
-    path = adaptation_path(model, venv, list(tasks), steps[-1], n_episodes, sample_last=args.stochastic)
+    path = adaptation_path(
+        model, venv, list(tasks), steps[-1], n_episodes, args.fast_lr, sample_last=args.stochastic
+    )
     for k, params, episodes in path:
         if k not in steps:
             continue
@@ -452,6 +454,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="MAML: sampled episodes per task and inner step (default: the model's fast_batch_size)",
     )
     parser.add_argument(
+        "--fast-lr",
+        type=float,
+        default=None,
+        help="MAML: inner step size at test time (default: the model's fast_lr)",
+    )
+    parser.add_argument(
         "--stochastic",
         action="store_true",
         help="sample actions (PPO; SB3's TD3 acts deterministically regardless); MAML: score its sampled "
@@ -489,6 +497,8 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
         value = getattr(args, name)
         if value is not None and value < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    if args.fast_lr is not None and not (np.isfinite(args.fast_lr) and args.fast_lr >= 0):
+        raise ValueError(f"--fast-lr must be a finite number >= 0, got {args.fast_lr}")
     import torch as th
 
     th.set_num_threads(args.threads)
