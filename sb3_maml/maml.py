@@ -22,13 +22,17 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_maml.adaptation import AdaptedPolicy, adaptation_path
 from sb3_maml.checkpoint import check_checkpoint, read_checkpoint_data
 from sb3_maml.derivatives import derivatives_for
+from sb3_maml.distributed import Ranks, from_environment
+from sb3_maml.episode_seeds import IterationSeeds
 from sb3_maml.inner_loop import InnerLoop
 from sb3_maml.malloc import release_freed_memory
 from sb3_maml.meta_objective import MetaObjective, kept_tasks
@@ -219,8 +223,13 @@ class MAML(BaseAlgorithm):
             raise ValueError(
                 "env_kwargs and vec_env_cls apply to an env id only; pass the env built with them"
             )
+        # Under torchrun this joins (or creates) the process group: this rank samples a block of tasks.
+        self._ranks: Ranks = from_environment(get_device(device))
+        if self._ranks.device.type == "cuda":
+            device = self._ranks.device  # NCCL: this rank's GPU
         if isinstance(env, str):
-            env = make_meta_vec_env(env, meta_batch_size, fast_batch_size, env_kwargs, vec_env_cls)
+            n_local = len(range(meta_batch_size)[self._ranks.task_slice(meta_batch_size)])
+            env = make_meta_vec_env(env, n_local, fast_batch_size, env_kwargs, vec_env_cls)
         if env is not None:
             check_meta_env(env)
         super().__init__(
@@ -261,6 +270,8 @@ class MAML(BaseAlgorithm):
         self._rng_state: dict[str, Any] | None = None  # a loaded model's saved generators, for learn
         self._sampler: TaskSampler | None = None
         self._seed_reset_pending: VecEnv | None = None
+        # The root of every training draw (episode_seeds): ``seed``, else drawn once (rank 0's).
+        self._episode_seed: int | None = None
         if _init_setup_model:
             self._setup_model()
 
@@ -272,6 +283,12 @@ class MAML(BaseAlgorithm):
         self._setup_lr_schedule()
         # Not set_random_seed: on load that would discard the generators the zip carries.
         self._seed(self.seed)
+        self._ranks.task_slice(self.meta_batch_size)  # every rank needs a task
+        if self.seed is not None:
+            self._episode_seed = int(self.seed)
+        elif self._episode_seed is None:
+            self._episode_seed = int(np.random.SeedSequence().generate_state(1)[0])
+        self._episode_seed = int(self._ranks.broadcast_object(self._episode_seed))
         self.policy = self.policy_class(  # type: ignore[assignment]
             self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
         )
@@ -288,7 +305,7 @@ class MAML(BaseAlgorithm):
         self.value_baseline = None
         if self.baseline == "value_net":
             self.value_baseline = ValueBaseline(
-                self.policy, self.vf_learning_rate, self.vf_epochs, self.vf_batch_size
+                self.policy, self.vf_learning_rate, self.vf_epochs, self.vf_batch_size, self._ranks
             )
         self._sampler = None
 
@@ -326,7 +343,10 @@ class MAML(BaseAlgorithm):
         include: Iterable[str] | None = None,
     ) -> None:
         """SB3's zip save, atomic for paths: written beside the target, then renamed over it, so an
-        interrupted save (a full disk, a killed process) never destroys the previous checkpoint."""
+        interrupted save (a full disk, a killed process) never destroys the previous checkpoint. In a
+        data-parallel run only rank 0 writes (all ranks hold the same model); the others return."""
+        if not self._ranks.is_main:
+            return
         # The generators go into the zip's data, so that a run resumed from it continues exactly (a
         # loaded model that has not trained yet saves the ones it loaded, still to be restored).
         pending = self._rng_state
@@ -415,7 +435,7 @@ class MAML(BaseAlgorithm):
         return cls.load(path, env=vec_env, device=device, custom_objects=custom, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
-        excluded = ("_sampler", "_seed_reset_pending", "value_baseline", "derivatives")
+        excluded = ("_sampler", "_seed_reset_pending", "value_baseline", "derivatives", "_ranks")
         return [*super()._excluded_save_params(), *excluded]
 
     def _capture_rng_state(self) -> dict[str, Any]:
@@ -455,6 +475,8 @@ class MAML(BaseAlgorithm):
         seed given after loading wins over the generators the zip carried."""
         self._rng_state = None
         self._seed(seed)
+        if seed is not None:
+            self._episode_seed = int(seed)
 
     def _seed(self, seed: int | None) -> None:
         if self._rng_state is not None:  # a loaded model: learn puts back the generators it saved instead
@@ -553,19 +575,23 @@ class MAML(BaseAlgorithm):
             self.logger.record("train/rejected_because", result.reason, exclude="tensorboard")
 
     def _meta_iteration(self, callback: BaseCallback) -> bool:
-        """Sample, adapt, sample again, TRPO; False if a callback stopped training."""
-        sampler, on_step = self._get_sampler(), self._step_hook(callback)
+        """Sample, adapt, sample again, TRPO; False if a callback stopped training. Data-parallel, this
+        rank does its block of the tasks and the reductions make the step the whole meta-batch's."""
+        sampler, on_step, ranks = self._get_sampler(), self._step_hook(callback), self._ranks
         self._nonfinite_episodes = 0
         callback.on_rollout_start()
-        tasks = self.sample_tasks(self.meta_batch_size)
+        seeds = IterationSeeds(self._episode_seed, self._n_updates)
+        block = ranks.task_slice(self.meta_batch_size)
+        tasks = self._draw_tasks(seeds)[block]
         inner_loop = self.inner_loop()
         theta = self.policy.get_flat_actor_params()
         timings = {"sample": 0.0, "inner": 0.0, "outer": 0.0}
         first_episodes, steps = None, []
         params = theta
-        for _ in range(self.num_inner_steps):
+        for k in range(self.num_inner_steps):
             start = time.perf_counter()
-            episodes = sampler.sample(tasks, params, self.fast_batch_size, on_step)
+            phase = seeds.phase(k, block.start, self.fast_batch_size)
+            episodes = self._sample_phase(sampler, tasks, params, on_step, phase)
             if episodes is None:
                 return False
             batch = self.process_episodes(episodes)
@@ -576,14 +602,16 @@ class MAML(BaseAlgorithm):
             params = steps[-1].adapted
             timings["inner"] += time.perf_counter() - start
         start = time.perf_counter()
-        valid_episodes = sampler.sample(tasks, params, self.fast_batch_size, on_step)
+        phase = seeds.phase(self.num_inner_steps, block.start, self.fast_batch_size)
+        valid_episodes = self._sample_phase(sampler, tasks, params, on_step, phase)
         if valid_episodes is None:
             return False
         valid_batch = self.process_episodes(valid_episodes)
         timings["sample"] += time.perf_counter() - start
         callback.on_rollout_end()
         start = time.perf_counter()
-        if not kept_tasks([*(step.batch for step in steps), valid_batch]).any():
+        (n_kept,) = ranks.sums([kept_tasks([*(step.batch for step in steps), valid_batch]).sum()])
+        if n_kept == 0:
             warnings.warn(
                 "MAML: every task lost all its episodes to non-finite data; no step taken", stacklevel=2
             )
@@ -591,6 +619,13 @@ class MAML(BaseAlgorithm):
             self.logger.record("train/step_accepted", 0)
             self._record_iteration(first_episodes or valid_episodes, valid_episodes, timings)
             return True
+        curvature_keys = None
+        if self.cg_subsample < 1:
+            tasks_range = range(block.start, block.stop)
+            curvature_keys = [
+                seeds.curvature_keys(k, tasks_range, self.fast_batch_size)
+                for k in range(self.num_inner_steps + 1)
+            ]
         objective = MetaObjective(
             inner_loop,
             theta,
@@ -599,6 +634,8 @@ class MAML(BaseAlgorithm):
             self.first_order,
             self.cg_subsample,
             _as_dtype(self.curvature_dtype),
+            ranks,
+            curvature_keys,
         )
         self.train(objective)
         del objective  # its curvature is the iteration's largest memory: freed before the value fit
@@ -613,25 +650,42 @@ class MAML(BaseAlgorithm):
         self._record_iteration(before, valid_episodes, timings)
         return True
 
+    def _draw_tasks(self, seeds: IterationSeeds) -> list[Any]:
+        """The meta-batch's tasks, drawn by sub-env 0 from the iteration's task generator (where the
+        env lets its generator be set) on rank 0, and sent to every rank."""
+        tasks = None
+        if self._ranks.is_main:
+            env = self._get_sampler().env
+            with contextlib.suppress(AttributeError, NotImplementedError, TypeError):
+                env.set_attr("np_random", seeds.task_generator(), indices=[0])
+            tasks = self.sample_tasks(self.meta_batch_size)
+        return self._ranks.broadcast_object(tasks)
+
+    def _sample_phase(
+        self, sampler: TaskSampler, tasks: list[Any], params: th.Tensor, on_step: Any, seeds: Any
+    ) -> Episodes | None:
+        """One sampling phase on this rank's tasks; then ``num_timesteps`` counts every rank's
+        transitions, and None (stop) on all ranks if rank 0's callbacks stopped training."""
+        at_start = self.num_timesteps
+        episodes = sampler.sample(tasks, params, self.fast_batch_size, on_step, seeds)
+        n_total, n_stopped = self._ranks.sums([self.num_timesteps - at_start, episodes is None])
+        self.num_timesteps = at_start + int(n_total)
+        return None if n_stopped else episodes
+
     def _record_iteration(self, before: Episodes, after: Episodes, timings: dict[str, float]) -> None:
-        self.logger.record("rollout/nonfinite_episodes", self._nonfinite_episodes)
-        if self._nonfinite_episodes:
+        (dropped,) = self._ranks.sums([self._nonfinite_episodes])
+        self._nonfinite_episodes = 0
+        self.logger.record("rollout/nonfinite_episodes", int(dropped))
+        if dropped:
             warnings.warn(
-                f"MAML: dropped {self._nonfinite_episodes} episodes with non-finite rewards or observations "
+                f"MAML: dropped {int(dropped)} episodes with non-finite rewards or observations "
                 "this meta-iteration",
                 stacklevel=3,
             )
-        self._nonfinite_episodes = 0
-        return_after = _kept_mean(after.returns, after)
-        self.logger.record("rollout/ep_rew_mean", return_after)
-        self.logger.record("rollout/ep_len_mean", _kept_mean(after.lengths, after))
-        self.logger.record("meta/return_before", _kept_mean(before.returns, before))
-        self.logger.record("meta/return_after", return_after)
-        for name, episodes in (("before", before), ("after", after)):
-            if not np.isnan(episodes.success).all():
-                self.logger.record(f"meta/success_{name}", float(np.nanmean(episodes.success)))
-            if not np.isnan(episodes.collision).all():
-                self.logger.record(f"meta/collision_{name}", float(np.nanmean(episodes.collision)))
+        means = self._episode_means(before, after)
+        for name, value in means.items():
+            if not (np.isnan(value) and name.startswith(("meta/success", "meta/collision"))):
+                self.logger.record(name, value)
         for name, seconds in timings.items():
             self.logger.record(f"time/{name}_s", seconds)
         elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
@@ -639,6 +693,27 @@ class MAML(BaseAlgorithm):
         self.logger.record("time/iterations", self._n_updates, exclude="tensorboard")
         self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
         self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+
+    def _episode_means(self, before: Episodes, after: Episodes) -> dict[str, float]:
+        """The iteration's episode statistics over every rank's episodes (NaN where there are none):
+        means of returns and lengths over kept episodes, of the success and collision flags where set."""
+        columns: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        for name, episodes in (("before", before), ("after", after)):
+            kept = np.ones(episodes.mask.shape[::2], bool) if episodes.dropped is None else ~episodes.dropped
+            columns[f"meta/return_{name}"] = (episodes.returns, kept)
+            columns[f"meta/success_{name}"] = (episodes.success, ~np.isnan(episodes.success))
+            columns[f"meta/collision_{name}"] = (episodes.collision, ~np.isnan(episodes.collision))
+            if name == "after":
+                columns["rollout/ep_len_mean"] = (episodes.lengths, kept)
+        sums = self._ranks.sums(
+            [x for values, where in columns.values() for x in (values[where].sum(), where.sum())]
+        )
+        means = {
+            name: float(sums[2 * i] / sums[2 * i + 1]) if sums[2 * i + 1] else float("nan")
+            for i, name in enumerate(columns)
+        }
+        means["rollout/ep_rew_mean"] = means["meta/return_after"]
+        return means
 
     # --- public API ------------------------------------------------------------------------------
     def learn(
@@ -687,6 +762,10 @@ class MAML(BaseAlgorithm):
             raise ValueError(f"total_timesteps must be a finite number >= 1, got {total_timesteps!r}")
         total_timesteps = int(total_timesteps)
         iterations_at_start = self._n_updates
+        if not self._ranks.is_main:  # rank 0 alone logs and runs the callbacks; it decides when to stop
+            callback, progress_bar = None, False
+            self.set_logger(Logger(folder=None, output_formats=[]))
+        self._broadcast_parameters()
         with self.using_torch_threads():
             resets = reset_num_timesteps or self._last_obs is None  # _setup_learn then resets the env
             total_timesteps, callback = self._setup_learn(
@@ -710,6 +789,14 @@ class MAML(BaseAlgorithm):
                     self.logger.dump(step=self.num_timesteps)
             callback.on_training_end()
         return self
+
+    def _broadcast_parameters(self) -> None:
+        """Rank 0's policy (and value net) on every rank, so that all ranks start from the same model."""
+        if self._ranks.world_size == 1:
+            return
+        with th.no_grad():
+            for tensor in self.policy.state_dict().values():
+                tensor.copy_(self._ranks.broadcast(tensor))
 
     @contextlib.contextmanager
     def using_torch_threads(self) -> Iterator[None]:
@@ -837,12 +924,6 @@ def _literal_policy_kwargs(field: Any) -> dict[str, Any]:
                 f"policy_kwargs[{key!r}] = {text} is not a literal: pass policy_kwargs= to load_untrusted"
             ) from error
     return kwargs
-
-
-def _kept_mean(values: np.ndarray, episodes: Episodes) -> float:
-    """Mean of per-episode ``values`` [M, B] over the episodes not dropped (NaN if none is left)."""
-    kept = np.ones(values.shape, bool) if episodes.dropped is None else ~episodes.dropped
-    return float(values[kept].mean()) if kept.any() else float("nan")
 
 
 def _is_real(value: Any) -> bool:

@@ -16,6 +16,10 @@ product (Gauss-Newton form, exact at theta_old), on what the inner steps kept at
 every conjugate-gradient iteration. With ``first_order`` the inner gradients are constants, J = I and F
 alone remains. Every derivative comes from the inner loop's one ``Derivatives`` engine.
 
+Data-parallel (``ranks``, see ``distributed``): each rank holds a block of the meta-batch's tasks; the
+task weights count the tasks with data on all ranks, and the gradient, every KL-Hessian-vector product
+and the line search's loss and KL are summed over ranks, so every rank sees the whole meta-batch's.
+
 Subsampled curvature (``cg_subsample < 1``, as TRPO implementations commonly do for the Fisher): the
 H_k and F of the products are computed on a random fraction of each task's episodes (at the same
 theta^k and theta'_old); the gradient, the surrogate and the KL of the line search stay on the full
@@ -30,6 +34,7 @@ from collections.abc import Sequence
 import torch as th
 
 from sb3_maml.derivatives import Curvature
+from sb3_maml.distributed import Ranks
 from sb3_maml.inner_loop import InnerLoop, InnerStep
 from sb3_maml.objectives import StepLoss, masked_mean, surrogate_loss
 from sb3_maml.policies import gaussian_kl, gaussian_log_prob
@@ -50,9 +55,12 @@ class MetaObjective:
     :param valid_batch: the batch sampled with the last step's adapted parameters
     :param first_order: drop the second-order terms (inner gradients treated as constants)
     :param cg_subsample: fraction of each task's episodes on which the curvature (the KL-Hessian-vector
-        products) is computed; 1.0 is exact, the subset is drawn with the global torch RNG
+        products) is computed; 1.0 is exact
     :param curvature_dtype: dtype of the KL-Hessian-vector products (closed-form engine only), e.g.
         ``th.bfloat16``; None: the policy's. Gradient, surrogate and line search keep the policy's
+    :param ranks: the data-parallel ranks the meta-batch is split across (default: this process alone)
+    :param curvature_keys: per batch (the inner steps', then the validation one) uniform keys [M, B]
+        choosing the curvature episodes (``Batch.subsample_episodes``); None: the global torch RNG
     """
 
     def __init__(
@@ -64,6 +72,8 @@ class MetaObjective:
         first_order: bool = False,
         cg_subsample: float = 1.0,
         curvature_dtype: th.dtype | None = None,
+        ranks: Ranks | None = None,
+        curvature_keys: Sequence[th.Tensor] | None = None,
     ) -> None:
         if not first_order and any(step.curvature is None for step in steps):
             raise ValueError("second-order MAML needs inner steps taken with keep_curvature=True")
@@ -73,13 +83,15 @@ class MetaObjective:
         self.steps = list(steps)
         self.valid_batch = valid_batch
         self.first_order = first_order
+        self.ranks = ranks = Ranks() if ranks is None else ranks
         n_tasks = valid_batch.obs.shape[0]
         # Task weights of the task means: a task with no valid step in one of its batches (all its
         # episodes dropped as non-finite) is left out of the meta-batch.
         kept = kept_tasks([*(step.batch for step in steps), valid_batch])
-        if not kept.any():
+        (n_kept,) = ranks.sums([kept.sum()])
+        if n_kept == 0:
             raise ValueError("no task of the meta-batch has valid steps in all of its batches")
-        self.task_weight = kept.to(valid_batch.mask.dtype) / kept.sum()
+        self.task_weight = kept.to(valid_batch.mask.dtype) / n_kept
         adapted = steps[-1].adapted if steps else self.theta_old.expand(n_tasks, -1)
         self.adapted_params = adapted
         curvatures: list[Curvature] = [] if first_order else [step.curvature for step in steps]
@@ -95,33 +107,38 @@ class MetaObjective:
         self._old_mean, self._old_log_prob = pass_.mean, pass_.log_prob
         self._old_log_std = adapted[:, self.engine.log_std_slice]
         self._curvatures = curvatures
-        self._gradient = self._jacobian_vp(pass_.grad, transpose=True).sum(0)
+        self._gradient = ranks.sum(self._jacobian_vp(pass_.grad, transpose=True).sum(0))
         ones = th.ones_like(self._old_log_prob)
-        self.loss_old = float(surrogate_loss(ones, ones, v.advantages, v.mask) @ self.task_weight)
+        (self.loss_old,) = ranks.sums([surrogate_loss(ones, ones, v.advantages, v.mask) @ self.task_weight])
 
         curvature_batch = v
         if cg_subsample < 1:
-            curvature_batch = self._subsample_curvature(cg_subsample)
+            keys = [None] * (len(steps) + 1) if curvature_keys is None else list(curvature_keys)
+            if len(keys) != len(steps) + 1:
+                raise ValueError(
+                    f"curvature_keys needs one entry per batch ({len(steps) + 1}), got {len(keys)}"
+                )
+            curvature_batch = self._subsample_curvature(cg_subsample, keys)
         if curvature_dtype is not None:  # the products of the conjugate gradient only
             for k, c in enumerate(self._curvatures):  # one at a time: both copies never all coexist
                 self._curvatures[k] = c.to(curvature_dtype)
         weight = curvature_batch.mask / curvature_batch.mask.sum(1, keepdim=True).clamp(min=1)
         self._fisher = self.engine.fisher(adapted, curvature_batch.obs, weight, curvature_dtype)
 
-    def _subsample_curvature(self, fraction: float) -> Batch:
+    def _subsample_curvature(self, fraction: float, keys: list[th.Tensor | None]) -> Batch:
         """Rebuild the inner Hessian products on episode subsets (at the same theta^k; the full-batch
         ones, whose only other use, the gradient, is done, are freed) and return the validation
         subset for the Fisher."""
         if not self.first_order:  # J = I otherwise: no inner curvature to subsample
             curvatures = []
-            for step in self.steps:
+            for step, step_keys in zip(self.steps, keys, strict=False):
                 self._curvatures.pop(0)
                 step.curvature = None
-                sub, index = step.batch.subsample_episodes(fraction)
+                sub, index = step.batch.subsample_episodes(fraction, step_keys)
                 old = th.gather(step.old_log_prob, 1, index)
                 curvatures.append(self.inner_loop.step(step.params, sub, old, keep_curvature=True).curvature)
             self._curvatures = curvatures
-        return self.valid_batch.subsample_episodes(fraction)[0]
+        return self.valid_batch.subsample_episodes(fraction, keys[-1])[0]
 
     # --- values ----------------------------------------------------------------------------------
     def gradient(self) -> th.Tensor:
@@ -139,7 +156,8 @@ class MetaObjective:
         lp = gaussian_log_prob(mean, log_std, v.actions)
         loss = surrogate_loss(lp, self._old_log_prob, v.advantages, v.mask) @ self.task_weight
         kl = masked_mean(gaussian_kl(self._old_mean, self._old_log_std, mean, log_std), v.mask)
-        return float(loss), float(kl @ self.task_weight)
+        loss, kl = self.ranks.sums([loss, kl @ self.task_weight])
+        return float(loss), float(kl)
 
     # --- curvature -------------------------------------------------------------------------------
     def _jacobian_vp(self, vectors: th.Tensor, transpose: bool) -> th.Tensor:
@@ -167,7 +185,7 @@ class MetaObjective:
         """Hessian of the mean KL with respect to theta at theta_old, times a vector [P]."""
         per_task = vector.detach().expand(self.adapted_params.shape[0], -1)
         jv = self._jacobian_vp(per_task, transpose=False)
-        return self.task_weight @ self._jacobian_vp(self.fisher_vp(jv), transpose=True)
+        return self.ranks.sum(self.task_weight @ self._jacobian_vp(self.fisher_vp(jv), transpose=True))
 
 
 def kept_tasks(batches: Sequence[Batch]) -> th.Tensor:

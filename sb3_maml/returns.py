@@ -27,10 +27,11 @@ class Batch:
     episode: th.Tensor | None = None  # [M, N] index of each row's episode within its task (long)
     returns: th.Tensor | None = None  # [M, N] TD(lambda) returns, the value net's targets (else None)
 
-    def subsample_episodes(self, fraction: float) -> tuple[Batch, th.Tensor]:
+    def subsample_episodes(self, fraction: float, keys: th.Tensor | None = None) -> tuple[Batch, th.Tensor]:
         """The rows of ``round(fraction * B_m)`` (at least one) of the B_m episodes with valid rows of
-        each task m (dropped episodes have none), drawn with the global torch RNG, packed again; and their
-        indices [M, n] into this batch's rows. Without ``episode`` ids (a hand-made batch) each valid row
+        each task m (dropped episodes have none), packed again; and their indices [M, n] into this
+        batch's rows. The episodes with the smallest ``keys`` [M, >= B] are chosen (default: uniform
+        keys from the global torch RNG). Without ``episode`` ids (a hand-made batch) each valid row
         counts as an episode."""
         n_tasks, n_rows = self.mask.shape
         if self.episode is None:
@@ -43,7 +44,11 @@ class Batch:
         rows.scatter_add_(1, episode, self.mask)
         has_rows = rows > 0
         keep = th.clamp(th.round(fraction * has_rows.sum(1)), min=1).unsqueeze(1)
-        keys = th.rand(n_tasks, n_episodes).to(episode.device).masked_fill(~has_rows, 2.0)
+        if keys is None:
+            keys = th.rand(n_tasks, n_episodes)
+        elif keys.shape[0] != n_tasks or keys.shape[1] < n_episodes:
+            raise ValueError(f"keys must be [{n_tasks}, >= {n_episodes}], got {list(keys.shape)}")
+        keys = keys[:, :n_episodes].to(episode.device).masked_fill(~has_rows, 2.0)
         rank = keys.argsort(dim=1).argsort(dim=1)  # each episode's place in its task's random order
         chosen = (rank < keep) & has_rows
         sub_mask = self.mask * th.gather(chosen, 1, episode).to(self.mask.dtype)

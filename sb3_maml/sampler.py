@@ -22,6 +22,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_maml.episode_seeds import PhaseSeeds
 from sb3_maml.policies import MAMLPolicy
 
 # Called once per vectorized step with its number of real transitions (slots whose episode ran) and
@@ -172,11 +173,14 @@ class TaskSampler:
         params: th.Tensor,
         n_episodes: int,
         on_step: StepHook | None = None,
+        seeds: PhaseSeeds | None = None,
     ) -> Episodes | None:
         """Collect ``n_episodes`` episodes per task; ``params`` is [P] (shared) or [len(tasks), P].
 
         A task of ``None`` leaves the env's current task alone. Returns None if ``on_step`` asked to
-        stop (the meta-iteration is then abandoned).
+        stop (the meta-iteration is then abandoned). ``seeds``: each episode's env seed and action-noise
+        generator (``episode_seeds``); None draws the noise from the global torch generator and leaves
+        the env's generators as they are.
         """
         if n_episodes < 1:
             raise ValueError(f"n_episodes must be >= 1, got {n_episodes}")
@@ -184,7 +188,7 @@ class TaskSampler:
         job_task = np.repeat(np.arange(len(tasks)), n_episodes)  # job j: episode j % n_episodes
         rounds = []
         for start in range(0, len(job_task), n_envs):
-            result = self._run_round(start, tasks, job_task[start : start + n_envs], params, on_step)
+            result = self._run_round(start, tasks, job_task[start : start + n_envs], params, on_step, seeds)
             if result is None:
                 return None
             rounds.append(result)
@@ -197,6 +201,7 @@ class TaskSampler:
         slot_task: np.ndarray,
         params: th.Tensor,
         on_step: StepHook | None,
+        seeds: PhaseSeeds | None,
     ) -> Round | None:
         n_envs, n_jobs = self.env.num_envs, len(slot_task)
         # Idle slots (last round) repeat the last job's task; their transitions are discarded.
@@ -204,8 +209,12 @@ class TaskSampler:
         for i, m in enumerate(slot_task):
             if tasks[m] is not None:
                 self.env.env_method(self._set_task, tasks[m], indices=[i])
+        generators = None
+        if seeds is not None:  # slot i runs job start + i (SB3's seed gives slot i seed + i)
+            self.env.seed(seeds.env_seed + seeds.first_job + start)
+            generators = [seeds.noise_generator(start + i) for i in range(n_jobs)]
         obs = self.env.reset()
-        act_fn = self.actor(params, slot_task)
+        act_fn = self.actor(params, slot_task, generators)
         active = np.arange(n_envs) < n_jobs
         lengths = np.zeros(n_envs, dtype=np.int64)
         success = np.full(n_envs, np.nan)
@@ -271,10 +280,11 @@ class TaskSampler:
         return new_obs, rewards, dones, infos
 
     def actor(
-        self, params: th.Tensor, slot_task: np.ndarray
+        self, params: th.Tensor, slot_task: np.ndarray, generators: Sequence[th.Generator] | None = None
     ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         """Sampling function (obs [n_envs, d], out [n_envs, A]) -> actions written into ``out``, under
-        each slot's task parameters."""
+        each slot's task parameters; slot i's noise from ``generators[i]`` (slots past the list, idle,
+        get none), else from the global torch generator."""
         policy = self.policy
         dtype = next(policy.parameters()).dtype
         params = params.detach().to(dtype)
@@ -303,6 +313,7 @@ class TaskSampler:
             std = std.repeat_interleave(group_size, 0)
         std = std.reshape(*std.shape[:-1], *self._low.shape)
         noise = th.empty(len(slot_task), *self._low.shape, dtype=dtype, device=device)
+        seeded = None if generators is None else _SlotNoise(generators, noise.shape, dtype)
 
         @th.no_grad()
         def act(obs: np.ndarray, out: np.ndarray) -> np.ndarray:
@@ -314,7 +325,11 @@ class TaskSampler:
                 raise ValueError(
                     "the policy gave non-finite action means on finite observations; not stepped"
                 )
-            th.randn(noise.shape, out=noise).mul_(std)
+            if seeded is None:
+                th.randn(noise.shape, out=noise)
+            else:
+                noise.copy_(seeded.next())
+            noise.mul_(std)
             if on_cpu and dtype == th.float32:
                 th.add(mean.reshape(noise.shape), noise, out=th.from_numpy(out))
             else:
@@ -363,3 +378,26 @@ class TaskSampler:
                 truncated[task, episodes] = r.truncated[slots]
                 final_obs[task, episodes] = r.final_obs[slots]
         return Episodes(obs, actions, rewards, mask, success, collision, truncated, final_obs)
+
+
+class _SlotNoise:
+    """Standard normal noise [n_slots, *A] per step, slot i's from its own generator, drawn on the CPU
+    in chunks of ``CHUNK`` steps (a draw per slot per chunk, not per step): the same numbers on any
+    device and in any slot layout."""
+
+    CHUNK = 64
+
+    def __init__(self, generators: Sequence[th.Generator], shape: th.Size, dtype: th.dtype) -> None:
+        self.generators = generators
+        self.chunk = th.zeros(self.CHUNK, *shape, dtype=dtype)
+        self.t = 0
+
+    def next(self) -> th.Tensor:
+        row = self.t % self.CHUNK
+        if row == 0:
+            for i, generator in enumerate(self.generators):
+                self.chunk[:, i] = th.randn(
+                    self.chunk[:, i].shape, generator=generator, dtype=self.chunk.dtype
+                )
+        self.t += 1
+        return self.chunk[row]

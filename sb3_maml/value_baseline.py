@@ -15,6 +15,7 @@ from collections.abc import Sequence
 
 import torch as th
 
+from sb3_maml.distributed import Ranks
 from sb3_maml.policies import MAMLPolicy
 from sb3_maml.returns import Batch
 
@@ -26,10 +27,20 @@ class ValueBaseline:
     :param learning_rate: Adam's step size
     :param n_epochs: passes over an iteration's steps per fit
     :param batch_size: steps per minibatch
+    :param ranks: data-parallel ranks: each fits on the steps of all of them, gathered in task order,
+        so the fit, like everything else, does not depend on how the tasks are split
     """
 
-    def __init__(self, policy: MAMLPolicy, learning_rate: float, n_epochs: int, batch_size: int) -> None:
+    def __init__(
+        self,
+        policy: MAMLPolicy,
+        learning_rate: float,
+        n_epochs: int,
+        batch_size: int,
+        ranks: Ranks | None = None,
+    ) -> None:
         self.policy = policy
+        self.ranks = Ranks() if ranks is None else ranks
         self.n_epochs = n_epochs
         self.batch_size = batch_size
         params = [*policy.mlp_extractor.value_net.parameters(), *policy.value_net.parameters()]
@@ -50,8 +61,9 @@ class ValueBaseline:
     def fit(self, batches: Sequence[Batch]) -> float:
         """Regress V on the ``returns`` of every valid step of ``batches`` (shuffled with the global
         torch RNG); the mean squared error of the last epoch."""
-        obs = th.cat([b.obs[b.mask > 0] for b in batches])
-        targets = th.cat([_returns(b)[b.mask > 0] for b in batches])
+        gather = self.ranks.gather_rows
+        obs = th.cat([gather(b.obs[b.mask > 0]) for b in batches])
+        targets = th.cat([gather(_returns(b)[b.mask > 0]) for b in batches])
         n = len(targets)
         loss_sum = 0.0
         for _ in range(self.n_epochs):

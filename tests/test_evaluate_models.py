@@ -83,7 +83,7 @@ def test_held_out_tasks_are_the_test_split_and_reproducible():
 def test_stochastic_maml_rows_match_evaluate_adaptation(models):
     _, _, maml = models
     tasks = held_out_tasks(3, ENV_KWARGS, seed=1)
-    args = SimpleNamespace(adaptation_episodes=2, num_steps=[0, 1], seed=1, stochastic=True)
+    args = SimpleNamespace(adaptation_episodes=2, num_steps=[0, 1], seed=1, stochastic=True, fast_lr=None)
     rows = evaluate_maml(maml, "m", tasks, ENV_KWARGS, args)
     th.manual_seed(1)
     reference = evaluate_adaptation(
@@ -102,7 +102,7 @@ def test_stochastic_maml_rows_match_evaluate_adaptation(models):
 def test_deterministic_maml_rows_score_the_adapted_policies_one_episode_per_task(models):
     _, _, maml = models
     tasks = held_out_tasks(3, ENV_KWARGS, seed=2)
-    args = SimpleNamespace(adaptation_episodes=2, num_steps=[0, 1], seed=2, stochastic=False)
+    args = SimpleNamespace(adaptation_episodes=2, num_steps=[0, 1], seed=2, stochastic=False, fast_lr=None)
     rows = evaluate_maml(maml, "m", tasks, ENV_KWARGS, args)
     assert [(r.adaptation_steps, r.n_episodes) for r in rows] == [("0", 3), ("1", 3)]
     # Reference: the same seeded adaptation through MAML.adapt's parameters, each task in a plain env.

@@ -23,6 +23,13 @@ TINY = dict(meta_batch_size=2, fast_batch_size=2, policy_kwargs=dict(net_arch=di
 STEPS_PER_ITERATION = 2 * 4 * HORIZON  # (inner + validation) x 4 envs x 100 steps
 
 
+@pytest.fixture(autouse=True)
+def full_length_episodes(monkeypatch):
+    """Point episodes that never reach their goal (a random walk does now and then), so the tests here
+    can count transitions: every episode is the horizon long."""
+    monkeypatch.setattr("sb3_maml.envs.navigation.GOAL_TOLERANCE", 0.0)
+
+
 def tiny_model(seed: int = 0, **kwargs) -> MAML:
     return MAML("MlpPolicy", Navigation2DVecEnv(4), seed=seed, **{**TINY, **kwargs})
 
@@ -55,7 +62,7 @@ def test_callbacks_are_called_per_vector_step_and_per_meta_iteration(tmp_path):
     counter = CountingCallback()
     checkpoints = CheckpointCallback(save_freq=150, save_path=str(tmp_path), name_prefix="maml")
     model.learn(2 * STEPS_PER_ITERATION, callback=[counter, checkpoints])
-    # Point episodes here never reach the goal, so every round is 100 vector steps of 4 envs.
+    # No episode reaches its goal (``full_length_episodes``): every round is 100 vector steps of 4 envs.
     assert model.num_timesteps == 2 * STEPS_PER_ITERATION
     assert counter.counts == dict(training_start=1, step=400, rollout_start=2, rollout_end=2, training_end=1)
     assert len(list(tmp_path.glob("maml_*_steps.zip"))) == 400 // 150
@@ -138,9 +145,10 @@ RESUME_SCRIPT = """
 import sys
 sys.path.insert(0, sys.argv[3])
 import numpy as np
-from sb3_maml.envs.navigation import Navigation2DVecEnv
+import sb3_maml.envs.navigation as navigation
 from sb3_maml import MAML
-model = MAML.load(sys.argv[1], env=Navigation2DVecEnv(4))
+navigation.GOAL_TOLERANCE = 0.0  # as full_length_episodes does here
+model = MAML.load(sys.argv[1], env=navigation.Navigation2DVecEnv(4))
 model.learn(int(sys.argv[4]), reset_num_timesteps=False)
 np.save(sys.argv[2], model.policy.get_flat_actor_params().numpy())
 """

@@ -1,0 +1,132 @@
+"""Data-parallel meta-iterations on torch.distributed: which tasks a rank owns, and the reductions.
+
+A meta-batch's tasks are split into contiguous, balanced blocks, one per rank (rank r owns tasks
+``task_slice(M)``); each rank samples, adapts and differentiates its own tasks, and every quantity the
+TRPO step reads (the meta-gradient, each KL-Hessian-vector product of the conjugate gradient, the line
+search's surrogate and KL, the count of tasks with data) is a sum over tasks, so one all-reduce per
+quantity makes it the whole meta-batch's on every rank: all ranks take the same step. A script started
+by ``torchrun`` runs this way without change: ``from_environment`` initializes the default process group
+from torchrun's variables (``WORLD_SIZE``, ``RANK``, ``MASTER_ADDR``, ``MASTER_PORT``) when the script
+has not; gloo on CPU, NCCL when the policy is on a GPU.
+
+A rank that fails closes its connections, so the others' next collective raises (gloo reports the
+closed peer) instead of waiting; ``PROCESS_GROUP_TIMEOUT`` bounds any other wait.
+"""
+
+from __future__ import annotations
+
+import datetime
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch as th
+import torch.distributed as dist
+
+# How long a collective may wait for a rank that is alive but silent before every rank raises.
+PROCESS_GROUP_TIMEOUT = datetime.timedelta(minutes=10)
+
+
+@dataclass(frozen=True)
+class Ranks:
+    """This process's place among ``world_size`` data-parallel ranks (one rank: every reduction is the
+    identity and no process group is needed). ``device``: where collectives' tensors live (NCCL needs
+    the GPU)."""
+
+    rank: int = 0
+    world_size: int = 1
+    device: th.device = field(default_factory=lambda: th.device("cpu"))
+
+    @property
+    def is_main(self) -> bool:
+        """Rank 0: the one that logs, saves and runs the callbacks."""
+        return self.rank == 0
+
+    def task_slice(self, n_tasks: int) -> slice:
+        """This rank's block of a meta-batch of ``n_tasks``: contiguous, sizes differing by at most one
+        (the first ``n_tasks % world_size`` ranks take one more)."""
+        if n_tasks < self.world_size:
+            raise ValueError(
+                f"meta_batch_size ({n_tasks}) must be at least the number of ranks ({self.world_size}): "
+                "every rank needs a task"
+            )
+        size, extra = divmod(n_tasks, self.world_size)
+        start = self.rank * size + min(self.rank, extra)
+        return slice(start, start + size + (self.rank < extra))
+
+    def sum(self, tensor: th.Tensor) -> th.Tensor:
+        """The sum of ``tensor`` over ranks (a new tensor, same device and dtype as given)."""
+        if self.world_size == 1:
+            return tensor
+        out = tensor.detach().to(self.device, copy=True)
+        dist.all_reduce(out, op=dist.ReduceOp.SUM)
+        return out.to(tensor.device)
+
+    def sums(self, values: Sequence[float]) -> np.ndarray:
+        """Sums over ranks of a few numbers, in float64 (counts and scalar losses), in one reduction."""
+        local = th.tensor([float(v) for v in values], dtype=th.float64)
+        return self.sum(local).numpy()
+
+    def gather_rows(self, tensor: th.Tensor) -> th.Tensor:
+        """Every rank's ``tensor`` [n_r, ...] concatenated along dim 0 in rank order (n_r may differ)."""
+        if self.world_size == 1:
+            return tensor
+        counts = self.sum(
+            th.nn.functional.one_hot(th.tensor(self.rank), self.world_size).to(th.float64) * len(tensor)
+        )
+        counts = [int(c) for c in counts.tolist()]
+        padded = th.zeros((max(counts), *tensor.shape[1:]), dtype=tensor.dtype, device=self.device)
+        padded[: len(tensor)] = tensor.to(self.device)
+        parts = [th.empty_like(padded) for _ in range(self.world_size)]
+        dist.all_gather(parts, padded)
+        return th.cat([p[:c] for p, c in zip(parts, counts, strict=True)]).to(tensor.device)
+
+    def broadcast(self, tensor: th.Tensor) -> th.Tensor:
+        """Rank 0's ``tensor`` on every rank."""
+        if self.world_size == 1:
+            return tensor
+        out = tensor.detach().to(self.device, copy=True).contiguous()
+        dist.broadcast(out, src=0)
+        return out.to(tensor.device)
+
+    def broadcast_object(self, obj: Any) -> Any:
+        """Rank 0's picklable ``obj`` on every rank."""
+        if self.world_size == 1:
+            return obj
+        box = [obj]
+        dist.broadcast_object_list(box, src=0, device=self.device if self.device.type == "cuda" else None)
+        return box[0]
+
+
+def launched_by_torchrun() -> bool:
+    """Whether torchrun's variables name more than one process."""
+    return int(os.environ.get("WORLD_SIZE", "1")) > 1
+
+
+def from_environment(device: th.device) -> Ranks:
+    """This process's ``Ranks``: from the default process group if the script made one, else from
+    torchrun's environment (the group is then initialized here: NCCL for a GPU ``device``, gloo
+    otherwise), else a single rank."""
+    device = th.device(device)
+    if not dist.is_available():
+        if launched_by_torchrun():
+            raise RuntimeError("WORLD_SIZE > 1 but this torch build has no torch.distributed")
+        return Ranks(device=device)
+    if not dist.is_initialized():
+        if not launched_by_torchrun():
+            return Ranks(device=device)
+        for name in ("RANK", "MASTER_ADDR", "MASTER_PORT"):
+            if name not in os.environ:
+                raise ValueError(f"WORLD_SIZE > 1 but {name} is not set: launch with torchrun")
+        backend = "nccl" if device.type == "cuda" else "gloo"
+        if backend == "nccl" and device.index is None:
+            device = th.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            th.cuda.set_device(device)
+        dist.init_process_group(backend=backend, timeout=PROCESS_GROUP_TIMEOUT)
+    backend = dist.get_backend()
+    if backend == "nccl" and device.type != "cuda":
+        raise ValueError("the process group uses NCCL, which needs the policy on a GPU (device='cuda')")
+    collective_device = device if backend == "nccl" else th.device("cpu")
+    return Ranks(dist.get_rank(), dist.get_world_size(), collective_device)
