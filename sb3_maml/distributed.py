@@ -15,9 +15,10 @@ closed peer) instead of waiting; ``PROCESS_GROUP_TIMEOUT`` bounds any other wait
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -61,7 +62,8 @@ class Ranks:
         if self.world_size == 1:
             return tensor
         out = tensor.detach().to(self.device, copy=True)
-        dist.all_reduce(out, op=dist.ReduceOp.SUM)
+        with _peer_failures():
+            dist.all_reduce(out, op=dist.ReduceOp.SUM)
         return out.to(tensor.device)
 
     def sums(self, values: Sequence[float]) -> np.ndarray:
@@ -80,7 +82,8 @@ class Ranks:
         padded = th.zeros((max(counts), *tensor.shape[1:]), dtype=tensor.dtype, device=self.device)
         padded[: len(tensor)] = tensor.to(self.device)
         parts = [th.empty_like(padded) for _ in range(self.world_size)]
-        dist.all_gather(parts, padded)
+        with _peer_failures():
+            dist.all_gather(parts, padded)
         return th.cat([p[:c] for p, c in zip(parts, counts, strict=True)]).to(tensor.device)
 
     def broadcast(self, tensor: th.Tensor) -> th.Tensor:
@@ -88,7 +91,8 @@ class Ranks:
         if self.world_size == 1:
             return tensor
         out = tensor.detach().to(self.device, copy=True).contiguous()
-        dist.broadcast(out, src=0)
+        with _peer_failures():
+            dist.broadcast(out, src=0)
         return out.to(tensor.device)
 
     def broadcast_object(self, obj: Any) -> Any:
@@ -96,8 +100,21 @@ class Ranks:
         if self.world_size == 1:
             return obj
         box = [obj]
-        dist.broadcast_object_list(box, src=0, device=self.device if self.device.type == "cuda" else None)
+        with _peer_failures():
+            dist.broadcast_object_list(box, src=0, device=self.device if self.device.type == "cuda" else None)
         return box[0]
+
+
+@contextlib.contextmanager
+def _peer_failures() -> Iterator[None]:
+    """A collective that fails because another rank died or timed out raises an error saying so."""
+    try:
+        yield
+    except RuntimeError as error:  # gloo's closed or reset connection, NCCL's abort, a timeout
+        raise RuntimeError(
+            f"MAML: a collective with the other data-parallel ranks failed, most likely because one of "
+            f"them crashed or stalled (see its log): {error}"
+        ) from error
 
 
 def launched_by_torchrun() -> bool:

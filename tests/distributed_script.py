@@ -1,0 +1,66 @@
+"""A user's MAML script, run by tests/test_distributed.py on 1 or 2 ranks (torchrun or by hand).
+
+python distributed_script.py OUT_DIR N_ENVS [--die-at-step N]: trains 2 meta-iterations on point
+navigation and writes OUT_DIR/rank<r>.npz (actor and critic parameters, num_timesteps). With
+--die-at-step, rank 1 exits abruptly at that env step (a crashed rank).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+import numpy as np
+import torch as th
+
+from sb3_maml import MAML
+from sb3_maml.envs.navigation import Navigation2DVecEnv
+
+
+class DyingVecEnv(Navigation2DVecEnv):
+    """Point navigation that kills its process at env step ``die_at`` (as a segfault would)."""
+
+    def __init__(self, n_envs: int, die_at: int) -> None:
+        super().__init__(n_envs)
+        self.die_at, self.steps = die_at, 0
+
+    def step_wait(self):
+        self.steps += 1
+        if self.steps >= self.die_at:
+            os._exit(3)
+        return super().step_wait()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("out", type=Path)
+    parser.add_argument("n_envs", type=int)
+    parser.add_argument("--die-at-step", type=int, default=None)
+    args = parser.parse_args()
+    rank = int(os.environ.get("RANK", "0"))
+    env = Navigation2DVecEnv(args.n_envs)
+    if args.die_at_step is not None and rank == 1:
+        env = DyingVecEnv(args.n_envs, args.die_at_step)
+    model = MAML(
+        "MlpPolicy",
+        env,
+        meta_batch_size=4,
+        fast_batch_size=3,
+        baseline="value_net",  # the fit on every rank's steps, gathered
+        cg_subsample=0.5,  # per-task curvature subsets
+        policy_kwargs=dict(net_arch=dict(pi=[16, 16], vf=[16])),
+        tensorboard_log=str(args.out / "tb"),
+        seed=7,
+        # A well-conditioned conjugate gradient: at 1e-5 it amplifies the 1e-7 rounding of a sum taken
+        # in another order (4 tasks, or 2 + 2) to 1e-2 in the parameters within two iterations.
+        cg_damping=0.1,
+    )
+    model.learn(n_meta_iterations=3 if args.die_at_step else 2)
+    model.save(args.out / "model.zip")
+    params = th.cat([t.flatten() for t in model.policy.state_dict().values()]).numpy()
+    np.savez(args.out / f"rank{rank}.npz", params=params, num_timesteps=model.num_timesteps)
+
+
+if __name__ == "__main__":
+    main()
