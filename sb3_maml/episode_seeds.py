@@ -25,16 +25,19 @@ def _words(*key: int, n: int = 1) -> np.ndarray:
 @dataclass(frozen=True)
 class PhaseSeeds:
     """One sampling phase's seeds for the jobs ``first_job, first_job + 1, ...`` of the meta-batch's
-    episodes (a rank's block): ``env_seed + j`` seeds job j's env, ``noise_seed(j)`` its action noise."""
+    episodes (a rank's block): ``env_seed + j`` seeds job j's env, ``noise_generators`` its action
+    noise."""
 
     env_seed: int
     noise_key: tuple[int, ...]
     first_job: int
 
-    def noise_generator(self, job: int) -> th.Generator:
-        """The CPU generator of the action noise of local job ``job`` (global job first_job + job)."""
-        seed = int(_words(*self.noise_key, self.first_job + job)[0] >> np.uint64(1))
-        return th.Generator().manual_seed(seed)
+    def noise_generators(self, first: int, n: int) -> list[th.Generator]:
+        """The CPU generators of the action noise of local jobs ``first .. first + n - 1`` (global jobs
+        from first_job + first): word j of one seed sequence seeds global job j, whatever the split."""
+        start = self.first_job + first
+        words = _words(*self.noise_key, n=start + n)[start:] >> np.uint64(1)
+        return [th.Generator().manual_seed(int(w)) for w in words]
 
 
 @dataclass(frozen=True)

@@ -212,7 +212,7 @@ class TaskSampler:
         generators = None
         if seeds is not None:  # slot i runs job start + i (SB3's seed gives slot i seed + i)
             self.env.seed(seeds.env_seed + seeds.first_job + start)
-            generators = [seeds.noise_generator(start + i) for i in range(n_jobs)]
+            generators = seeds.noise_generators(start, n_jobs)
         obs = self.env.reset()
         act_fn = self.actor(params, slot_task, generators)
         active = np.arange(n_envs) < n_jobs
@@ -395,9 +395,8 @@ class _SlotNoise:
     def next(self) -> th.Tensor:
         row = self.t % self.CHUNK
         if row == 0:
-            for i, generator in enumerate(self.generators):
-                self.chunk[:, i] = th.randn(
-                    self.chunk[:, i].shape, generator=generator, dtype=self.chunk.dtype
-                )
+            shape, dtype = self.chunk[:, 0].shape, self.chunk.dtype
+            draws = [th.randn(shape, generator=g, dtype=dtype) for g in self.generators]
+            self.chunk[:, : len(draws)] = th.stack(draws, dim=1)
         self.t += 1
         return self.chunk[row]

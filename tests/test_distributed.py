@@ -79,3 +79,30 @@ def test_a_crashed_rank_fails_the_other_instead_of_hanging(tmp_path):
     assert "a collective with the other data-parallel ranks failed" in outputs[0]
     assert time.monotonic() - start < 120
     assert not (tmp_path / "rank0.npz").exists()
+
+
+def test_seeded_sampling_gives_each_episode_the_same_randomness_however_the_tasks_are_split():
+    """4 tasks x 3 episodes in one call on 12 slots == tasks 0-1 and 2-3 in two calls (two ranks' blocks)
+    on 4 slots each (several rounds): episode j's env seed and noise depend on j alone."""
+    from sb3_maml import MAML
+    from sb3_maml.envs.navigation import Navigation2DVecEnv
+    from sb3_maml.episode_seeds import IterationSeeds
+    from sb3_maml.sampler import TaskSampler
+
+    model = MAML("MlpPolicy", Navigation2DVecEnv(12), meta_batch_size=4, fast_batch_size=3, seed=0)
+    tasks = model.sample_tasks(4)
+    theta = model.policy.get_flat_actor_params()
+    seeds = IterationSeeds(seed=5, iteration=2)
+    whole = TaskSampler(model.env, model.policy).sample(tasks, theta, 3, seeds=seeds.phase(1, 0, 3))
+    small = TaskSampler(Navigation2DVecEnv(4), model.policy)
+    halves = [small.sample(tasks[a:b], theta, 3, seeds=seeds.phase(1, a, 3)) for a, b in ((0, 2), (2, 4))]
+    np.testing.assert_array_equal(whole.mask, np.concatenate([h.mask for h in halves]))
+    for name in ("actions", "obs", "rewards"):  # the policy's matmul on 12 or 4 rows rounds differently
+        joined = np.concatenate([getattr(h, name) for h in halves])
+        np.testing.assert_allclose(getattr(whole, name), joined, rtol=1e-6, atol=1e-6)
+    other_phase = TaskSampler(model.env, model.policy).sample(tasks, theta, 3, seeds=seeds.phase(0, 0, 3))
+    assert not np.array_equal(other_phase.actions, whole.actions)
+    # The curvature subsets are keyed per task too.
+    np.testing.assert_array_equal(
+        seeds.curvature_keys(0, range(4), 3)[2:], seeds.curvature_keys(0, range(2, 4), 3)
+    )
