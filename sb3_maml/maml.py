@@ -109,13 +109,21 @@ class MAML(BaseAlgorithm):
     takes a TRPO step on the mean surrogate loss of the adapted policies, differentiated through the
     adaptation.
 
-    Truncated episodes (time limit) are not bootstrapped: the value after an episode's last step is 0
-    whether it terminated or was truncated, as in MAML and pytorch-maml-rl (the linear baseline has
-    the time step among its features, so it learns the horizon's effect instead).
+    With the linear baseline, truncated episodes (time limit) are not bootstrapped: the value after an
+    episode's last step is 0 whether it terminated or was truncated, as in MAML and pytorch-maml-rl
+    (the baseline has the time step among its features, so it learns the horizon's effect instead);
+    ``baseline="value_net"`` bootstraps them from the observation they were cut at.
 
     A seeded model is reproducible from its construction: the env's seeds apply at its next reset
     (SB3's ``VecEnv.seed``), so ``learn`` resets it as SB3 does, and ``sample_tasks``, ``adapt`` and
-    ``evaluate_adaptation`` reset it once first if no reset has happened since seeding.
+    ``evaluate_adaptation`` reset it once first if no reset has happened since seeding. Training's
+    draws (tasks, env seeds, action noise, curvature subsets) are keyed by (seed, meta-iteration, phase,
+    task, episode) (``sb3_maml.episode_seeds``), so they do not depend on how the work is laid out.
+
+    Started by ``torchrun`` (or in a script that made a default process group), training is
+    data-parallel (``sb3_maml.distributed``): each rank samples and adapts a block of the meta-batch's
+    tasks, the TRPO step's sums are all-reduced so every rank takes the same step, ``num_timesteps``
+    counts all ranks' transitions, and rank 0 alone logs, saves and runs the callbacks.
 
     :param policy: the policy model to use (``"MlpPolicy"`` or a ``MAMLPolicy`` subclass)
     :param env: an env id, env or VecEnv offering ``sample_tasks(n)`` and ``reset_task(task)`` (or
