@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
 	$(PY) -m pip install "$(TORCH)"
-	$(PY) -m pip install -e ".[dev,zoo]"
+	$(PY) -m pip install -e ".[dev,zoo,mujoco]"
 	touch $(STAMP)
 
 install: $(STAMP)

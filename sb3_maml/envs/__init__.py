@@ -3,6 +3,9 @@
 never imports it (an unregistered id finds it through the ``gymnasium.envs`` entry point).
 
 - ``Navigation2D-v0``: the MAML paper's 2-D point navigation, horizon 100 (``navigation.py``).
+- ``HalfCheetahVel-v0``, ``HalfCheetahDir-v0``, ``AntVel-v0``, ``AntDir-v0``: the MAML paper's locomotion
+  families on gymnasium's MuJoCo v5 envs, horizon 200 (``locomotion.py``; the ``mujoco`` extra). Their
+  module is imported by ``gym.make`` only, so registering them needs no MuJoCo.
 """
 
 from gymnasium.envs.registration import register, registry
@@ -13,5 +16,9 @@ if "Navigation2D-v0" not in registry:
     register(
         id="Navigation2D-v0", entry_point="sb3_maml.envs.navigation:Navigation2DEnv", max_episode_steps=100
     )
+
+for _name in ("HalfCheetahVel", "HalfCheetahDir", "AntVel", "AntDir"):
+    if f"{_name}-v0" not in registry:
+        register(id=f"{_name}-v0", entry_point=f"sb3_maml.envs.locomotion:{_name}Env", max_episode_steps=200)
 
 __all__ = ["Navigation2DEnv", "Navigation2DVecEnv"]
