@@ -3,9 +3,11 @@ measured all-reduce cost, and a scaling model for more ranks.
 
 The case (``--case``) is CarmlNav-v0 at the CARML paper's scale (20 tasks x 20 episodes x up to 300
 steps) or ``point``, the MAML paper's 2-D navigation at pytorch-maml-rl's settings (20 x 20 x 100,
-fast_lr 0.1, max_kl 0.01: MAML's defaults); second order, exact curvature (``cg_subsample=1.0``), each
-rank one torch thread and its own batched VecEnv of (its tasks x 20) slots, launched by torchrun
-exactly as a user script would be.
+fast_lr 0.1, max_kl 0.01: MAML's defaults), or ``halfcheetah`` (HalfCheetahVel-v0, its 20 envs stepped
+one at a time in SB3's DummyVecEnv, or with ``--vec-env subproc`` one process each in SubprocVecEnv;
+``--meta-batch-size 40`` is the MAML paper's 40 x 20 x 200); second order, exact curvature
+(``cg_subsample=1.0``), each rank one torch thread and its own VecEnv (batched ones: its tasks x 20
+slots), launched by torchrun exactly as a user script would be.
 Every world size runs the same seed, hence the same episodes; a warm-up iteration is not timed.
 
 The scaling model: a meta-iteration's work is per task (sampling, inner step, gradient and
@@ -34,7 +36,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CASES = {"carml": "CarmlNav-v0", "point": "Navigation2D-v0"}
+CASES = {"carml": "CarmlNav-v0", "point": "Navigation2D-v0", "halfcheetah": "HalfCheetahVel-v0"}
 SCALAR_COLLECTIVES = 10  # 2 phase syncs, kept count, surrogate, ~3 line-search trials, stats, drops, tasks
 CG_ITERS = 10
 
@@ -47,9 +49,15 @@ def worker(args: argparse.Namespace) -> None:
     from sb3_maml.malloc import keep_freed_memory
 
     keep_freed_memory()  # as benchmarks/meta_iteration.py and make train do
+    vec_env_cls = None
+    if args.vec_env == "subproc":
+        from stable_baselines3.common.vec_env import SubprocVecEnv
+
+        vec_env_cls = SubprocVecEnv
     model = MAML(
         "MlpPolicy",
         CASES[args.case],
+        vec_env_cls=vec_env_cls,
         meta_batch_size=args.meta_batch_size,
         fast_batch_size=20,
         cg_subsample=1.0,
@@ -93,6 +101,8 @@ def run_world(world: int, args: argparse.Namespace) -> dict:
         str(args.meta_batch_size),
         "--case",
         args.case,
+        "--vec-env",
+        args.vec_env,
         "--allreduce-repeats",
         str(args.allreduce_repeats),
     ]
@@ -114,6 +124,9 @@ def main() -> None:
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--worlds", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--case", choices=sorted(CASES), default="carml")
+    parser.add_argument(
+        "--vec-env", choices=["auto", "subproc"], default="auto", help="subproc: SB3's SubprocVecEnv per rank"
+    )
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--meta-batch-size", type=int, default=20)
     parser.add_argument("--allreduce-repeats", type=int, default=200)
@@ -124,9 +137,8 @@ def main() -> None:
     if args.worker:
         worker(args)
         return
-    print(
-        f"{CASES[args.case]}, {args.meta_batch_size} tasks x 20 episodes, exact curvature, 1 thread per rank"
-    )
+    scale = f"{args.meta_batch_size} tasks x 20 episodes, exact curvature, 1 thread per rank"
+    print(f"{CASES[args.case]}, {scale}, {args.vec_env} VecEnv")
     if 1 not in args.worlds:
         raise ValueError("--worlds must include 1, the baseline")
     results = {w: run_world(w, args) for w in args.worlds}
