@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --upgrade pip
 	$(PY) -m pip install "$(TORCH)"
-	$(PY) -m pip install -e ".[dev,zoo,mujoco]"
+	$(PY) -m pip install -e ".[dev,zoo,mujoco,metaworld]"
 	touch $(STAMP)
 
 install: $(STAMP)

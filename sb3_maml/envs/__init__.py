@@ -6,6 +6,8 @@ never imports it (an unregistered id finds it through the ``gymnasium.envs`` ent
 - ``HalfCheetahVel-v0``, ``HalfCheetahDir-v0``, ``AntVel-v0``, ``AntDir-v0``: the MAML paper's locomotion
   families on gymnasium's MuJoCo v5 envs, horizon 200 (``locomotion.py``; the ``mujoco`` extra). Their
   module is imported by ``gym.make`` only, so registering them needs no MuJoCo.
+- ``MetaWorldML1-v0`` (``task_name=``, e.g. ``"reach-v3"``): a Meta-World ML1 benchmark with its own train
+  and test tasks, horizon 500 (``metaworld_ml1.py``; the ``metaworld`` extra).
 """
 
 from gymnasium.envs.registration import register, registry
@@ -20,5 +22,10 @@ if "Navigation2D-v0" not in registry:
 for _name in ("HalfCheetahVel", "HalfCheetahDir", "AntVel", "AntDir"):
     if f"{_name}-v0" not in registry:
         register(id=f"{_name}-v0", entry_point=f"sb3_maml.envs.locomotion:{_name}Env", max_episode_steps=200)
+
+if "MetaWorldML1-v0" not in registry:
+    register(
+        id="MetaWorldML1-v0", entry_point="sb3_maml.envs.metaworld_ml1:MetaWorldML1Env", max_episode_steps=500
+    )
 
 __all__ = ["Navigation2DEnv", "Navigation2DVecEnv"]
