@@ -7,7 +7,9 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-pytest.importorskip("metaworld", reason="the metaworld extra is not installed (pip install 'carml[metaworld]')")
+pytest.importorskip(
+    "metaworld", reason="the metaworld extra is not installed (pip install 'carml[metaworld]')"
+)
 
 import sb3_maml.envs  # noqa: E402,F401  (registers the ids)
 

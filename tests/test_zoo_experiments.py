@@ -185,3 +185,48 @@ def test_enjoy_replays_the_model(trained, exp, launcher):
     assert out.returncode == 0, out.stderr[-3000:]
     assert f"Loading {Path('logs') / exp / algo / 'CarmlNav-v0_1' / 'CarmlNav-v0.zip'}" in out.stdout
     assert "Episode Reward" in out.stdout  # at least one full episode within the horizon
+
+
+# The standard meta-RL benchmarks' recipes, each with the extra its env needs (None: none).
+BENCHMARK_RECIPES = {
+    "maml_navigation2d": None,
+    "maml_halfcheetah_vel": "mujoco",
+    "maml_halfcheetah_dir": "mujoco",
+    "maml_ant_vel": "mujoco",
+    "maml_ant_dir": "mujoco",
+    "maml_ml1_reach": "metaworld",
+}
+
+
+@pytest.mark.parametrize("exp", sorted(BENCHMARK_RECIPES))
+def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
+    """``make reproduce EXP=...`` launches the YAML's env from sb3_maml.envs; the same command trains one
+    meta-iteration at a tiny budget with the YAML's other settings."""
+    extra = BENCHMARK_RECIPES[exp]
+    if extra is not None:
+        pytest.importorskip(extra, reason=f"the {extra} extra is not installed")
+    with (ROOT / "zoo_hparams" / f"{exp}.yml").open() as f:
+        ((env_id, settings),) = yaml.safe_load(f).items()
+    dry = subprocess.run(
+        ["make", "-n", "reproduce", f"EXP={exp}"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout
+    assert f"--env {env_id} --gym-packages sb3_maml.envs" in dry
+    command = [
+        sys.executable, "-m", "carml_tools.zoo", "train", "--algo", "maml", "--env", env_id,
+        "--gym-packages", "sb3_maml.envs", "--conf-file", str(ROOT / "zoo_hparams" / f"{exp}.yml"),
+        "-f", "logs", "--seed", "0", "--eval-freq", "-1", "--num-threads", "1", "-n", "100000",
+        "--hyperparams", "meta_batch_size:2", "fast_batch_size:1", "n_envs:2",
+        "callback:[{'sb3_maml.callbacks.StopAfterMetaIterations':{'max_meta_iterations':1}}]",
+    ]  # fmt: skip
+    out = subprocess.run(command, cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    from sb3_maml import MAML
+
+    model = MAML.load(tmp_path / "logs" / "maml" / f"{env_id}_1" / f"{env_id}.zip", device="cpu")
+    assert (model.fast_lr, model.max_kl) == (settings["fast_lr"], settings["max_kl"])
+    import gymnasium as gym
+
+    import sb3_maml.envs  # noqa: F401
+
+    # One meta-iteration: two tasks, one episode each, inner and validation, each at most the horizon.
+    assert 0 < model.num_timesteps <= 2 * 2 * gym.spec(env_id).max_episode_steps
