@@ -228,5 +228,6 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
 
     import sb3_maml.envs  # noqa: F401
 
-    # One meta-iteration: two tasks, one episode each, inner and validation, each at most the horizon.
-    assert 0 < model.num_timesteps <= 2 * 2 * gym.spec(env_id).max_episode_steps
+    # One meta-iteration (two tasks, one episode each, inner and validation, each at most the horizon),
+    # then the callback stops the second at its first vector step of 2 envs.
+    assert 0 < model.num_timesteps <= 2 * 2 * gym.spec(env_id).max_episode_steps + 2
