@@ -5,7 +5,8 @@ The case (``--case``) is CarmlNav-v0 at the CARML paper's scale (20 tasks x 20 e
 steps) or ``point``, the MAML paper's 2-D navigation at pytorch-maml-rl's settings (20 x 20 x 100,
 fast_lr 0.1, max_kl 0.01: MAML's defaults), or ``halfcheetah`` (HalfCheetahVel-v0, its 20 envs stepped
 one at a time in SB3's DummyVecEnv, or with ``--vec-env subproc`` one process each in SubprocVecEnv;
-``--meta-batch-size 40`` is the MAML paper's 40 x 20 x 200); second order, exact curvature
+``--meta-batch-size 40`` is the MAML paper's 40 x 20 x 200), or ``ml1`` (MetaWorldML1-v0 reach-v3;
+``--fast-batch-size 10`` is garage's 20 x 10 x 500); second order, exact curvature
 (``cg_subsample=1.0``), each rank one torch thread and its own VecEnv (batched ones: its tasks x 20
 slots), launched by torchrun exactly as a user script would be.
 Every world size runs the same seed, hence the same episodes; a warm-up iteration is not timed.
@@ -36,7 +37,13 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CASES = {"carml": "CarmlNav-v0", "point": "Navigation2D-v0", "halfcheetah": "HalfCheetahVel-v0"}
+CASES = {
+    "carml": "CarmlNav-v0",
+    "point": "Navigation2D-v0",
+    "halfcheetah": "HalfCheetahVel-v0",
+    "ml1": "MetaWorldML1-v0",
+}
+ENV_KWARGS = {"ml1": {"task_name": "reach-v3"}}
 SCALAR_COLLECTIVES = 10  # 2 phase syncs, kept count, surrogate, ~3 line-search trials, stats, drops, tasks
 CG_ITERS = 10
 
@@ -58,8 +65,9 @@ def worker(args: argparse.Namespace) -> None:
         "MlpPolicy",
         CASES[args.case],
         vec_env_cls=vec_env_cls,
+        env_kwargs=ENV_KWARGS.get(args.case),
         meta_batch_size=args.meta_batch_size,
-        fast_batch_size=20,
+        fast_batch_size=args.fast_batch_size,
         cg_subsample=1.0,
         cg_iters=CG_ITERS,
         seed=0,
@@ -101,6 +109,8 @@ def run_world(world: int, args: argparse.Namespace) -> dict:
         str(args.meta_batch_size),
         "--case",
         args.case,
+        "--fast-batch-size",
+        str(args.fast_batch_size),
         "--vec-env",
         args.vec_env,
         "--allreduce-repeats",
@@ -129,6 +139,7 @@ def main() -> None:
     )
     parser.add_argument("--iterations", type=int, default=3)
     parser.add_argument("--meta-batch-size", type=int, default=20)
+    parser.add_argument("--fast-batch-size", type=int, default=20)
     parser.add_argument("--allreduce-repeats", type=int, default=200)
     parser.add_argument("--latency-us", type=float, default=None, help="per-hop latency for the model")
     parser.add_argument("--gbps", type=float, default=None, help="link bandwidth (Gbit/s) for the model")
@@ -137,7 +148,9 @@ def main() -> None:
     if args.worker:
         worker(args)
         return
-    scale = f"{args.meta_batch_size} tasks x 20 episodes, exact curvature, 1 thread per rank"
+    scale = (
+        f"{args.meta_batch_size} tasks x {args.fast_batch_size} episodes, exact curvature, 1 thread per rank"
+    )
     print(f"{CASES[args.case]}, {scale}, {args.vec_env} VecEnv")
     if 1 not in args.worlds:
         raise ValueError("--worlds must include 1, the baseline")
