@@ -1,0 +1,116 @@
+"""MAML on a standard meta-RL benchmark of ``sb3_maml.envs`` at a zoo recipe's settings, for a budget that
+fits, then adaptation on held-out tasks: the figures the README sets beside the papers'.
+
+Trains ``MAML`` with the settings of ``zoo_hparams/<recipe>.yml`` for ``--iterations`` meta-iterations
+(data-parallel on ``--ranks`` ranks under torchrun, one thread each), prints the training curve
+(``meta/return_before`` and ``meta/return_after`` every ``--every`` iterations, rank 0's log) and then
+``evaluate_adaptation`` on ``--test-tasks`` tasks of the test split (``fast_batch_size`` episodes each,
+before and after one inner step).
+
+Usage: ``python benchmarks/meta_rl_reference.py --recipe maml_halfcheetah_vel --iterations 100 --ranks 2``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+SKIP = {"n_timesteps", "policy", "n_envs", "callback", "env_kwargs", "policy_kwargs"}
+
+
+def recipe(name: str) -> tuple[str, dict, dict, dict]:
+    """(env id, MAML kwargs, policy kwargs, env kwargs) of a zoo YAML."""
+    with (ROOT / "zoo_hparams" / f"{name}.yml").open() as f:
+        ((env_id, settings),) = yaml.safe_load(f).items()
+    import torch.nn as nn
+
+    policy_kwargs = eval(settings.get("policy_kwargs", "{}"), {"dict": dict, "nn": nn})  # noqa: S307 (our YAML)
+    kwargs = {k: v for k, v in settings.items() if k not in SKIP}
+    return env_id, kwargs, policy_kwargs, settings.get("env_kwargs") or {}
+
+
+def worker(args: argparse.Namespace) -> None:
+    from stable_baselines3.common.logger import KVWriter, Logger
+
+    from sb3_maml import MAML, evaluate_adaptation
+
+    class Rows(KVWriter):
+        def __init__(self) -> None:
+            self.rows: list[dict] = []
+
+        def write(self, key_values, key_excluded, step=0) -> None:
+            self.rows.append({k: v for k, v in key_values.items() if isinstance(v, (int, float))})
+
+    env_id, kwargs, policy_kwargs, env_kwargs = recipe(args.recipe)
+    model = MAML(
+        "MlpPolicy", env_id, policy_kwargs=policy_kwargs, env_kwargs=env_kwargs, seed=args.seed, **kwargs
+    )
+    rows = Rows()
+    model.set_logger(Logger(folder=None, output_formats=[rows]))
+    start = time.perf_counter()
+    model.learn(n_meta_iterations=args.iterations)
+    minutes = (time.perf_counter() - start) / 60
+    if int(os.environ.get("RANK", "0")) != 0:
+        return
+    env = model.get_env()
+    tasks = env.env_method("sample_tasks", args.test_tasks, "test", indices=[0])[0]
+    result = evaluate_adaptation(model, tasks, num_steps=(0, 1))
+    curve = [
+        (i + 1, r.get("meta/return_before"), r.get("meta/return_after")) for i, r in enumerate(rows.rows)
+    ]
+    print("RESULT " + json.dumps({"minutes": minutes, "curve": curve, "test": result}), flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--recipe", default="maml_halfcheetah_vel")
+    parser.add_argument("--iterations", type=int, default=100)
+    parser.add_argument("--ranks", type=int, default=1)
+    parser.add_argument("--test-tasks", type=int, default=40)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--every", type=int, default=10)
+    args = parser.parse_args()
+    if args.worker:
+        worker(args)
+        return
+    script = [__file__, "--worker", *[a for a in sys.argv[1:] if a != "--worker"]]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
+    if args.ranks == 1:
+        command = [sys.executable, *script]
+    else:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            port = s.getsockname()[1]
+        command = [
+            sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={args.ranks}",
+            f"--master_port={port}", *script,
+        ]  # fmt: skip
+    out = subprocess.run(command, env=env, capture_output=True, text=True, check=True).stdout
+    result = json.loads(next(x for x in out.splitlines() if x.startswith("RESULT ")).removeprefix("RESULT "))
+    budget = f"{args.iterations} meta-iterations on {args.ranks} rank(s)"
+    print(f"{args.recipe}: {budget}, {result['minutes']:.1f} min")
+    for i, before, after in result["curve"]:
+        if i % args.every == 0 or i == len(result["curve"]):
+            print(f"  iteration {i:4d}: return before {before:9.2f}, after {after:9.2f}")
+    test = {int(k): v for k, v in result["test"].items()}
+    print(
+        f"test split, {args.test_tasks} tasks: mean return before {test[0]['mean_return']:.2f}, "
+        f"after one step {test[1]['mean_return']:.2f}"
+    )
+    for k in (0, 1):
+        if test[k].get("success_rate") == test[k].get("success_rate"):  # not NaN: the env reports success
+            print(f"  success rate after {k} steps: {test[k]['success_rate']:.3f}")
+
+
+if __name__ == "__main__":
+    main()
