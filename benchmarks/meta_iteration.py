@@ -16,8 +16,9 @@ them), each with the products in float32 and in bfloat16 (``curvature_dtype``). 
 are printed too: on a shared machine they are less disturbed by other load than wall-clock seconds.
 Each run is its own process so that its peak RSS is its own.
 Usage: ``OMP_NUM_THREADS=1 python benchmarks/meta_iteration.py [--case point|carml] [--cg-subsample F]
-[--curvature-dtype float32|bfloat16] [--iterations N] [--no-malloc-tuning]`` (by default the benchmark calls
-``sb3_maml.malloc.keep_freed_memory``).
+[--curvature-dtype float32|bfloat16] [--iterations N] [--no-malloc-tuning] [--device cuda]`` (by default
+the benchmark calls ``sb3_maml.malloc.keep_freed_memory``; ``--device cuda`` keeps the envs on the CPU and
+puts the policy, the inner and the outer step on the GPU).
 """
 
 from __future__ import annotations
@@ -53,6 +54,7 @@ def run_case(
     malloc_tuning: bool,
     cg_subsample: float,
     curvature_dtype: str | None,
+    device: str = "cpu",
 ) -> None:
     import torch as th
     from stable_baselines3.common.logger import Logger
@@ -80,6 +82,7 @@ def run_case(
         cg_subsample=cg_subsample,
         curvature_dtype=curvature_dtype,
         torch_threads=threads,
+        device=device,
     )
     model.set_logger(Logger(folder=None, output_formats=[capture]))
     start = time.perf_counter()
@@ -123,7 +126,8 @@ def run_case(
     label = "exact curvature" if cg_subsample == 1.0 else f"cg_subsample={cg_subsample}"
     label += f", curvature_dtype={curvature_dtype}" if curvature_dtype else ""
     print(
-        f"{case:5s} [{label}] threads={threads} malloc_tuning={tuned} iterations={iterations} "
+        f"{case:5s} [{label}] device={model.device} threads={threads} malloc_tuning={tuned} "
+        f"iterations={iterations} "
         f"(+1 warm-up, {warm:.2f} s) "
         f"transitions/iter={vec_steps * env.num_envs}\n"
         f"      wall s/iter={seconds:.2f}  sample={split['sample']:.2f}  inner={split['inner']:.2f}  "
@@ -153,11 +157,20 @@ def main() -> None:
     parser.add_argument(
         "--no-malloc-tuning", action="store_true", help="leave glibc's thresholds (see sb3_maml.malloc)"
     )
+    parser.add_argument(
+        "--device", default="cpu", help="the policy's device (cuda: envs on the CPU, the rest on the GPU)"
+    )
     args = parser.parse_args()
     dtype = None if args.curvature_dtype in (None, "float32") else args.curvature_dtype
     if args.case and args.cg_subsample is not None and args.curvature_dtype is not None:
         run_case(
-            args.case, args.iterations, args.threads, not args.no_malloc_tuning, args.cg_subsample, dtype
+            args.case,
+            args.iterations,
+            args.threads,
+            not args.no_malloc_tuning,
+            args.cg_subsample,
+            dtype,
+            args.device,
         )
         return
     cases = [args.case] if args.case else ["point", "carml"]
@@ -176,6 +189,7 @@ def main() -> None:
                     name,
                 ]
                 cmd += ["--no-malloc-tuning"] if args.no_malloc_tuning else []
+                cmd += ["--device", args.device]
                 subprocess.run(cmd, check=True, cwd=ROOT)
 
 
