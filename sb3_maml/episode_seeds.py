@@ -15,7 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 import torch as th
 
-_TASKS, _CURVATURE = 0, 1  # stream ids beside the sampling phases (2 + phase)
+_TASKS, _CURVATURE, _VALUE = 0, 1, 2  # stream ids beside the sampling phases (3 + phase)
+# Env seeds: job j of phase p of iteration i gets root + (i << 32) + (p << 24) + j, with root < 2**62 drawn
+# from the run's seed: no two (iteration, phase, job) of a run share one, and all stay below 2**63.
+PHASE_BITS, JOB_BITS = 8, 24
 
 
 def _words(*key: int, n: int = 1) -> np.ndarray:
@@ -51,10 +54,19 @@ class IterationSeeds:
         """The generator the iteration's tasks are drawn with."""
         return np.random.Generator(np.random.PCG64(_words(self.seed, self.iteration, _TASKS, n=4)))
 
+    def value_generator(self) -> th.Generator:
+        """The CPU generator that shuffles the value net's minibatches."""
+        return th.Generator().manual_seed(int(_words(self.seed, self.iteration, _VALUE)[0] >> np.uint64(1)))
+
     def phase(self, phase: int, first_task: int, n_episodes: int) -> PhaseSeeds:
         """The seeds of sampling phase ``phase`` for the tasks from ``first_task`` on."""
-        env_seed = int(_words(self.seed, self.iteration, 2 + phase)[0] >> np.uint64(34))
-        return PhaseSeeds(env_seed, (self.seed, self.iteration, 2 + phase, 1), first_task * n_episodes)
+        if not 0 <= phase < 2**PHASE_BITS:
+            raise ValueError(
+                f"at most {2**PHASE_BITS - 1} inner steps have their own seeds, got phase {phase}"
+            )
+        root = int(_words(self.seed)[0] >> np.uint64(2))
+        env_seed = root + (self.iteration << (PHASE_BITS + JOB_BITS)) + (phase << JOB_BITS)
+        return PhaseSeeds(env_seed, (self.seed, self.iteration, 3 + phase, 1), first_task * n_episodes)
 
     def curvature_keys(self, phase: int, tasks: range, n_episodes: int) -> th.Tensor:
         """Uniform keys [len(tasks), n_episodes] that choose each task's curvature episodes in phase

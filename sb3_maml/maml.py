@@ -280,6 +280,7 @@ class MAML(BaseAlgorithm):
         self._seed_reset_pending: VecEnv | None = None
         # The root of every training draw (episode_seeds): ``seed``, else drawn once (rank 0's).
         self._episode_seed: int | None = None
+        self._warned_task_generator = False
         if _init_setup_model:
             self._setup_model()
 
@@ -292,11 +293,9 @@ class MAML(BaseAlgorithm):
         # Not set_random_seed: on load that would discard the generators the zip carries.
         self._seed(self.seed)
         self._ranks.task_slice(self.meta_batch_size)  # every rank needs a task
-        if self.seed is not None:
-            self._episode_seed = int(self.seed)
-        elif self._episode_seed is None:
-            self._episode_seed = int(np.random.SeedSequence().generate_state(1)[0])
-        self._episode_seed = int(self._ranks.broadcast_object(self._episode_seed))
+        if self._episode_seed is None:  # a loaded model keeps the one it saved
+            seed = self.seed if self.seed is not None else np.random.SeedSequence().generate_state(1)[0]
+            self._episode_seed = int(seed)
         self.policy = self.policy_class(  # type: ignore[assignment]
             self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
         )
@@ -444,6 +443,7 @@ class MAML(BaseAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         excluded = ("_sampler", "_seed_reset_pending", "value_baseline", "derivatives", "_ranks")
+        excluded += ("_warned_task_generator",)
         return [*super()._excluded_save_params(), *excluded]
 
     def _capture_rng_state(self) -> dict[str, Any]:
@@ -651,7 +651,8 @@ class MAML(BaseAlgorithm):
         if self.value_baseline is not None:
             start = time.perf_counter()
             batches = [step.batch for step in steps]
-            self.logger.record("train/value_loss", self.value_baseline.fit([*batches, valid_batch]))
+            fit = self.value_baseline.fit([*batches, valid_batch], seeds.value_generator())
+            self.logger.record("train/value_loss", fit)
             timings["value"] = time.perf_counter() - start
         # With no inner step the validation episodes are the meta-policy's own: before = after.
         before = valid_episodes if first_episodes is None else first_episodes
@@ -664,8 +665,16 @@ class MAML(BaseAlgorithm):
         tasks = None
         if self._ranks.is_main:
             env = self._get_sampler().env
-            with contextlib.suppress(AttributeError, NotImplementedError, TypeError):
+            try:
                 env.set_attr("np_random", seeds.task_generator(), indices=[0])
+            except (AttributeError, NotImplementedError, TypeError) as error:
+                if not self._warned_task_generator:
+                    warnings.warn(
+                        f"MAML: cannot set the env's np_random ({error}); tasks come from its own generator, "
+                        "so they may depend on how many slots each rank has",
+                        stacklevel=2,
+                    )
+                    self._warned_task_generator = True
             tasks = self.sample_tasks(self.meta_batch_size)
         return self._ranks.broadcast_object(tasks)
 
@@ -673,11 +682,14 @@ class MAML(BaseAlgorithm):
         self, sampler: TaskSampler, tasks: list[Any], params: th.Tensor, on_step: Any, seeds: Any
     ) -> Episodes | None:
         """One sampling phase on this rank's tasks; then ``num_timesteps`` counts every rank's
-        transitions, and None (stop) on all ranks if rank 0's callbacks stopped training."""
-        at_start = self.num_timesteps
+        transitions, and None (stop) on all ranks if rank 0's callbacks stopped training. A phase they
+        stopped counts rank 0's transitions only, the ones its callbacks saw (the other ranks, which run
+        no callbacks, learn of the stop when the phase ends)."""
+        at_start, ranks = self.num_timesteps, self._ranks
         episodes = sampler.sample(tasks, params, self.fast_batch_size, on_step, seeds)
-        n_total, n_stopped = self._ranks.sums([self.num_timesteps - at_start, episodes is None])
-        self.num_timesteps = at_start + int(n_total)
+        local = self.num_timesteps - at_start
+        n_total, n_stopped, n_main = ranks.sums([local, episodes is None, local if ranks.is_main else 0])
+        self.num_timesteps = at_start + int(n_main if n_stopped else n_total)
         return None if n_stopped else episodes
 
     def _record_iteration(self, before: Episodes, after: Episodes, timings: dict[str, float]) -> None:
@@ -799,9 +811,11 @@ class MAML(BaseAlgorithm):
         return self
 
     def _broadcast_parameters(self) -> None:
-        """Rank 0's policy (and value net) on every rank, so that all ranks start from the same model."""
+        """Rank 0's policy (and value net) and episode seed on every rank, so that all ranks start from the
+        same model and draw the same tasks (a collective: ``learn`` runs it on every rank)."""
         if self._ranks.world_size == 1:
             return
+        self._episode_seed = int(self._ranks.broadcast_object(self._episode_seed))
         with th.no_grad():
             for tensor in self.policy.state_dict().values():
                 tensor.copy_(self._ranks.broadcast(tensor))

@@ -58,9 +58,9 @@ class ValueBaseline:
         latent = self.policy.mlp_extractor.forward_critic(self.policy.vf_features_extractor(flat))
         return self.policy.value_net(latent).view(obs.shape[:-1])
 
-    def fit(self, batches: Sequence[Batch]) -> float:
-        """Regress V on the ``returns`` of every valid step of ``batches`` (shuffled with the global
-        torch RNG); the mean squared error of the last epoch."""
+    def fit(self, batches: Sequence[Batch], generator: th.Generator | None = None) -> float:
+        """Regress V on the ``returns`` of every valid step of ``batches``, shuffled with ``generator``
+        (a CPU generator; default the global torch RNG); the mean squared error of the last epoch."""
         gather = self.ranks.gather_rows
         obs = th.cat([gather(b.obs[b.mask > 0]) for b in batches])
         targets = th.cat([gather(_returns(b)[b.mask > 0]) for b in batches])
@@ -68,7 +68,7 @@ class ValueBaseline:
         loss_sum = 0.0
         for _ in range(self.n_epochs):
             loss_sum = 0.0
-            for rows in th.randperm(n, device=obs.device).split(self.batch_size):
+            for rows in th.randperm(n, generator=generator).to(obs.device).split(self.batch_size):
                 loss = th.nn.functional.mse_loss(self._values(obs[rows]), targets[rows])
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()

@@ -13,9 +13,21 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_maml import MAML
 from sb3_maml.envs.navigation import Navigation2DVecEnv
+
+
+class DrawsFromTheGlobalRNG(BaseCallback):
+    """A callback (rank 0 runs callbacks) that moves the global torch generator, as a stochastic
+    evaluation would: training must not depend on it, or the ranks drift apart."""
+
+    def _on_rollout_start(self) -> None:
+        th.rand(3)
+
+    def _on_step(self) -> bool:
+        return True
 
 
 class DyingVecEnv(Navigation2DVecEnv):
@@ -48,6 +60,7 @@ def main() -> None:
         meta_batch_size=4,
         fast_batch_size=3,
         baseline="value_net",  # the fit on every rank's steps, gathered
+        vf_batch_size=64,  # several minibatches per epoch: their shuffle must be the same on every rank
         cg_subsample=0.5,  # per-task curvature subsets
         policy_kwargs=dict(net_arch=dict(pi=[16, 16], vf=[16])),
         tensorboard_log=str(args.out / "tb"),
@@ -56,7 +69,7 @@ def main() -> None:
         # in another order (4 tasks, or 2 + 2) to 1e-2 in the parameters within two iterations.
         cg_damping=0.1,
     )
-    model.learn(n_meta_iterations=3 if args.die_at_step else 2)
+    model.learn(n_meta_iterations=3 if args.die_at_step else 2, callback=DrawsFromTheGlobalRNG())
     model.save(args.out / "model.zip")
     params = th.cat([t.flatten() for t in model.policy.state_dict().values()]).numpy()
     np.savez(args.out / f"rank{rank}.npz", params=params, num_timesteps=model.num_timesteps)

@@ -141,6 +141,22 @@ def test_save_load_predicts_identically_in_this_and_a_fresh_process_and_learning
     assert not th.equal(loaded.policy.get_flat_actor_params(), params)
 
 
+def test_a_seed_set_after_construction_survives_save_and_load(tmp_path):
+    """set_random_seed(2) on a model built with seed=1: its training draws follow 2, also after a load."""
+    model = tiny_model(seed=1)
+    model.set_random_seed(2)
+    model.save(tmp_path / "m.zip")
+    loaded = MAML.load(tmp_path / "m.zip", env=Navigation2DVecEnv(4))
+    model.learn(n_meta_iterations=1)
+    loaded.learn(n_meta_iterations=1)
+    np.testing.assert_array_equal(
+        loaded.policy.get_flat_actor_params().numpy(), model.policy.get_flat_actor_params().numpy()
+    )
+    other = tiny_model(seed=1)
+    other.learn(n_meta_iterations=1)
+    assert not np.array_equal(other.policy.get_flat_actor_params(), model.policy.get_flat_actor_params())
+
+
 RESUME_SCRIPT = """
 import sys
 sys.path.insert(0, sys.argv[3])
@@ -297,9 +313,9 @@ def test_cg_subsample_is_validated_saved_and_trains(tmp_path):
         tiny_model(cg_subsample=0.0)
     model = tiny_model(cg_subsample=0.5)
     params = model.policy.get_flat_actor_params()
-    model.learn(STEPS_PER_ITERATION)
+    model.learn(n_meta_iterations=3)  # (a step on 4 episodes, curvature on 2, may be rejected now and then)
     assert not th.equal(model.policy.get_flat_actor_params(), params)
-    twin = tiny_model(cg_subsample=0.5).learn(STEPS_PER_ITERATION)  # seeded: identical
+    twin = tiny_model(cg_subsample=0.5).learn(n_meta_iterations=3)  # seeded: identical
     assert th.equal(twin.policy.get_flat_actor_params(), model.policy.get_flat_actor_params())
     model.save(tmp_path / "maml.zip")
     assert MAML.load(tmp_path / "maml.zip").cg_subsample == 0.5
