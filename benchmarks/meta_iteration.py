@@ -100,6 +100,8 @@ def run_case(
         return wrapper
 
     env.step = timed("env", env.step)  # instance attributes: only this benchmark's objects
+    if hasattr(env, "step_subset"):  # what the sampler steps running episodes with
+        env.step_subset = timed("env", env.step_subset)
     model.process_episodes = timed("process", model.process_episodes)
     totals = []
     cpu_start = time.process_time()
