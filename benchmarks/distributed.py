@@ -98,27 +98,12 @@ def worker(args: argparse.Namespace) -> None:
         print("RESULT " + json.dumps(result), flush=True)
 
 
-def run_world(world: int, args: argparse.Namespace) -> dict:
+def run_ranks(world: int, script: list[str]) -> dict:
+    """Run a worker command line ``script`` on ``world`` ranks, one torch thread each (torchrun on a free
+    port when more than one, as a user would launch it); the JSON of rank 0's ``RESULT`` line."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
-    script = [
-        __file__,
-        "--worker",
-        "--iterations",
-        str(args.iterations),
-        "--meta-batch-size",
-        str(args.meta_batch_size),
-        "--case",
-        args.case,
-        "--fast-batch-size",
-        str(args.fast_batch_size),
-        "--vec-env",
-        args.vec_env,
-        "--allreduce-repeats",
-        str(args.allreduce_repeats),
-    ]
-    if world == 1:
-        command = [sys.executable, *script]
-    else:
+    command = [sys.executable, *script]
+    if world > 1:
         with socket.socket() as s:
             s.bind(("127.0.0.1", 0))
             port = s.getsockname()[1]
@@ -154,7 +139,7 @@ def main() -> None:
     print(f"{CASES[args.case]}, {scale}, {args.vec_env} VecEnv")
     if 1 not in args.worlds:
         raise ValueError("--worlds must include 1, the baseline")
-    results = {w: run_world(w, args) for w in args.worlds}
+    results = {w: run_ranks(w, [__file__, "--worker", *sys.argv[1:]]) for w in args.worlds}
     base = results[1]
     for w, r in results.items():
         rss = ", ".join(f"{x:.0f}" for x in r["rss_mb"])

@@ -15,13 +15,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import yaml
+from distributed import run_ranks  # benchmarks/distributed.py: this folder is on sys.path
 
 ROOT = Path(__file__).resolve().parents[1]
 SKIP = {"n_timesteps", "policy", "n_envs", "callback", "env_kwargs", "policy_kwargs"}
@@ -83,20 +82,7 @@ def main() -> None:
     if args.worker:
         worker(args)
         return
-    script = [__file__, "--worker", *[a for a in sys.argv[1:] if a != "--worker"]]
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
-    if args.ranks == 1:
-        command = [sys.executable, *script]
-    else:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        command = [
-            sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={args.ranks}",
-            f"--master_port={port}", *script,
-        ]  # fmt: skip
-    out = subprocess.run(command, env=env, capture_output=True, text=True, check=True).stdout
-    result = json.loads(next(x for x in out.splitlines() if x.startswith("RESULT ")).removeprefix("RESULT "))
+    result = run_ranks(args.ranks, [__file__, "--worker", *sys.argv[1:]])
     budget = f"{args.iterations} meta-iterations on {args.ranks} rank(s)"
     print(f"{args.recipe}: {budget}, {result['minutes']:.1f} min")
     for i, before, after in result["curve"]:

@@ -37,17 +37,17 @@ Task = dict[str, float]
 
 
 class _TaskFamily:
-    """The task API over one scalar task parameter, drawn by ``_draw(rng, n)``."""
+    """The task API over one scalar task parameter, drawn by ``_draw(rng, n)``, and the episode loop
+    around the MuJoCo env later in the MRO: its step, then the task's reward from ``_forward_reward``
+    (the family's, ``_VelocityTask`` / ``_DirectionTask``) and ``_reward`` (the robot's,
+    ``_HalfCheetahTask`` / ``_AntTask``, after this class in the MRO, so no stub here)."""
 
     task_key: str
 
-    def _init_task(self) -> None:
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
         self._task: Task | None = None
         self._current: Task | None = None
-
-    @staticmethod
-    def _draw(rng: np.random.Generator, n: int) -> np.ndarray:
-        raise NotImplementedError
 
     def sample_tasks(self, n: int, split: str = "train") -> list[Task]:
         """``n`` tasks of ``split`` drawn from this env's ``np_random``."""
@@ -71,8 +71,16 @@ class _TaskFamily:
     def get_task(self) -> Task | None:
         return self._task
 
-    def _begin_episode(self) -> None:
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs, info = super().reset(seed=seed, options=options)
         self._current = self._task if self._task is not None else self.sample_tasks(1)[0]
+        return obs, info
+
+    def step(self, action):
+        obs, _, terminated, truncated, info = super().step(action)
+        reward, terms = self._reward(self._forward_reward(info["x_velocity"]), action, info)
+        info.update(terms, task=dict(self._current))
+        return obs, reward, terminated, truncated, info
 
 
 class _VelocityTask(_TaskFamily):
@@ -89,8 +97,7 @@ class _VelocityTask(_TaskFamily):
 class _DirectionTask(_TaskFamily):
     task_key = "direction"
 
-    @staticmethod
-    def _draw(rng: np.random.Generator, n: int) -> np.ndarray:
+    def _draw(self, rng: np.random.Generator, n: int) -> np.ndarray:
         return 2.0 * rng.integers(0, 2, size=n) - 1.0
 
     def _forward_reward(self, x_velocity: float) -> float:
@@ -100,45 +107,20 @@ class _DirectionTask(_TaskFamily):
 class _HalfCheetahTask(HalfCheetahEnv):
     CTRL_COST = 0.05
 
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self._init_task()
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        obs, info = super().reset(seed=seed, options=options)
-        self._begin_episode()
-        return obs, info
-
-    def step(self, action):
-        obs, _, terminated, truncated, info = super().step(action)
-        forward = self._forward_reward(info["x_velocity"])
+    def _reward(self, forward: float, action: np.ndarray, info: dict) -> tuple[float, dict]:
         ctrl = self.CTRL_COST * float(np.sum(np.square(action)))
-        info.update(reward_forward=forward, reward_ctrl=-ctrl, task=dict(self._current))
-        return obs, forward - ctrl, terminated, truncated, info
+        return forward - ctrl, {"reward_forward": forward, "reward_ctrl": -ctrl}
 
 
 class _AntTask(AntEnv):
     CTRL_COST, SURVIVE = 0.005, 0.05
     forward_bonus = 0.0
 
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self._init_task()
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
-        obs, info = super().reset(seed=seed, options=options)
-        self._begin_episode()
-        return obs, info
-
-    def step(self, action):
-        obs, _, terminated, truncated, info = super().step(action)
-        forward = self._forward_reward(info["x_velocity"]) + self.forward_bonus
+    def _reward(self, forward: float, action: np.ndarray, info: dict) -> tuple[float, dict]:
+        forward += self.forward_bonus
         ctrl = self.CTRL_COST * float(np.sum(np.square(action)))
         reward = forward - ctrl + info["reward_contact"] + self.SURVIVE
-        info.update(
-            reward_forward=forward, reward_ctrl=-ctrl, reward_survive=self.SURVIVE, task=dict(self._current)
-        )
-        return obs, reward, terminated, truncated, info
+        return reward, {"reward_forward": forward, "reward_ctrl": -ctrl, "reward_survive": self.SURVIVE}
 
 
 class HalfCheetahVelEnv(_VelocityTask, _HalfCheetahTask):
