@@ -151,7 +151,12 @@ class MAML(BaseAlgorithm):
     :param baseline: ``"linear"`` (rllab's linear feature baseline fitted per task, as in MAML) or
         ``"value_net"``: the policy's value head (``net_arch=dict(vf=[...])``) shared by all tasks, fitted
         on every iteration's TD(lambda) returns and bootstrapping truncated episodes (``value_baseline.py``)
-    :param vf_learning_rate: Adam step size of the value net (``baseline="value_net"``)
+    :param valid_baseline: the baseline of the validation episodes, whose advantages the outer step
+        uses; None (default): ``baseline``. ``baseline="linear", valid_baseline="value_net"`` keeps the
+        inner step (and so test-time adaptation) on MAML's per-task linear fit, while the outer step
+        gets a critic fitted on adapted policies' episodes only: one critic fitted on both phases would
+        average the meta-policy's values with the adapted policies', which differ most where MAML works
+    :param vf_learning_rate: Adam step size of the value net (``"value_net"`` in either baseline)
     :param vf_epochs: passes over an iteration's steps per value-net fit
     :param vf_batch_size: steps per value-net minibatch
     :param policy_kwargs: additional arguments passed to the policy on creation
@@ -203,6 +208,7 @@ class MAML(BaseAlgorithm):
         inner_loss: str = "lvc",
         normalize_advantages: bool = True,
         baseline: str = "linear",
+        valid_baseline: str | None = None,
         vf_learning_rate: float = 1e-3,
         vf_epochs: int = 5,
         vf_batch_size: int = 4096,
@@ -270,6 +276,7 @@ class MAML(BaseAlgorithm):
         self.inner_loss = inner_loss
         self.normalize_advantages = normalize_advantages
         self.baseline = baseline
+        self.valid_baseline = valid_baseline
         self.vf_learning_rate = vf_learning_rate
         self.vf_epochs = vf_epochs
         self.vf_batch_size = vf_batch_size
@@ -310,7 +317,7 @@ class MAML(BaseAlgorithm):
                 "MLP of Linear and ReLU / Tanh / Identity layers"
             )
         self.value_baseline = None
-        if self.baseline == "value_net":
+        if "value_net" in self._baselines():
             self.value_baseline = ValueBaseline(
                 self.policy, self.vf_learning_rate, self.vf_epochs, self.vf_batch_size, self._ranks
             )
@@ -519,9 +526,14 @@ class MAML(BaseAlgorithm):
         """``n`` training tasks from the env's task distribution (drawn by its first sub-env)."""
         return list(self._get_sampler().env.env_method("sample_tasks", n, indices=[0])[0])
 
-    def process_episodes(self, episodes: Episodes) -> Batch:
-        """Baseline, GAE advantages and packing with this model's settings. Episodes with a non-finite
-        reward or observation are dropped first (counted in ``rollout/nonfinite_episodes``)."""
+    def _baselines(self) -> tuple[str, str]:
+        """(inner, validation) baseline names."""
+        return self.baseline, self.baseline if self.valid_baseline is None else self.valid_baseline
+
+    def process_episodes(self, episodes: Episodes, valid: bool = False) -> Batch:
+        """Baseline, GAE advantages and packing with this model's settings (``valid``: with the
+        validation episodes' baseline). Episodes with a non-finite reward or observation are dropped
+        first (counted in ``rollout/nonfinite_episodes``)."""
         self._nonfinite_episodes += episodes.drop_nonfinite()
         dtype = next(self.policy.parameters()).dtype
         return process_episodes(
@@ -531,7 +543,7 @@ class MAML(BaseAlgorithm):
             self.normalize_advantages,
             dtype=dtype,
             device=self.device,
-            value_fn=self.value_baseline,
+            value_fn=self.value_baseline if self._baselines()[valid] == "value_net" else None,
         )
 
     def _step_hook(self, callback: BaseCallback):
@@ -614,7 +626,7 @@ class MAML(BaseAlgorithm):
         valid_episodes = self._sample_phase(sampler, tasks, params, on_step, phase)
         if valid_episodes is None:
             return False
-        valid_batch = self.process_episodes(valid_episodes)
+        valid_batch = self.process_episodes(valid_episodes, valid=True)
         timings["sample"] += time.perf_counter() - start
         callback.on_rollout_end()
         start = time.perf_counter()
@@ -650,8 +662,10 @@ class MAML(BaseAlgorithm):
         timings["outer"] += time.perf_counter() - start
         if self.value_baseline is not None:
             start = time.perf_counter()
-            batches = [step.batch for step in steps]
-            fit = self.value_baseline.fit([*batches, valid_batch], seeds.value_generator())
+            inner, valid = (name == "value_net" for name in self._baselines())
+            batches = [step.batch for step in steps] if inner else []
+            batches += [valid_batch] if valid else []
+            fit = self.value_baseline.fit(batches, seeds.value_generator())
             self.logger.record("train/value_loss", fit)
             timings["value"] = time.perf_counter() - start
         # With no inner step the validation episodes are the meta-policy's own: before = after.
@@ -973,7 +987,7 @@ def _as_dtype(name: str | None) -> th.dtype | None:
 _HYPERPARAMETERS = (
     "fast_lr", "num_inner_steps", "meta_batch_size", "fast_batch_size", "gamma", "gae_lambda", "max_kl",
     "cg_iters", "cg_damping", "ls_max_steps", "ls_backtrack_ratio", "inner_loss", "baseline",
-    "vf_learning_rate", "vf_epochs", "vf_batch_size", "cg_subsample", "torch_threads",
+    "valid_baseline", "vf_learning_rate", "vf_epochs", "vf_batch_size", "cg_subsample", "torch_threads",
 )  # fmt: skip
 
 
@@ -1006,6 +1020,8 @@ def _check_hyperparameters(args: dict[str, Any]) -> None:
         raise ValueError(f"torch_threads must be None or an integer >= 1, got {threads!r}")
     if args["baseline"] not in BASELINES:
         raise ValueError(f"baseline must be one of {BASELINES}, got {args['baseline']!r}")
+    if args["valid_baseline"] is not None and args["valid_baseline"] not in BASELINES:
+        raise ValueError(f"valid_baseline must be None or one of {BASELINES}, got {args['valid_baseline']!r}")
     vf_lr = args["vf_learning_rate"]
     if not (_is_real(vf_lr) and 0 < vf_lr < np.inf):
         raise ValueError(f"vf_learning_rate must be a positive finite float, got {vf_lr!r}")
