@@ -130,3 +130,39 @@ def test_the_value_net_runs_in_float64():
     batch = process_episodes(episodes, GAMMA, LAMBDA, True, dtype=th.float64, value_fn=model.value_baseline)
     assert batch.returns.dtype == th.float64 and th.isfinite(batch.returns).all()
     assert np.isfinite(model.value_baseline.fit([batch]))
+
+
+@pytest.mark.parametrize(("baseline", "valid_baseline"), [("linear", "value_net"), ("value_net", "linear")])
+def test_valid_baseline_processes_and_fits_only_its_own_phase(monkeypatch, baseline, valid_baseline):
+    """Inner batches get ``baseline``'s advantages, validation batches ``valid_baseline``'s, and the critic
+    is fitted on the phase that uses it, nothing else."""
+    model = MAML(
+        "MlpPolicy",
+        Navigation2DVecEnv(6),
+        meta_batch_size=2,
+        fast_batch_size=3,
+        baseline=baseline,
+        valid_baseline=valid_baseline,
+        seed=0,
+        policy_kwargs=dict(net_arch=dict(pi=[16], vf=[16])),
+    )
+    episodes = random_episodes(2, m=2, t=12, b=3, d=2)
+    settings = (model.gamma, model.gae_lambda, model.normalize_advantages)
+    with_critic = process_episodes(episodes, *settings, value_fn=model.value_baseline)
+    linear = process_episodes(episodes, *settings)
+    inner, valid = model.process_episodes(episodes), model.process_episodes(episodes, valid=True)
+    critic_inner = baseline == "value_net"
+    expected_inner, expected_valid = (with_critic, linear) if critic_inner else (linear, with_critic)
+    th.testing.assert_close(inner.advantages, expected_inner.advantages)
+    th.testing.assert_close(valid.advantages, expected_valid.advantages)
+    assert not th.allclose(inner.advantages, valid.advantages)
+
+    fitted: list[list] = []
+    original_fit = model.value_baseline.fit
+    monkeypatch.setattr(model.value_baseline, "fit", lambda b, g=None: fitted.append(b) or original_fit(b, g))
+    model.learn(1)
+    (batches,) = fitted
+    # One batch either way: the inner step's or the validation's, never both phases' steps.
+    assert len(batches) == 1 and batches[0].returns is not None
+    with pytest.raises(ValueError, match="valid_baseline"):
+        MAML("MlpPolicy", Navigation2DVecEnv(6), valid_baseline="critic")
