@@ -34,7 +34,7 @@ def test_registered_with_gymnasiums_checks_and_metaworlds_500_step_horizon():
 
 def test_splits_are_the_benchmarks_train_and_test_tasks_from_one_shared_benchmark():
     env, other = _env().unwrapped, _env().unwrapped
-    assert env.ml1 is other.ml1  # built once per process
+    assert env.ml1 is other.ml1 is env.benchmark  # built once per process
     env.reset(seed=1)
     train, test = env.sample_tasks(30), env.sample_tasks(30, split="test")
     train_ids = {id(t) for t in env.ml1.train_tasks}
@@ -86,3 +86,59 @@ def test_maml_meta_trains_on_ml1_reach():
     )
     model.learn(n_meta_iterations=1)
     assert model.num_timesteps == 2 * 2 * 1 * 500
+
+
+def test_ml10_trains_on_ten_skills_and_tests_on_five_held_out_ones():
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("MetaWorldML10-v0")
+    assert env.spec.max_episode_steps == 500
+    ml10 = env.unwrapped
+    check_env(ml10, skip_render_check=True)
+    assert ml10.benchmark is gym.make("MetaWorldML10-v0").unwrapped.benchmark  # built once per process
+    ml10.reset(seed=2)
+    train, test = ml10.sample_tasks(200), ml10.sample_tasks(100, split="test")
+    train_skills, test_skills = {t.env_name for t in train}, {t.env_name for t in test}
+    assert train_skills == set(ml10.benchmark.train_classes) and len(train_skills) == 10
+    assert test_skills == set(ml10.benchmark.test_classes) and len(test_skills) == 5
+    assert not train_skills & test_skills
+    ml10.reset(seed=2)
+    assert [id(t) for t in ml10.sample_tasks(200)] == [id(t) for t in train]  # seeded
+
+    # Setting a task switches to its skill's env; a skill's env is built once and kept.
+    first, other = train[0], next(t for t in test if t.env_name != train[0].env_name)
+    for task in (first, other):
+        ml10.reset_task(task)
+        obs, _ = ml10.reset(seed=0)
+        assert (
+            type(ml10.metaworld_env)
+            is {**ml10.benchmark.train_classes, **ml10.benchmark.test_classes}[task.env_name]
+        )
+        assert ml10.observation_space.contains(obs)
+    kept = ml10.metaworld_env
+    ml10.reset_task(first)
+    ml10.reset()
+    ml10.reset_task(other)
+    ml10.reset()
+    assert ml10.metaworld_env is kept
+    with pytest.raises(ValueError, match="not a task of ML10"):
+        ml10.reset_task(ml10.benchmark)
+
+
+def test_maml_meta_trains_on_ml10_and_adapts_to_a_held_out_skill():
+    from sb3_maml import MAML, evaluate_adaptation
+
+    model = MAML(
+        "MlpPolicy",
+        "MetaWorldML10-v0",
+        meta_batch_size=2,
+        fast_batch_size=1,
+        policy_kwargs=dict(net_arch=dict(pi=[16], vf=[])),
+        seed=0,
+    )
+    model.learn(n_meta_iterations=1)
+    assert model.num_timesteps == 2 * 2 * 1 * 500
+    tasks = model.get_env().env_method("sample_tasks", 1, "test", indices=[0])[0]
+    assert tasks[0].env_name in model.get_env().get_attr("benchmark", indices=[0])[0].test_classes
+    result = evaluate_adaptation(model, tasks, num_steps=(0, 1))
+    assert set(result) == {0, 1} and all(0 <= result[k]["success_rate"] <= 1 for k in (0, 1))

@@ -195,6 +195,7 @@ BENCHMARK_RECIPES = {
     "maml_ant_vel": "mujoco",
     "maml_ant_dir": "mujoco",
     "maml_ml1_reach": "metaworld",
+    "maml_ml10": "metaworld",
 }
 
 

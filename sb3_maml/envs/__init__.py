@@ -6,8 +6,9 @@ never imports it (an unregistered id finds it through the ``gymnasium.envs`` ent
 - ``HalfCheetahVel-v0``, ``HalfCheetahDir-v0``, ``AntVel-v0``, ``AntDir-v0``: the MAML paper's locomotion
   families on gymnasium's MuJoCo v5 envs, horizon 200 (``locomotion.py``; the ``mujoco`` extra). Their
   module is imported by ``gym.make`` only, so registering them needs no MuJoCo.
-- ``MetaWorldML1-v0`` (``task_name=``, e.g. ``"reach-v3"``): a Meta-World ML1 benchmark with its own train
-  and test tasks, horizon 500 (``metaworld_ml1.py``; the ``metaworld`` extra).
+- ``MetaWorldML1-v0`` (``task_name=``, e.g. ``"reach-v3"``) and ``MetaWorldML10-v0``: Meta-World's ML1 and
+  ML10 benchmarks with their own train and test tasks, horizon 500 (``metaworld_benchmarks.py``; the
+  ``metaworld`` extra).
 """
 
 from gymnasium.envs.registration import register, registry
@@ -23,9 +24,12 @@ for _name in ("HalfCheetahVel", "HalfCheetahDir", "AntVel", "AntDir"):
     if f"{_name}-v0" not in registry:
         register(id=f"{_name}-v0", entry_point=f"sb3_maml.envs.locomotion:{_name}Env", max_episode_steps=200)
 
-if "MetaWorldML1-v0" not in registry:
-    register(
-        id="MetaWorldML1-v0", entry_point="sb3_maml.envs.metaworld_ml1:MetaWorldML1Env", max_episode_steps=500
-    )
+for _name in ("ML1", "ML10"):
+    if f"MetaWorld{_name}-v0" not in registry:
+        register(
+            id=f"MetaWorld{_name}-v0",
+            entry_point=f"sb3_maml.envs.metaworld_benchmarks:MetaWorld{_name}Env",
+            max_episode_steps=500,
+        )
 
 __all__ = ["Navigation2DEnv", "Navigation2DVecEnv"]
