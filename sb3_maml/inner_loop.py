@@ -2,7 +2,8 @@
 and evaluation all step through ``InnerLoop.step``.
 
 theta^{k+1} = theta^k - alpha grad L_in(theta^k; D^k) per task, with the inner loss of ``objectives.py``
-on the batch D^k sampled with theta^k, differentiated by the model's one ``Derivatives`` engine.
+on the batch D^k sampled with theta^k, differentiated by the model's one ``Derivatives`` engine. alpha is
+a float, or a vector [P] of per-parameter step sizes (Meta-SGD, ``MAML(learn_fast_lr=True)``).
 """
 
 from __future__ import annotations
@@ -21,20 +22,22 @@ from sb3_maml.returns import Batch
 class InnerStep:
     """One inner step of every task: the ``batch`` it was taken on, the parameters ``params`` [M, P] it
     started from (where the batch was sampled), the sampler's log-probabilities ``old_log_prob`` [M, N],
-    the parameters ``adapted`` [M, P] it gave and, if kept, the inner loss's Hessian product at
-    ``params``."""
+    the parameters ``adapted`` [M, P] it gave, the inner loss's ``gradient`` [M, P] at ``params`` and, if
+    kept, its Hessian product there."""
 
     batch: Batch
     params: th.Tensor
     old_log_prob: th.Tensor
     adapted: th.Tensor
+    gradient: th.Tensor
     curvature: Curvature | None = None
 
 
 class InnerLoop:
-    """Policy-gradient inner steps of step size ``fast_lr`` on the inner loss ``inner_loss``."""
+    """Policy-gradient inner steps of step size ``fast_lr`` (a float, or per-parameter [P]) on the inner
+    loss ``inner_loss``."""
 
-    def __init__(self, derivatives: Derivatives, fast_lr: float, inner_loss: str) -> None:
+    def __init__(self, derivatives: Derivatives, fast_lr: float | th.Tensor, inner_loss: str) -> None:
         self.derivatives = derivatives
         self.fast_lr = fast_lr
         self.inner_loss = inner_loss
@@ -57,7 +60,8 @@ class InnerLoop:
             params = params.expand(batch.obs.shape[0], -1)
         pass_ = self.derivatives.gradient(params, batch, self.loss(batch, old_log_prob), keep=keep_curvature)
         old = pass_.log_prob if old_log_prob is None else old_log_prob
-        return InnerStep(batch, params, old, (params - self.fast_lr * pass_.grad).detach(), pass_.curvature)
+        grad = pass_.grad.detach()
+        return InnerStep(batch, params, old, (params - self.fast_lr * grad).detach(), grad, pass_.curvature)
 
     def adapt(self, theta: th.Tensor, steps: Sequence[InnerStep]) -> th.Tensor:
         """The adapted parameters [M, P] from any ``theta`` [P], redoing ``steps`` on their batches (with

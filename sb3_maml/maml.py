@@ -132,6 +132,13 @@ class MAML(BaseAlgorithm):
         one (``sb3_vec_env_cls``, as ``CarmlNavEnv`` does; see ``sb3_maml.vec_envs``), otherwise
         ``fast_batch_size`` envs in ``vec_env_cls``
     :param fast_lr: inner-loop step size alpha; a float or a schedule of the remaining progress
+    :param learn_fast_lr: Meta-SGD (Li et al. 2017, https://arxiv.org/abs/1707.09835): one inner step size
+        per actor parameter, starting at ``fast_lr`` (a float then) and meta-learned with the parameters:
+        after each TRPO step, one Adam step on their logarithms (so they stay positive) along the exact
+        derivative of the same surrogate. Kept in the policy (``policy.log_fast_lr``), so zips carry them
+    :param fast_lr_learning_rate: Adam's step size on the log step sizes (``learn_fast_lr``): a bound of
+        about this fraction on each step size's change per meta-iteration, small enough to leave the
+        TRPO step's trust region about as it is
     :param num_inner_steps: number of inner policy-gradient steps (each on freshly sampled episodes);
         0 trains the meta-policy itself with TRPO on the task distribution, the MAML paper's
         "pretrained" baseline (evaluate it with ``adapt(task, num_steps=1)``: the same inner step)
@@ -194,6 +201,8 @@ class MAML(BaseAlgorithm):
         policy: str | type[MAMLPolicy],
         env: GymEnv | str | None,
         fast_lr: float | Schedule = 0.1,
+        learn_fast_lr: bool = False,
+        fast_lr_learning_rate: float = 0.01,
         num_inner_steps: int = 1,
         meta_batch_size: int = 20,
         fast_batch_size: int = 20,
@@ -259,6 +268,9 @@ class MAML(BaseAlgorithm):
             supported_action_spaces=(spaces.Box,),
         )
         self.fast_lr = fast_lr
+        self.learn_fast_lr = learn_fast_lr
+        self.fast_lr_learning_rate = float(fast_lr_learning_rate)
+        self.fast_lr_optimizer: th.optim.Adam | None = None
         self.num_inner_steps = num_inner_steps
         self.meta_batch_size = meta_batch_size
         self.fast_batch_size = fast_batch_size
@@ -316,6 +328,12 @@ class MAML(BaseAlgorithm):
                 f"curvature_dtype={self.curvature_dtype!r} needs the closed-form derivatives: an actor "
                 "MLP of Linear and ReLU / Tanh / Identity layers"
             )
+        self.fast_lr_optimizer = None
+        if self.learn_fast_lr:  # a Parameter, not a buffer: dtype and device moves keep Adam's reference
+            n_params = self.policy.get_flat_actor_params().numel()
+            log_fast_lr = th.full((n_params,), float(np.log(self.fast_lr)), device=self.device)
+            self.policy.log_fast_lr = th.nn.Parameter(log_fast_lr, requires_grad=False)
+            self.fast_lr_optimizer = th.optim.Adam([self.policy.log_fast_lr], lr=self.fast_lr_learning_rate)
         self.value_baseline = None
         if "value_net" in self._baselines():
             self.value_baseline = ValueBaseline(
@@ -334,20 +352,29 @@ class MAML(BaseAlgorithm):
         ``vf_learning_rate`` (Adam's saved state would bring back the saved one)."""
         if isinstance(load_path_or_dict, dict):
             params = dict(load_path_or_dict)
-            if self.value_baseline is None:
-                params.pop("value_baseline.optimizer", None)
-            elif "value_baseline.optimizer" not in params:
-                exact_match = False  # saved with the linear baseline: a fresh optimizer
+            for name, owner in (
+                ("value_baseline.optimizer", self.value_baseline),
+                ("fast_lr_optimizer", self.fast_lr_optimizer),
+            ):
+                if owner is None:
+                    params.pop(name, None)
+                elif name not in params:
+                    exact_match = False  # saved without it: a fresh optimizer
             load_path_or_dict = params
         super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
         if self.value_baseline is not None:
             for group in self.value_baseline.optimizer.param_groups:
                 group["lr"] = self.vf_learning_rate
+        if self.fast_lr_optimizer is not None:
+            for group in self.fast_lr_optimizer.param_groups:
+                group["lr"] = self.fast_lr_learning_rate
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
         if self.value_baseline is not None:  # Adam's moments: a resumed run fits on as it would have
             state_dicts = [*state_dicts, "value_baseline.optimizer"]
+        if self.fast_lr_optimizer is not None:
+            state_dicts = [*state_dicts, "fast_lr_optimizer"]
         return state_dicts, variables
 
     def save(
@@ -556,10 +583,16 @@ class MAML(BaseAlgorithm):
 
     def inner_loop(self, fast_lr: float | None = None) -> InnerLoop:
         """The inner loop with this model's derivative engine and inner loss, at ``fast_lr`` (default: the
-        schedule's current value): what training, ``adapt`` and evaluation all adapt with."""
-        if fast_lr is None:
-            fast_lr = float(self.lr_schedule(self._current_progress_remaining))
-        return InnerLoop(self.derivatives, fast_lr, self.inner_loss)
+        learned per-parameter step sizes with ``learn_fast_lr``, else the schedule's current value): what
+        training, ``adapt`` and evaluation all adapt with."""
+        step_size: float | th.Tensor
+        if fast_lr is not None:
+            step_size = fast_lr
+        elif self.learn_fast_lr:
+            step_size = self.policy.log_fast_lr.detach().exp()
+        else:
+            step_size = float(self.lr_schedule(self._current_progress_remaining))
+        return InnerLoop(self.derivatives, step_size, self.inner_loss)
 
     def train(self, objective: MetaObjective) -> None:
         """One TRPO step on ``objective``, the current meta-iteration's meta-objective."""
@@ -583,6 +616,8 @@ class MAML(BaseAlgorithm):
             self.policy.set_flat_actor_params(result.params)
         elif result.nonfinite:
             warnings.warn(f"MAML: TRPO step rejected ({result.reason}); parameters restored", stacklevel=2)
+        if self.fast_lr_optimizer is not None:
+            self._step_fast_lr(objective.fast_lr_gradient())
         self._n_updates += 1
         self.logger.record("train/kl", result.kl)
         self.logger.record("train/surrogate_before", loss_before)
@@ -593,6 +628,22 @@ class MAML(BaseAlgorithm):
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if not result.accepted:
             self.logger.record("train/rejected_because", result.reason, exclude="tensorboard")
+
+    def _step_fast_lr(self, gradient: th.Tensor) -> None:
+        """Meta-SGD's step: Adam on log alpha along d surrogate / d log alpha = alpha * d surrogate / d alpha
+        (skipped, with a warning, if that is not finite)."""
+        log_fast_lr = self.policy.log_fast_lr
+        grad = (gradient * log_fast_lr.detach().exp()).to(log_fast_lr.dtype)
+        if not bool(th.isfinite(grad).all()):
+            warnings.warn("MAML: non-finite step-size gradient; step sizes left unchanged", stacklevel=3)
+            return
+        log_fast_lr.grad = grad
+        self.fast_lr_optimizer.step()
+        log_fast_lr.grad = None
+        alpha = log_fast_lr.detach().exp()
+        self.logger.record("train/fast_lr_mean", float(alpha.mean()))
+        self.logger.record("train/fast_lr_min", float(alpha.min()))
+        self.logger.record("train/fast_lr_max", float(alpha.max()))
 
     def _meta_iteration(self, callback: BaseCallback) -> bool:
         """Sample, adapt, sample again, TRPO; False if a callback stopped training. Data-parallel, this
@@ -985,7 +1036,8 @@ def _as_dtype(name: str | None) -> th.dtype | None:
 
 # What _check_hyperparameters reads: the constructor's arguments, which are also the model's attributes.
 _HYPERPARAMETERS = (
-    "fast_lr", "num_inner_steps", "meta_batch_size", "fast_batch_size", "gamma", "gae_lambda", "max_kl",
+    "fast_lr", "learn_fast_lr", "fast_lr_learning_rate", "num_inner_steps", "meta_batch_size",
+    "fast_batch_size", "gamma", "gae_lambda", "max_kl",
     "cg_iters", "cg_damping", "ls_max_steps", "ls_backtrack_ratio", "inner_loss", "baseline",
     "valid_baseline", "vf_learning_rate", "vf_epochs", "vf_batch_size", "cg_subsample", "torch_threads",
 )  # fmt: skip
@@ -996,6 +1048,13 @@ def _check_hyperparameters(args: dict[str, Any]) -> None:
     fast_lr = args["fast_lr"]
     if not callable(fast_lr) and not (_is_real(fast_lr) and 0 < fast_lr < np.inf):
         raise ValueError(f"fast_lr must be a positive finite float or a schedule, got {fast_lr!r}")
+    if not isinstance(args["learn_fast_lr"], (bool, np.bool_)):
+        raise TypeError(f"learn_fast_lr must be a bool, got {args['learn_fast_lr']!r}")
+    if args["learn_fast_lr"] and callable(fast_lr):
+        raise ValueError("learn_fast_lr needs a float fast_lr (the step sizes' start), not a schedule")
+    meta_lr = args["fast_lr_learning_rate"]
+    if not (_is_real(meta_lr) and 0 < meta_lr < np.inf):
+        raise ValueError(f"fast_lr_learning_rate must be a positive finite float, got {meta_lr!r}")
     counts = ("meta_batch_size", "fast_batch_size", "cg_iters", "ls_max_steps", "vf_epochs", "vf_batch_size")
     for name in ("num_inner_steps", *counts):
         value, low = args[name], 0 if name == "num_inner_steps" else 1

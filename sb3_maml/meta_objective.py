@@ -2,7 +2,7 @@
 
 For tasks i with inner batches D_i^0..D_i^{K-1} and a validation batch D_i' (sampled with the adapted
 parameters), the adaptation is theta_i^{k+1} = theta_i^k - alpha grad L_in(theta_i^k; D_i^k),
-theta_i^0 = theta (``InnerLoop``), and the outer (TRPO) problem is
+theta_i^0 = theta (``InnerLoop``; alpha a float or per-parameter), and the outer (TRPO) problem is
 
     min_theta mean_i surrogate(theta_i^K(theta); D_i')  s.t.  mean_i KL(pi_old || pi_theta_i^K) <= delta.
 
@@ -10,11 +10,12 @@ theta_i^0 = theta (``InnerLoop``), and the outer (TRPO) problem is
 
 Hessian-vector products of the mean KL. At theta_old the KL's gradient with respect to the adapted
 parameters is zero, so its Hessian through the adaptation is exactly J^T F J, with J = d theta'/d theta
-= prod_k (I - alpha H_k) (H_k the inner-loss Hessian at step k) and F the Fisher matrix (the KL's
-Hessian) at theta'. A product therefore costs two inner-loss HVPs per step and one Fisher-vector
-product (Gauss-Newton form, exact at theta_old), on what the inner steps kept at theta_old, reused by
-every conjugate-gradient iteration. With ``first_order`` the inner gradients are constants, J = I and F
-alone remains. Every derivative comes from the inner loop's one ``Derivatives`` engine.
+= prod_k (I - alpha H_k) (H_k the inner-loss Hessian at step k; I - diag(alpha) H_k with per-parameter
+alpha) and F the Fisher matrix (the KL's Hessian) at theta'. A product therefore costs two inner-loss HVPs
+per step and one Fisher-vector product (Gauss-Newton form, exact at theta_old), on what the inner steps
+kept at theta_old, reused by every conjugate-gradient iteration. With ``first_order`` the inner
+gradients are constants, J = I and F alone remains. Every derivative comes from the inner loop's one
+``Derivatives`` engine.
 
 Data-parallel (``ranks``, see ``distributed``): each rank holds a block of the meta-batch's tasks; the
 task weights count the tasks with data on all ranks, and the gradient, every KL-Hessian-vector product
@@ -108,6 +109,7 @@ class MetaObjective:
         self._old_log_std = adapted[:, self.engine.log_std_slice]
         self._curvatures = curvatures
         self._gradient = ranks.sum(self._jacobian_vp(pass_.grad, transpose=True).sum(0))
+        self._fast_lr_gradient = ranks.sum(self._step_size_gradient(pass_.grad))
         ones = th.ones_like(self._old_log_prob)
         (self.loss_old,) = ranks.sums([surrogate_loss(ones, ones, v.advantages, v.mask) @ self.task_weight])
 
@@ -140,10 +142,25 @@ class MetaObjective:
             self._curvatures = curvatures
         return self.valid_batch.subsample_episodes(fraction, keys[-1])[0]
 
+    def _step_size_gradient(self, outer: th.Tensor) -> th.Tensor:
+        """d surrogate / d alpha [P] per parameter from d surrogate / d theta^K [M, P]: theta^{k+1} depends
+        on alpha through -alpha * g_k, whose effect reaches theta^K through the later steps' Jacobians."""
+        total = th.zeros_like(outer[0])
+        for k in range(len(self.steps) - 1, -1, -1):
+            total = total - (self.steps[k].gradient * outer).sum(0)
+            if k > 0 and not self.first_order:
+                outer = self._step_jacobian_vp(k, outer, transpose=True)
+        return total
+
     # --- values ----------------------------------------------------------------------------------
     def gradient(self) -> th.Tensor:
         """d surrogate / d theta at theta_old, through the adaptation, [P]."""
         return self._gradient
+
+    def fast_lr_gradient(self) -> th.Tensor:
+        """d surrogate / d alpha at theta_old, one entry per parameter [P] (their sum is the derivative in a
+        scalar alpha): what Meta-SGD steps the step sizes with."""
+        return self._fast_lr_gradient
 
     @th.no_grad()
     def loss_and_kl(self, theta: th.Tensor) -> tuple[float, float]:
@@ -161,13 +178,21 @@ class MetaObjective:
 
     # --- curvature -------------------------------------------------------------------------------
     def _jacobian_vp(self, vectors: th.Tensor, transpose: bool) -> th.Tensor:
-        """J v (or J^T v) per task with J = prod_k (I - alpha H_k); each factor is symmetric."""
+        """J v (or J^T v) per task with J = prod_k (I - alpha H_k)."""
         if self.first_order:
             return vectors
         order = range(len(self._curvatures) - 1, -1, -1) if transpose else range(len(self._curvatures))
         for k in order:
-            vectors = vectors - self.inner_loop.fast_lr * self._curvatures[k](vectors)
+            vectors = self._step_jacobian_vp(k, vectors, transpose)
         return vectors
+
+    def _step_jacobian_vp(self, k: int, vectors: th.Tensor, transpose: bool) -> th.Tensor:
+        """(I - diag(alpha) H_k) v, or its transpose (I - H_k diag(alpha)) v (H_k is symmetric)."""
+        alpha = self.inner_loop.fast_lr
+        if isinstance(alpha, th.Tensor):
+            alpha = alpha.to(vectors.dtype)
+        hessian = self._curvatures[k]
+        return vectors - (hessian(alpha * vectors) if transpose else alpha * hessian(vectors))
 
     def fisher_vp(self, vectors: th.Tensor) -> th.Tensor:
         """Per-task Hessian of the KL at theta'_old times vectors [M, P]."""

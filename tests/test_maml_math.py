@@ -64,18 +64,33 @@ def make_objective(
     inner_batches: list[Batch],
     valid: Batch,
     closed_form: bool | None = None,
+    alpha: float | th.Tensor = ALPHA,
     **kwargs,
 ) -> MetaObjective:
-    loop = InnerLoop(derivatives_for(policy, closed_form), ALPHA, kind)
+    loop = InnerLoop(derivatives_for(policy, closed_form), alpha, kind)
     theta = policy.get_flat_actor_params()
     return objective_from_batches(loop, theta, inner_batches, valid, first_order, **kwargs)
 
 
-def build_objective(kind: str, first_order: bool, n_steps: int = 1, seed: int = 0):
+def per_parameter_alpha(policy: MAMLPolicy) -> th.Tensor:
+    """Meta-SGD's step sizes: one per parameter, spread around ALPHA."""
+    g = th.Generator().manual_seed(7)
+    n = policy.get_flat_actor_params().numel()
+    return ALPHA * th.exp(0.5 * th.randn(n, generator=g, dtype=th.float64))
+
+
+def build_objective(
+    kind: str, first_order: bool, n_steps: int = 1, seed: int = 0, per_parameter: bool = False
+):
     policy = small_policy(seed)
     theta = policy.get_flat_actor_params()
     inner = [random_batch(seed + 10 + k) for k in range(n_steps)]
-    return policy, theta, make_objective(policy, kind, first_order, inner, random_batch(seed + 99))
+    alpha = per_parameter_alpha(policy) if per_parameter else ALPHA
+    return (
+        policy,
+        theta,
+        make_objective(policy, kind, first_order, inner, random_batch(seed + 99), alpha=alpha),
+    )
 
 
 def reference_adapt(
@@ -83,7 +98,7 @@ def reference_adapt(
 ) -> th.Tensor:
     """theta'(theta) written out: K plain gradient steps on the stored inner batches."""
     params = theta.expand(N_TASKS, -1)
-    kind = objective.inner_loop.inner_loss
+    kind, alpha = objective.inner_loop.inner_loss, objective.inner_loop.fast_lr
     with th.enable_grad():
         for step in objective.steps:
             batch, old = step.batch, step.old_log_prob
@@ -92,7 +107,7 @@ def reference_adapt(
             lp = log_prob(policy, params, batch)
             loss = inner_loss(lp, old, batch.advantages, batch.mask, kind).sum()
             (grad,) = th.autograd.grad(loss, params, create_graph=create_graph)
-            params = params - ALPHA * grad
+            params = params - alpha * grad
     return params if create_graph else params.detach()
 
 
@@ -110,9 +125,12 @@ def central_difference(fn, x: th.Tensor, v: th.Tensor, eps: float = 1e-5) -> th.
     return (fn(x + eps * v) - fn(x - eps * v)) / (2 * eps)
 
 
-@pytest.mark.parametrize(("kind", "n_steps"), [("reinforce", 1), ("lvc", 1), ("lvc", 2)])
-def test_kl_hvp_matches_finite_difference_of_the_gradient(kind, n_steps):
-    policy, theta, objective = build_objective(kind, first_order=False, n_steps=n_steps)
+@pytest.mark.parametrize(
+    ("kind", "n_steps", "per_parameter"),
+    [("reinforce", 1, False), ("lvc", 1, False), ("lvc", 2, False), ("lvc", 2, True)],
+)
+def test_kl_hvp_matches_finite_difference_of_the_gradient(kind, n_steps, per_parameter):
+    policy, theta, objective = build_objective(kind, False, n_steps, per_parameter=per_parameter)
     g = th.Generator().manual_seed(1)
     v = th.randn(theta.shape, generator=g, dtype=th.float64)
     theta_old = theta.detach()
@@ -128,17 +146,45 @@ def test_kl_hvp_matches_finite_difference_of_the_gradient(kind, n_steps):
     hvp = objective.kl_hvp(v)
     assert th.linalg.norm(hvp - fd) / th.linalg.norm(fd) < 1e-4
     # The second-order term matters: the Fisher alone (first-order curvature) is measurably different.
-    _, _, first = build_objective(kind, first_order=True, n_steps=n_steps)
+    _, _, first = build_objective(kind, True, n_steps, per_parameter=per_parameter)
     assert th.linalg.norm(first.kl_hvp(v) - fd) / th.linalg.norm(fd) > 1e-3
 
 
-@pytest.mark.parametrize("kind", ["reinforce", "lvc"])
-def test_meta_gradient_matches_finite_difference_of_the_loss(kind):
-    _, theta, objective = build_objective(kind, first_order=False)
+@pytest.mark.parametrize(("kind", "per_parameter"), [("reinforce", False), ("lvc", False), ("lvc", True)])
+def test_meta_gradient_matches_finite_difference_of_the_loss(kind, per_parameter):
+    _, theta, objective = build_objective(kind, first_order=False, per_parameter=per_parameter)
     g = th.Generator().manual_seed(2)
     v = th.randn(theta.shape, generator=g, dtype=th.float64)
     fd = central_difference(lambda p: objective.loss_and_kl(p)[0], theta, v, eps=1e-6)
     assert objective.gradient() @ v == pytest.approx(fd, rel=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("kind", "n_steps", "first_order", "per_parameter"),
+    [
+        ("reinforce", 1, False, True),
+        ("lvc", 2, False, True),
+        ("lvc", 1, True, True),
+        ("lvc", 2, False, False),
+    ],
+)
+def test_step_size_gradient_matches_finite_difference_of_the_loss(kind, n_steps, first_order, per_parameter):
+    """Meta-SGD's derivative: the surrogate as a function of the step sizes alone (theta fixed, the same
+    inner batches), differentiated numerically; a scalar alpha's derivative is the entries' sum."""
+    policy, theta, objective = build_objective(kind, first_order, n_steps, per_parameter=per_parameter)
+    loop = objective.inner_loop
+    alpha = loop.fast_lr if per_parameter else th.full_like(theta, ALPHA)
+    u = th.randn(theta.shape, generator=th.Generator().manual_seed(3), dtype=th.float64)
+
+    def loss_at(step_sizes: th.Tensor) -> th.Tensor:
+        objective.inner_loop = InnerLoop(loop.derivatives, step_sizes, loop.inner_loss)
+        return th.tensor(objective.loss_and_kl(theta)[0], dtype=th.float64)
+
+    fd = central_difference(loss_at, alpha, u * alpha, eps=1e-5)
+    assert objective.fast_lr_gradient() @ (u * alpha) == pytest.approx(float(fd), rel=1e-5)
+    if n_steps == 2:  # the first step's effect through the second step's Jacobian matters
+        _, _, first = build_objective(kind, True, n_steps, per_parameter=per_parameter)
+        assert first.fast_lr_gradient() @ (u * alpha) != pytest.approx(float(fd), rel=1e-3)
 
 
 @pytest.mark.parametrize("closed_form", [True, False])
