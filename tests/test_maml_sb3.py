@@ -170,11 +170,16 @@ np.save(sys.argv[2], model.policy.get_flat_actor_params().numpy())
 """
 
 
-@pytest.mark.parametrize("baseline", ["linear", "value_net"])
-def test_resume_in_a_fresh_process_is_exact(tmp_path, baseline):
+@pytest.mark.parametrize(
+    ("baseline", "learn_fast_lr"), [("linear", False), ("value_net", False), ("linear", True)]
+)
+def test_resume_in_a_fresh_process_is_exact(tmp_path, baseline, learn_fast_lr):
     """4 meta-iterations straight == 2, save, load in a fresh process, 2 more (reset_num_timesteps=False):
-    the zip carries the generators (global and the env's) and the value net's optimizer."""
-    kwargs = dict(baseline=baseline, policy_kwargs=dict(net_arch=dict(pi=[16], vf=[16])))
+    the zip carries the generators (global and the env's), the value net's optimizer and Meta-SGD's step
+    sizes with their optimizer."""
+    kwargs = dict(
+        baseline=baseline, learn_fast_lr=learn_fast_lr, policy_kwargs=dict(net_arch=dict(pi=[16], vf=[16]))
+    )
     straight = tiny_model(seed=3, **kwargs)
     straight.learn(4 * STEPS_PER_ITERATION)
     half = tiny_model(seed=3, **kwargs)
@@ -187,6 +192,43 @@ def test_resume_in_a_fresh_process_is_exact(tmp_path, baseline):
     subprocess.run([sys.executable, "-c", RESUME_SCRIPT, half_zip, out, tests, more], check=True, env=env)
     expected = straight.policy.get_flat_actor_params().numpy()
     np.testing.assert_array_equal(np.load(out), expected)
+
+
+def test_meta_sgd_learns_per_parameter_step_sizes_that_adapt_and_load(tmp_path):
+    model = tiny_model(seed=0, learn_fast_lr=True, fast_lr=0.1, fast_lr_learning_rate=0.05)
+    start = model.policy.log_fast_lr.detach().exp().clone()
+    assert th.allclose(start, th.full_like(start, 0.1))
+    assert th.equal(model.inner_loop().fast_lr, start)  # what training and adaptation step with
+    logs = capture_logs(model)
+    model.learn(3 * STEPS_PER_ITERATION)
+    alpha = model.policy.log_fast_lr.detach().exp()
+    assert alpha.shape == model.policy.get_flat_actor_params().shape
+    ratio = alpha / start
+    # Adam's steps: different per parameter, each within about 5 % per iteration.
+    assert (
+        ratio.std() > 0 and ratio.max() <= np.exp(3 * 0.05) + 1e-6 and ratio.min() >= np.exp(-3 * 0.05) - 1e-6
+    )
+    assert logs.rows[-1]["train/fast_lr_mean"] == pytest.approx(float(alpha.mean()))
+    assert logs.rows[-1]["train/fast_lr_min"] == pytest.approx(float(alpha.min()))
+    task = model.sample_tasks(1)[0]
+    model.save(tmp_path / "sgd.zip")
+    loaded = MAML.load(tmp_path / "sgd.zip", env=Navigation2DVecEnv(4))
+    assert loaded.learn_fast_lr and th.equal(loaded.policy.log_fast_lr, model.policy.log_fast_lr)
+    # Test-time adaptation steps each parameter by its own learned size: theta - alpha * g.
+    from sb3_maml.adaptation import adaptation_path
+
+    path = list(adaptation_path(loaded, loaded.get_env(), [task], 1, sample_last=False))
+    (_, theta, episodes), (_, adapted, _) = path
+    batch = loaded.process_episodes(episodes)
+    gradient = loaded.inner_loop().step(theta, batch).gradient
+    th.testing.assert_close(adapted, theta - alpha * gradient)
+    assert not th.allclose(adapted, theta - alpha.mean() * gradient)
+    with pytest.raises(ValueError, match="learn_fast_lr needs a float fast_lr"):
+        tiny_model(learn_fast_lr=True, fast_lr=lambda progress: 0.1 * progress)
+    with pytest.raises(ValueError, match="fast_lr_learning_rate"):
+        tiny_model(learn_fast_lr=True, fast_lr_learning_rate=0.0)
+    with pytest.raises(TypeError, match="learn_fast_lr"):
+        tiny_model(learn_fast_lr="yes")
 
 
 def test_a_save_removes_what_killed_saves_of_the_same_file_left(tmp_path):
