@@ -62,6 +62,7 @@ def main() -> None:
         baseline="value_net",  # the fit on every rank's steps, gathered
         vf_batch_size=64,  # several minibatches per epoch: their shuffle must be the same on every rank
         cg_subsample=0.5,  # per-task curvature subsets
+        learn_fast_lr=True,  # Meta-SGD's step-size gradient, summed over ranks
         policy_kwargs=dict(net_arch=dict(pi=[16, 16], vf=[16])),
         tensorboard_log=str(args.out / "tb"),
         seed=7,
