@@ -320,12 +320,11 @@ def test_evaluate_adaptation_reports_per_step_count():
 
 
 class NaNValidationMAML(MAML):
-    """Poisons the advantages of every validation batch (the second batch of each meta-iteration)."""
+    """Poisons the advantages of every validation batch."""
 
-    def process_episodes(self, episodes):
-        batch = super().process_episodes(episodes)
-        self._calls = getattr(self, "_calls", 0) + 1
-        if self._calls % 2 == 0:
+    def process_episodes(self, episodes, valid=False):
+        batch = super().process_episodes(episodes, valid)
+        if valid:
             batch.advantages = batch.advantages * float("nan")
         return batch
 
