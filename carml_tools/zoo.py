@@ -50,13 +50,15 @@ def register_maml() -> None:
 
 def sample_maml_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """rl_zoo3's optuna sampler for MAML (``-optimize``): the levers that mattered on CarmlNav (README):
-    the inner step, the trust region, the action noise and the advantages' bias-variance trade-off.
+    the inner step (its size, and whether Meta-SGD learns one per parameter), the trust region, the action
+    noise and the advantages' bias-variance trade-off.
     The network stays the paper's 2x100 ReLU. rl_zoo3's objective is its ``TrialEvalCallback``, which
     scores the meta-policy before adaptation; rank the best trials again with ``carml_tools.evaluate``."""
     del n_actions, n_envs, additional_args
     return convert_maml_params(
         {
             "fast_lr": trial.suggest_float("fast_lr", 0.005, 0.3, log=True),
+            "learn_fast_lr": trial.suggest_categorical("learn_fast_lr", [False, True]),
             "max_kl": trial.suggest_float("max_kl", 0.005, 0.1, log=True),
             "log_std_init": trial.suggest_float("log_std_init", -1.5, 0.0),
             "one_minus_gae_lambda": trial.suggest_float("one_minus_gae_lambda", 0.01, 0.2, log=True),
@@ -72,6 +74,7 @@ def convert_maml_params(sampled: dict[str, Any]) -> dict[str, Any]:
 
     return {
         "fast_lr": sampled["fast_lr"],
+        "learn_fast_lr": bool(sampled.get("learn_fast_lr", False)),
         "max_kl": sampled["max_kl"],
         "gae_lambda": 1 - sampled["one_minus_gae_lambda"],
         "gamma": 1 - sampled["one_minus_gamma"],

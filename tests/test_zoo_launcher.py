@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
@@ -37,6 +38,7 @@ def test_optuna_sampler_gives_valid_maml_arguments():
     trial = optuna.trial.FixedTrial(
         {
             "fast_lr": 0.05,
+            "learn_fast_lr": True,
             "max_kl": 0.02,
             "log_std_init": -0.5,
             "one_minus_gae_lambda": 0.05,
@@ -48,6 +50,9 @@ def test_optuna_sampler_gives_valid_maml_arguments():
     model = MAML("MlpPolicy", carml_envs.CarmlNavVecEnv(4), meta_batch_size=2, fast_batch_size=2, **params)
     assert model.policy.log_std.detach().numpy() == pytest.approx([-0.5, -0.5])
     assert model.fast_lr == 0.05 and model.max_kl == 0.02
+    assert model.learn_fast_lr and th.allclose(
+        model.inner_loop().fast_lr, th.full((model.policy.log_fast_lr.numel(),), 0.05)
+    )
 
 
 def test_rl_zoo3_optimize_runs_maml_trials_scored_on_the_yamls_env(tmp_path):
