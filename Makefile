@@ -47,6 +47,9 @@ EXP ?= td3_exp1
 SEED ?= 0
 ZOO_FLAGS ?=
 EXP_ALGO = $(firstword $(subst _, ,$(EXP)))
+# maml_warm starts from a trained pretrained baseline (rl_zoo3's -i): the shipped one unless INIT=... .
+INIT ?= trained_agents/pretrained/CarmlNav-v0_1/CarmlNav-v0.zip
+ZOO_INIT = $(if $(filter maml_warm,$(EXP)),-i $(INIT))
 # The env is the YAML's top-level key (rl_zoo3's format): CarmlNav from carml_envs, the standard meta-RL
 # benchmarks (maml_navigation2d, maml_halfcheetah_vel, ..., maml_ml1_reach) from sb3_maml.envs.
 EXP_ENV = $(shell sed -n 's/^\([A-Za-z][A-Za-z0-9_-]*-v[0-9][0-9]*\):.*/\1/p' zoo_hparams/$(EXP).yml | head -n 1)
@@ -68,7 +71,7 @@ check-exp:
 
 reproduce: check-exp $(STAMP)
 	$(PY) $(ZOO_TRAIN) --algo $(EXP_ALGO) --env $(EXP_ENV) --gym-packages $(EXP_PACKAGES) \
-		--conf-file zoo_hparams/$(EXP).yml -f logs/$(EXP) -tb runs/$(EXP) --seed $(SEED) --num-threads 1 $(ZOO_EVAL) $(ZOO_FLAGS)
+		--conf-file zoo_hparams/$(EXP).yml -f logs/$(EXP) -tb runs/$(EXP) --seed $(SEED) --num-threads 1 $(ZOO_EVAL) $(ZOO_INIT) $(ZOO_FLAGS)
 
 evaluate: $(STAMP)
 	@test -n "$(MODELS)" || { echo "no model under logs/; run make reproduce first or pass MODELS=path.zip"; exit 2; }
@@ -79,10 +82,11 @@ figures: $(STAMP)
 
 # Copy the latest run of EXP (its final zip, for off-policy algorithms without the critics' weights, see
 # carml_tools.zoo.strip_for_acting; rl_zoo3's config.yml / args.yml; no logs) to
-# trained_agents/<algo>/CarmlNav-v0_1/, the layout `enjoy -f trained_agents --exp-id 1` reads. Only the
+# trained_agents/<algo>/CarmlNav-v0_1/ (maml_warm: maml/CarmlNav-v0_2/), the layout `enjoy -f trained_agents
+# --exp-id N` reads. Only the
 # recommended recipes ship; the copy is built beside the folder and moved in, so a failure keeps the old one.
-SHIP_DIR = trained_agents/$(EXP_ALGO)/CarmlNav-v0_1
-SHIPPABLE = td3 maml pretrained ppo
+SHIP_DIR = trained_agents/$(EXP_ALGO)/CarmlNav-v0_$(if $(filter maml_warm,$(EXP)),2,1)
+SHIPPABLE = td3 maml pretrained ppo maml_warm
 ship: check-exp
 	@test -n "$(filter $(EXP),$(SHIPPABLE))" || { echo "make ship takes EXP in: $(SHIPPABLE)"; exit 2; }; \
 	run=$$(ls -d logs/$(EXP)/$(EXP_ALGO)/CarmlNav-v0_* 2>/dev/null | sort -V | tail -n 1); \

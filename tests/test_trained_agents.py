@@ -20,31 +20,36 @@ SHIPPED = {
 }
 
 
-@pytest.mark.parametrize("algo", sorted(SHIPPED))
-def test_shipped_agent_has_rl_zoo3s_layout(algo):
-    run = AGENTS / algo / "CarmlNav-v0_1"
+# (algo, exp id): maml's run 2 is maml_warm (MAML from the pretrained agent, with Meta-SGD).
+RUNS = [(algo, 1) for algo in sorted(SHIPPED)] + [("maml", 2)]
+
+
+@pytest.mark.parametrize(("algo", "exp_id"), RUNS)
+def test_shipped_agent_has_rl_zoo3s_layout(algo, exp_id):
+    run = AGENTS / algo / f"CarmlNav-v0_{exp_id}"
     assert (run / "CarmlNav-v0.zip").stat().st_size < 1_000_000
     for name in ("config.yml", "args.yml"):
         assert (run / "CarmlNav-v0" / name).is_file()
 
 
-@pytest.mark.parametrize("algo", sorted(SHIPPED))
-def test_shipped_agent_enjoys_in_a_fresh_process(algo):
+@pytest.mark.parametrize(("algo", "exp_id"), RUNS)
+def test_shipped_agent_enjoys_in_a_fresh_process(algo, exp_id):
     command = [sys.executable, *SHIPPED[algo], "--algo", algo, "--env", "CarmlNav-v0"]
-    command += ["--gym-packages", "carml_envs", "-f", str(AGENTS), "--exp-id", "1"]
+    command += ["--gym-packages", "carml_envs", "-f", str(AGENTS), "--exp-id", str(exp_id)]
     command += ["--no-render", "-n", "40", "--deterministic", "--num-threads", "1"]
     out = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
-    assert f"Loading {AGENTS / algo / 'CarmlNav-v0_1' / 'CarmlNav-v0.zip'}" in out.stdout
+    assert f"Loading {AGENTS / algo / f'CarmlNav-v0_{exp_id}' / 'CarmlNav-v0.zip'}" in out.stdout
 
 
-def test_shipped_maml_adapts_in_a_fresh_process():
+@pytest.mark.parametrize("exp_id", [1, 2])
+def test_shipped_maml_adapts_in_a_fresh_process(exp_id):
     # The adapted policy, the result the README reports: one inner step on a held-out layout, then acts.
-    script = """
+    script = f"""
 import numpy as np
 from carml_tools.evaluate import held_out_tasks, saved_env_kwargs
 import carml_envs
-zip_path = "trained_agents/maml/CarmlNav-v0_1/CarmlNav-v0.zip"
+zip_path = "trained_agents/maml/CarmlNav-v0_{exp_id}/CarmlNav-v0.zip"
 kwargs = saved_env_kwargs(zip_path)
 from sb3_maml import MAML
 model = MAML.load(zip_path, env=carml_envs.CarmlNavVecEnv(20, **kwargs), device="cpu")

@@ -23,7 +23,9 @@ from carml_tools.evaluate import saved_env_kwargs
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ("td3_exp1", "td3_exp2", "td3_exp3", "maml_exp1", "maml_exp2", "maml_exp3")
 # The recommended recipes of the README's results (the shipped agents were trained with these).
-RECIPES = ("td3", "maml", "pretrained", "ppo")
+RECIPES = ("td3", "maml", "pretrained", "ppo", "maml_warm")
+# maml_warm starts from the shipped pretrained agent (rl_zoo3's -i, as make reproduce passes it).
+INIT = ["-i", str(ROOT / "trained_agents" / "pretrained" / "CarmlNav-v0_1" / "CarmlNav-v0.zip")]
 HORIZON = 40
 # Shrinks only the budget. MAML's n_timesteps stays large: the YAML's meta-iteration cap, lowered to 2,
 # must end the run.
@@ -76,6 +78,7 @@ def train_command(exp: str) -> list[str]:
         "--num-threads",
         "1",
         *TINY[algo],
+        *(INIT if exp == "maml_warm" else []),
         "--env-kwargs",
         *[f"{k}:{v!r}" for k, v in env_kwargs.items()],
     ]
@@ -124,10 +127,17 @@ def test_recommended_recipe_trains_and_loads_with_its_settings(recipes, exp):
     zip_path = model_zip(recipes, exp)
     assert saved_env_kwargs(zip_path) == {**yaml_env_kwargs(exp), "horizon": HORIZON}
     algo = detect_algo(zip_path)
-    assert algo == {"pretrained": "maml"}.get(exp, exp)
+    assert algo == {"pretrained": "maml", "maml_warm": "maml"}.get(exp, exp)
     model = load_model(zip_path, algo)
     if exp == "pretrained":
         assert model.num_inner_steps == 0 and model.fast_lr == 0.05
+    if exp == "maml_warm":  # the pretrained network (its value head too), now adapted with Meta-SGD
+        assert model.num_inner_steps == 1 and model.learn_fast_lr and model.fast_lr == 0.002
+        assert model.policy.net_arch == dict(pi=[100, 100], vf=[100, 100])
+    dry = subprocess.run(["make", "-n", "reproduce", f"EXP={exp}"], cwd=ROOT, capture_output=True, text=True)
+    assert ("-i trained_agents/pretrained/CarmlNav-v0_1/CarmlNav-v0.zip" in dry.stdout) == (
+        exp == "maml_warm"
+    )
 
 
 @pytest.mark.parametrize("exp", EXPERIMENTS)
