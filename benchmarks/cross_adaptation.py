@@ -1,0 +1,66 @@
+"""Is MAML's adaptation about the layout? Each held-out layout driven by the policy adapted on it, and by
+the policy adapted on another layout.
+
+Usage: ``python benchmarks/cross_adaptation.py MODEL.zip [--n-tasks 100] [--seed 0]``. The evaluation
+protocol of ``carml_tools.evaluate`` (the held-out layouts, the meta-policy's 20 sampled episodes per layout,
+one inner step, then one deterministic episode per layout), scored three ways: by the meta-policy, by the
+policy adapted on the layout itself, and by the policy adapted on the next layout of the list (a fixed
+derangement, so no layout keeps its own). If the cross-adapted policy does as well as the own one, the step
+carries no information about the layout: it is a task-agnostic correction that the 20 episodes' noise
+blurs. One torch thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch as th
+
+from carml_tools.evaluate import (
+    detect_algo,
+    episodes_on_tasks,
+    held_out_tasks,
+    load_model,
+    make_eval_env,
+    per_task_predictor,
+    saved_env_kwargs,
+    summarize,
+)
+from sb3_maml.adaptation import adaptation_path
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("model")
+    parser.add_argument("--n-tasks", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    th.set_num_threads(1)
+    if detect_algo(args.model) != "maml":
+        raise ValueError(f"{args.model} is not a MAML zip")
+    model = load_model(args.model, "maml")
+    env_kwargs = saved_env_kwargs(args.model)
+    tasks = held_out_tasks(args.n_tasks, env_kwargs, args.seed)
+    venv = make_eval_env(len(tasks) * model.fast_batch_size, env_kwargs, args.seed)
+    th.manual_seed(args.seed)
+    path = list(adaptation_path(model, venv, tasks, 1, model.fast_batch_size, sample_last=False))
+    (_, theta, _), (_, adapted, _) = path
+    venv.close()
+    scored = {
+        "meta-policy (before)": theta,
+        "adapted on its own layout": adapted,
+        "adapted on another layout": adapted.roll(1, dims=0),
+    }
+    print(f"{args.model}: {len(tasks)} held-out layouts, deterministic, seed {args.seed}")
+    for name, params in scored.items():
+        episodes = episodes_on_tasks(per_task_predictor(model.policy, params), tasks, env_kwargs, args.seed)
+        rates = summarize(episodes, name, "maml", "1").rates
+        (success, low, high), collision, timeout = rates["success"], rates["collision"], rates["timeout"]
+        print(
+            f"  {name:27s} success {success:.0%} [{low:.0%}, {high:.0%}], collision {collision[0]:.0%}, "
+            f"time-out {timeout[0]:.0%}"
+        )
+
+
+if __name__ == "__main__":
+    main()
