@@ -457,7 +457,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--fast-lr",
         type=float,
         default=None,
-        help="MAML: inner step size at test time (default: the model's fast_lr)",
+        help="MAML: inner step size at test time (default: the model's fast_lr, or its learned "
+        "per-parameter sizes with learn_fast_lr, which a given value replaces)",
     )
     parser.add_argument(
         "--stochastic",

@@ -77,7 +77,8 @@ def evaluate_adaptation(
     :param tasks: tasks to adapt to (e.g. the env's ``sample_tasks(n, split="test")``)
     :param num_steps: the step counts to report (0 is the meta-policy)
     :param n_episodes: episodes per task and per step (default ``model.fast_batch_size``)
-    :param fast_lr: inner step size (default the model's current ``fast_lr``)
+    :param fast_lr: inner step size (default: the model's, its learned per-parameter sizes with
+        ``learn_fast_lr``); a float replaces them
     :param env: env to evaluate in (default the model's env); it must offer the task API
     :return: ``{k: {"mean_return", "std_return", "success_rate", "collision_rate", "n_episodes"}}``;
         a rate is NaN where the env's info has no ``is_success`` / ``collision``

@@ -24,6 +24,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import VecEnv
@@ -134,8 +135,9 @@ class MAML(BaseAlgorithm):
     :param fast_lr: inner-loop step size alpha; a float or a schedule of the remaining progress
     :param learn_fast_lr: Meta-SGD (Li et al. 2017, https://arxiv.org/abs/1707.09835): one inner step size
         per actor parameter, starting at ``fast_lr`` (a float then) and meta-learned with the parameters:
-        after each TRPO step, one Adam step on their logarithms (so they stay positive) along the exact
-        derivative of the same surrogate. Kept in the policy (``policy.log_fast_lr``), so zips carry them
+        after each accepted TRPO step, one Adam step on their logarithms (so they stay positive) along the
+        exact derivative of the same surrogate. Kept in the policy (``policy.log_fast_lr``), so zips carry
+        them, and a loaded zip's ``fast_lr`` is only where they started
     :param fast_lr_learning_rate: Adam's step size on the log step sizes (``learn_fast_lr``): a bound of
         about this fraction on each step size's change per meta-iteration, small enough to leave the
         TRPO step's trust region about as it is
@@ -347,9 +349,13 @@ class MAML(BaseAlgorithm):
         exact_match: bool = True,
         device: th.device | str = "auto",
     ) -> None:
-        """SB3's ``set_parameters``, across baselines: a zip saved with the other baseline loads (the value
-        net's Adam moments start fresh, or are ignored), and the value net's step size is this model's
-        ``vf_learning_rate`` (Adam's saved state would bring back the saved one)."""
+        """SB3's ``set_parameters``, across baselines and step-size settings: a zip saved with the other
+        baseline loads (the value net's Adam moments start fresh, or are ignored), and so does one saved with
+        the other ``learn_fast_lr`` (learned step sizes start at ``fast_lr``, or are dropped with a warning);
+        the value net's and the step sizes' Adam step sizes are this model's (``vf_learning_rate``,
+        ``fast_lr_learning_rate``: Adam's saved state would bring back the saved ones)."""
+        if not isinstance(load_path_or_dict, dict):
+            _, load_path_or_dict, _ = load_from_zip_file(load_path_or_dict, device=device)
         if isinstance(load_path_or_dict, dict):
             params = dict(load_path_or_dict)
             for name, owner in (
@@ -360,6 +366,14 @@ class MAML(BaseAlgorithm):
                     params.pop(name, None)
                 elif name not in params:
                     exact_match = False  # saved without it: a fresh optimizer
+            policy_state = params.get("policy")
+            if self.fast_lr_optimizer is None and policy_state is not None and "log_fast_lr" in policy_state:
+                warnings.warn(
+                    "MAML: the zip's per-parameter step sizes (learn_fast_lr=True) are dropped: this model "
+                    "adapts with fast_lr; load with learn_fast_lr=True to keep them",
+                    stacklevel=2,
+                )
+                params["policy"] = {k: v for k, v in policy_state.items() if k != "log_fast_lr"}
             load_path_or_dict = params
         super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
         if self.value_baseline is not None:
@@ -428,10 +442,19 @@ class MAML(BaseAlgorithm):
     ) -> SelfMAML:
         """SB3's ``load``, with errors that name the file (``check_checkpoint``): a missing path is
         reported as given (SB3 says ``<path>.zip`` when the path already ends in .zip), a corrupt or
-        truncated zip or one without SB3's data is a ValueError."""
+        truncated zip or one without SB3's data is a ValueError. A ``seed`` other than the zip's starts
+        fresh generators from it (as rl_zoo3's ``-i`` with ``--seed`` expects); without one, or with the
+        zip's own, learning resumes the saved generators exactly."""
+        saved_seed = None
         if isinstance(path, (str, Path)):
             path = check_checkpoint(path)
-        return super().load(path, *args, **kwargs)
+            if kwargs.get("seed") is not None:
+                saved_seed = read_checkpoint_data(path).get("seed")
+        model = super().load(path, *args, **kwargs)
+        seed = kwargs.get("seed")
+        if seed is not None and seed != saved_seed:
+            model.set_random_seed(seed)
+        return model
 
     @classmethod
     def load_untrusted(
@@ -616,7 +639,7 @@ class MAML(BaseAlgorithm):
             self.policy.set_flat_actor_params(result.params)
         elif result.nonfinite:
             warnings.warn(f"MAML: TRPO step rejected ({result.reason}); parameters restored", stacklevel=2)
-        if self.fast_lr_optimizer is not None:
+        if self.fast_lr_optimizer is not None and result.accepted:  # theta and alpha move together
             self._step_fast_lr(objective.fast_lr_gradient())
         self._n_updates += 1
         self.logger.record("train/kl", result.kl)
@@ -915,7 +938,8 @@ class MAML(BaseAlgorithm):
         :param task_or_env: a task (as returned by ``sample_tasks``) or a gymnasium Env / VecEnv
         :param num_steps: number of inner steps (default ``num_inner_steps``; 0 gives the meta-policy)
         :param n_episodes: episodes per step (default ``fast_batch_size``)
-        :param fast_lr: inner step size (default: the current value of the ``fast_lr`` schedule)
+        :param fast_lr: inner step size (default: the learned per-parameter sizes with
+            ``learn_fast_lr``, else the current value of the ``fast_lr`` schedule); a float replaces either
         """
         env, tasks = self._adaptation_env(task_or_env)
         num_steps = self.num_inner_steps if num_steps is None else num_steps
@@ -1052,6 +1076,8 @@ def _check_hyperparameters(args: dict[str, Any]) -> None:
         raise TypeError(f"learn_fast_lr must be a bool, got {args['learn_fast_lr']!r}")
     if args["learn_fast_lr"] and callable(fast_lr):
         raise ValueError("learn_fast_lr needs a float fast_lr (the step sizes' start), not a schedule")
+    if args["learn_fast_lr"] and args["num_inner_steps"] == 0:
+        raise ValueError("learn_fast_lr needs num_inner_steps >= 1: with no inner step there is no step size")
     meta_lr = args["fast_lr_learning_rate"]
     if not (_is_real(meta_lr) and 0 < meta_lr < np.inf):
         raise ValueError(f"fast_lr_learning_rate must be a positive finite float, got {meta_lr!r}")

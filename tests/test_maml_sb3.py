@@ -229,6 +229,39 @@ def test_meta_sgd_learns_per_parameter_step_sizes_that_adapt_and_load(tmp_path):
         tiny_model(learn_fast_lr=True, fast_lr_learning_rate=0.0)
     with pytest.raises(TypeError, match="learn_fast_lr"):
         tiny_model(learn_fast_lr="yes")
+    with pytest.raises(ValueError, match="num_inner_steps >= 1"):
+        tiny_model(learn_fast_lr=True, num_inner_steps=0)
+
+
+def test_zips_load_across_learn_fast_lr_both_ways(tmp_path):
+    sgd, plain = tiny_model(seed=0, learn_fast_lr=True), tiny_model(seed=0)
+    sgd.save(tmp_path / "sgd.zip")
+    plain.save(tmp_path / "plain.zip")
+    with pytest.warns(UserWarning, match="per-parameter step sizes .* are dropped"):
+        dropped = MAML.load(tmp_path / "sgd.zip", env=Navigation2DVecEnv(4), learn_fast_lr=False)
+    assert not hasattr(dropped.policy, "log_fast_lr")
+    th.testing.assert_close(dropped.policy.get_flat_actor_params(), sgd.policy.get_flat_actor_params())
+    started = MAML.load(tmp_path / "plain.zip", env=Navigation2DVecEnv(4), learn_fast_lr=True)
+    assert th.allclose(
+        started.policy.log_fast_lr.exp(), th.full_like(started.policy.log_fast_lr, plain.fast_lr)
+    )
+    sgd.set_parameters(str(tmp_path / "plain.zip"))  # a path goes through the same shims as a dict
+    th.testing.assert_close(sgd.policy.get_flat_actor_params(), plain.policy.get_flat_actor_params())
+
+
+def test_a_seed_given_to_load_starts_fresh_generators_and_the_zips_own_resumes(tmp_path):
+    """rl_zoo3's -i loads with --seed: another seed must give another run (the zip carries its generators)."""
+    tiny_model(seed=3).save(tmp_path / "m.zip")
+
+    def trained(**kwargs) -> th.Tensor:
+        model = MAML.load(tmp_path / "m.zip", env=Navigation2DVecEnv(4), **kwargs)
+        model.learn(STEPS_PER_ITERATION)
+        return model.policy.get_flat_actor_params()
+
+    resumed = trained()
+    assert th.equal(trained(seed=3), resumed)
+    assert th.equal(trained(seed=5), trained(seed=5))
+    assert not th.equal(trained(seed=5), resumed)
 
 
 def test_a_save_removes_what_killed_saves_of_the_same_file_left(tmp_path):
