@@ -82,9 +82,9 @@ figures: $(STAMP)
 
 # Copy the latest run of EXP (its final zip, for off-policy algorithms without the critics' weights, see
 # carml_tools.zoo.strip_for_acting; rl_zoo3's config.yml / args.yml; no logs) to
-# trained_agents/<algo>/CarmlNav-v0_1/ (maml_warm: maml/CarmlNav-v0_2/), the layout `enjoy -f trained_agents
-# --exp-id N` reads. Only the
-# recommended recipes ship; the copy is built beside the folder and moved in, so a failure keeps the old one.
+# trained_agents/<algo>/CarmlNav-v0_1/ (maml_warm: maml/CarmlNav-v0_2/), the layout
+# `enjoy -f trained_agents --exp-id N` reads. Only the recommended recipes ship; the copy is built beside the
+# folder and moved in, so a failure keeps the old one.
 SHIP_DIR = trained_agents/$(EXP_ALGO)/CarmlNav-v0_$(if $(filter maml_warm,$(EXP)),2,1)
 SHIPPABLE = td3 maml pretrained ppo maml_warm
 ship: check-exp

@@ -354,28 +354,27 @@ class MAML(BaseAlgorithm):
         the other ``learn_fast_lr`` (learned step sizes start at ``fast_lr``, or are dropped with a warning);
         the value net's and the step sizes' Adam step sizes are this model's (``vf_learning_rate``,
         ``fast_lr_learning_rate``: Adam's saved state would bring back the saved ones)."""
-        if not isinstance(load_path_or_dict, dict):
-            _, load_path_or_dict, _ = load_from_zip_file(load_path_or_dict, device=device)
         if isinstance(load_path_or_dict, dict):
             params = dict(load_path_or_dict)
-            for name, owner in (
-                ("value_baseline.optimizer", self.value_baseline),
-                ("fast_lr_optimizer", self.fast_lr_optimizer),
-            ):
-                if owner is None:
-                    params.pop(name, None)
-                elif name not in params:
-                    exact_match = False  # saved without it: a fresh optimizer
-            policy_state = params.get("policy")
-            if self.fast_lr_optimizer is None and policy_state is not None and "log_fast_lr" in policy_state:
-                warnings.warn(
-                    "MAML: the zip's per-parameter step sizes (learn_fast_lr=True) are dropped: this model "
-                    "adapts with fast_lr; load with learn_fast_lr=True to keep them",
-                    stacklevel=2,
-                )
-                params["policy"] = {k: v for k, v in policy_state.items() if k != "log_fast_lr"}
-            load_path_or_dict = params
-        super().set_parameters(load_path_or_dict, exact_match=exact_match, device=device)
+        else:  # a path: read here, so that it gets the same treatment as a dict
+            _, params, _ = load_from_zip_file(load_path_or_dict, device=device)
+        for name, owner in (
+            ("value_baseline.optimizer", self.value_baseline),
+            ("fast_lr_optimizer", self.fast_lr_optimizer),
+        ):
+            if owner is None:
+                params.pop(name, None)
+            elif name not in params:
+                exact_match = False  # saved without it: a fresh optimizer
+        policy_state = params.get("policy")
+        if self.fast_lr_optimizer is None and policy_state is not None and "log_fast_lr" in policy_state:
+            warnings.warn(
+                "MAML: the zip's per-parameter step sizes (learn_fast_lr=True) are dropped: this model "
+                "adapts with fast_lr; load with learn_fast_lr=True to keep them",
+                stacklevel=2,
+            )
+            params["policy"] = {k: v for k, v in policy_state.items() if k != "log_fast_lr"}
+        super().set_parameters(params, exact_match=exact_match, device=device)
         if self.value_baseline is not None:
             for group in self.value_baseline.optimizer.param_groups:
                 group["lr"] = self.vf_learning_rate

@@ -72,20 +72,26 @@ def test_is_success_holds_from_the_first_successful_step(monkeypatch):
     assert env.step(np.zeros(4))[4]["is_success"] is False
 
 
-def test_maml_meta_trains_on_ml1_reach():
+def _one_meta_iteration(env_id: str, **kwargs):
+    """MAML on ``env_id`` for one meta-iteration of 2 tasks x 1 episode, each episode the 500-step horizon."""
     from sb3_maml import MAML
 
     model = MAML(
         "MlpPolicy",
-        "MetaWorldML1-v0",
-        env_kwargs=dict(task_name="reach-v3"),
+        env_id,
         meta_batch_size=2,
         fast_batch_size=1,
         policy_kwargs=dict(net_arch=dict(pi=[16], vf=[])),
         seed=0,
+        **kwargs,
     )
     model.learn(n_meta_iterations=1)
     assert model.num_timesteps == 2 * 2 * 1 * 500
+    return model
+
+
+def test_maml_meta_trains_on_ml1_reach():
+    _one_meta_iteration("MetaWorldML1-v0", env_kwargs=dict(task_name="reach-v3"))
 
 
 def test_ml10_trains_on_ten_skills_and_tests_on_five_held_out_ones():
@@ -126,18 +132,9 @@ def test_ml10_trains_on_ten_skills_and_tests_on_five_held_out_ones():
 
 
 def test_maml_meta_trains_on_ml10_and_adapts_to_a_held_out_skill():
-    from sb3_maml import MAML, evaluate_adaptation
+    from sb3_maml import evaluate_adaptation
 
-    model = MAML(
-        "MlpPolicy",
-        "MetaWorldML10-v0",
-        meta_batch_size=2,
-        fast_batch_size=1,
-        policy_kwargs=dict(net_arch=dict(pi=[16], vf=[])),
-        seed=0,
-    )
-    model.learn(n_meta_iterations=1)
-    assert model.num_timesteps == 2 * 2 * 1 * 500
+    model = _one_meta_iteration("MetaWorldML10-v0")
     tasks = model.get_env().env_method("sample_tasks", 1, "test", indices=[0])[0]
     assert tasks[0].env_name in model.get_env().get_attr("benchmark", indices=[0])[0].test_classes
     result = evaluate_adaptation(model, tasks, num_steps=(0, 1))

@@ -234,7 +234,8 @@ def test_meta_sgd_learns_per_parameter_step_sizes_that_adapt_and_load(tmp_path):
 
 
 def test_zips_load_across_learn_fast_lr_both_ways(tmp_path):
-    sgd, plain = tiny_model(seed=0, learn_fast_lr=True), tiny_model(seed=0)
+    sgd, plain = tiny_model(seed=0, learn_fast_lr=True), tiny_model(seed=1)  # other weights
+    assert not th.allclose(sgd.policy.get_flat_actor_params(), plain.policy.get_flat_actor_params())
     sgd.save(tmp_path / "sgd.zip")
     plain.save(tmp_path / "plain.zip")
     with pytest.warns(UserWarning, match="per-parameter step sizes .* are dropped"):
