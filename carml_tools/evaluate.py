@@ -6,10 +6,17 @@ protocol (``evaluate_maml``): per task, ``fast_batch_size`` sampled episodes of 
 step on them, and so on; row k scores theta^k with one deterministic episode per task, or with
 ``--stochastic`` the sampled episodes themselves (the means of ``carml_tools.evaluate_adaptation``).
 Every model meets the same held-out test tasks (``sample_tasks(n, split="test")`` after
-``reset(seed=seed)``), so rows compare. Per row: success, collision and timeout rates with 95 % Wilson
-score intervals (episodes taken as independent Bernoulli draws) and the mean return with a 95 % normal
-interval over per-task mean returns (several episodes of one task count once). The table is printed and
-written as markdown and CSV.
+``reset(seed=seed)``), so rows compare.
+
+An adapted policy depends on the episodes it adapted on, so one adaptation per layout is one draw of a
+random variable (and a float32 rounding difference between CPUs is enough to change the draw). MAML's rows
+after k >= 1 steps therefore repeat the adaptation ``--adaptation-draws`` times per layout (default 5,
+independent samples of the same generator) and score every draw. Per row: success, collision and timeout
+rates with 95 % intervals that count the layout as the unit (``cluster_interval``: the mean of per-layout
+rates, a Wilson interval at the design-effect sample size, so it covers the variation across layouts and
+across draws, and is plain Wilson when every layout has one episode), and the mean return with a 95 %
+normal interval over per-layout mean returns. The table is printed and written as markdown and CSV
+(``OUT.md``, ``OUT.csv``), and the per-layout outcomes as ``OUT_tasks.csv`` (what a rerun compares with).
 
 Env settings come from the rl_zoo3 run folder next to the model (``<env>/config.yml`` and ``args.yml``,
 as ``rl_zoo3.enjoy`` reads them), overridden by ``--env-kwargs``; the env's defaults otherwise.
@@ -51,6 +58,18 @@ class Row:
     n_episodes: int
     rates: dict[str, tuple[float, float, float]]  # outcome -> (rate, ci_low, ci_high)
     mean_return: tuple[float, float, float]  # (mean, ci_low, ci_high)
+    n_draws: int = 1  # adaptation draws per task (1: the row does not depend on sampled adaptation data)
+    per_task: tuple[TaskRecord, ...] = ()
+
+
+@dataclass(frozen=True)
+class TaskRecord:
+    """One task's episodes in a row: their count, how they ended, their mean return."""
+
+    task: int
+    n_episodes: int
+    counts: dict[str, int]  # outcome -> episodes that ended so
+    mean_return: float
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -59,14 +78,7 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
         raise ValueError(f"wilson_interval needs n >= 1 trials, got {n}")
     if not 0 <= successes <= n:
         raise ValueError(f"successes must be in [0, n={n}], got {successes}")
-    p = successes / n
-    denom = 1.0 + z * z / n
-    centre = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    # At k = 0 (k = n) the bound is exactly 0 (1); rounding would leave ~1e-18 there.
-    low = 0.0 if successes == 0 else max(0.0, centre - half)
-    high = 1.0 if successes == n else min(1.0, centre + half)
-    return low, high
+    return _wilson_real(successes / n, float(n), z)
 
 
 def mean_interval(values: Sequence[float], z: float = Z95) -> tuple[float, float, float]:
@@ -79,23 +91,75 @@ def mean_interval(values: Sequence[float], z: float = Z95) -> tuple[float, float
     return mean, mean - half, mean + half
 
 
-def summarize(episodes: Sequence[Episode], model: str, algo: str, adaptation_steps: str) -> Row:
-    """Aggregate episodes into a table row with confidence intervals."""
+def cluster_interval(task_rates: Sequence[float], n_episodes: int, z: float = Z95) -> tuple[float, float, float]:
+    """Mean of per-task rates and its 95 % interval with the task as the unit of sampling.
+
+    Episodes of one task (its adaptation draws, its sampled episodes) are correlated, so counting them as
+    independent Bernoulli trials would understate the error. The variance of the mean is estimated from the
+    spread of the per-task rates (ddof 0, the cluster-robust estimate) and turned into Kish's effective
+    sample size ``p(1 - p) / var``, clipped to [tasks, episodes]; the Wilson interval at that size stays
+    sensible at 0 % and 100 %. With one episode per task this is exactly the Wilson interval of the
+    episodes; where every task has the same rate 0 or 1 it takes the tasks as the sample (conservative).
+    """
+    rates = np.asarray(task_rates, dtype=np.float64)
+    n_tasks = rates.size
+    if n_tasks == 0:
+        raise ValueError("cluster_interval needs at least one task")
+    if n_episodes < n_tasks:
+        raise ValueError(f"n_episodes ({n_episodes}) must be at least the number of tasks ({n_tasks})")
+    p = float(rates.mean())
+    var = float(rates.var()) / n_tasks
+    binomial = p * (1.0 - p)
+    n_eff = float(n_tasks) if var <= 0.0 or binomial <= 0.0 else binomial / var
+    n_eff = min(max(n_eff, float(n_tasks)), float(n_episodes))
+    low, high = _wilson_real(p, n_eff, z)
+    return p, low, high
+
+
+def _wilson_real(p: float, n: float, z: float) -> tuple[float, float]:
+    """The Wilson score interval at a proportion ``p`` and a real sample size ``n``; at p = 0 (1) the bound
+    is exactly 0 (1), where rounding would leave ~1e-18."""
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    low = 0.0 if p <= 0.0 else max(0.0, centre - half)
+    high = 1.0 if p >= 1.0 else min(1.0, centre + half)
+    return low, high
+
+
+def task_records(episodes: Sequence[Episode]) -> tuple[TaskRecord, ...]:
+    """Episodes grouped by task, in task order."""
+    by_task: dict[int, list[Episode]] = {}
+    for e in episodes:
+        by_task.setdefault(e.task, []).append(e)
+    return tuple(
+        TaskRecord(
+            task,
+            len(group),
+            {o: sum(e.outcome == o for e in group) for o in OUTCOMES},
+            float(np.mean([e.ret for e in group])),
+        )
+        for task, group in sorted(by_task.items())
+    )
+
+
+def summarize(
+    episodes: Sequence[Episode], model: str, algo: str, adaptation_steps: str, n_draws: int = 1
+) -> Row:
+    """Aggregate episodes into a table row with confidence intervals (``cluster_interval`` for the rates,
+    ``mean_interval`` over per-task mean returns)."""
     if not episodes:
         raise ValueError("summarize needs at least one episode")
     bad = {e.outcome for e in episodes} - set(OUTCOMES)
     if bad:
         raise ValueError(f"unknown outcomes {sorted(bad)}; valid: {OUTCOMES}")
-    n = len(episodes)
-    rates = {}
-    for outcome in OUTCOMES:
-        k = sum(e.outcome == outcome for e in episodes)
-        rates[outcome] = (k / n, *wilson_interval(k, n))
-    per_task: dict[int, list[float]] = {}
-    for e in episodes:
-        per_task.setdefault(e.task, []).append(e.ret)
-    task_means = [float(np.mean(v)) for v in per_task.values()]
-    return Row(model, algo, adaptation_steps, len(per_task), n, rates, mean_interval(task_means))
+    per_task = task_records(episodes)
+    rates = {
+        outcome: cluster_interval([t.counts[outcome] / t.n_episodes for t in per_task], len(episodes))
+        for outcome in OUTCOMES
+    }
+    returns = mean_interval([t.mean_return for t in per_task])
+    return Row(model, algo, adaptation_steps, len(per_task), len(episodes), rates, returns, n_draws, per_task)
 
 
 def rollout(venv: VecEnv, predictor: Predictor, task_ids: Sequence[int]) -> list[Episode]:
@@ -218,33 +282,42 @@ def evaluate_maml(
     samples as many for the next step, and so on (the adaptation of ``sb3_maml.adaptation_path``, seeded
     alike). Row k scores theta^k: with deterministic actions (the default) one episode per task; with
     ``--stochastic`` the sampled episodes themselves (what ``evaluate_adaptation`` averages).
+
+    The whole adaptation is repeated ``--adaptation-draws`` times (independent draws of one generator,
+    seeded once with ``--seed``; draw 0 is the single-draw protocol), and every row that depends on sampled
+    data pools its draws. The deterministic meta-policy's row (k = 0) is the same in every draw and is
+    scored once.
     """
     import torch as th
 
     from sb3_maml.adaptation import adaptation_path
 
     n_episodes = args.adaptation_episodes or model.fast_batch_size
+    n_draws = getattr(args, "adaptation_draws", 1)
     steps = sorted(set(args.num_steps))
     if not steps or steps[0] < 0:
         raise ValueError(f"--num-steps must be integers >= 0, got {args.num_steps}")
     venv = make_eval_env(len(tasks) * n_episodes, env_kwargs, args.seed)
     th.manual_seed(args.seed)
-    rows = []
-    path = adaptation_path(
-        model, venv, list(tasks), steps[-1], n_episodes, args.fast_lr, sample_last=args.stochastic
-    )
-    for k, params, episodes in path:
-        if k not in steps:
-            continue
-        if args.stochastic:
-            records = episode_records(episodes, venv.config.position_slice)
-        else:
-            records = episodes_on_tasks(
-                per_task_predictor(model.policy, params), tasks, env_kwargs, args.seed
-            )
-        rows.append(summarize(records, name, "maml", str(k)))
+    pooled: dict[int, list[Episode]] = {k: [] for k in steps}
+    draws = {k: n_draws if (k > 0 or args.stochastic) else 1 for k in steps}
+    needs_sampling = steps[-1] > 0 or args.stochastic
+    for draw in range(n_draws if needs_sampling else 1):
+        path = adaptation_path(
+            model, venv, list(tasks), steps[-1], n_episodes, args.fast_lr, sample_last=args.stochastic
+        )
+        for k, params, episodes in path:
+            if k not in steps or draw >= draws[k]:
+                continue
+            if args.stochastic:
+                records = episode_records(episodes, venv.config.position_slice)
+            else:
+                records = episodes_on_tasks(
+                    per_task_predictor(model.policy, params), tasks, env_kwargs, args.seed
+                )
+            pooled[k] += records
     venv.close()
-    return rows
+    return [summarize(pooled[k], name, "maml", str(k), draws[k]) for k in steps]
 
 
 def per_task_predictor(policy: Any, params: Any) -> Predictor:
@@ -399,6 +472,7 @@ def format_row(row: Row) -> dict[str, str]:
         "algo": row.algo,
         "adaptation steps": row.adaptation_steps,
         "tasks": str(row.n_tasks),
+        "draws": str(row.n_draws),
         "episodes": str(row.n_episodes),
         "success % [95% CI]": pct("success"),
         "collision % [95% CI]": pct("collision"),
@@ -418,7 +492,7 @@ def markdown_table(rows: Sequence[Row]) -> str:
 
 def write_csv(rows: Sequence[Row], path: Path) -> None:
     """Machine-readable table: one column per number (rates in [0, 1])."""
-    fields = ["model", "algo", "adaptation_steps", "n_tasks", "n_episodes"]
+    fields = ["model", "algo", "adaptation_steps", "n_tasks", "n_draws", "n_episodes"]
     for outcome in OUTCOMES:
         fields += [f"{outcome}_rate", f"{outcome}_ci_low", f"{outcome}_ci_high"]
     fields += ["mean_return", "return_ci_low", "return_ci_high"]
@@ -426,10 +500,27 @@ def write_csv(rows: Sequence[Row], path: Path) -> None:
         writer = csv.writer(f)
         writer.writerow(fields)
         for r in rows:
-            values: list[Any] = [r.model, r.algo, r.adaptation_steps, r.n_tasks, r.n_episodes]
+            values: list[Any] = [r.model, r.algo, r.adaptation_steps, r.n_tasks, r.n_draws, r.n_episodes]
             for outcome in OUTCOMES:
                 values += list(r.rates[outcome])
             writer.writerow(values + list(r.mean_return))
+
+
+TASK_FIELDS = ["model", "algo", "adaptation_steps", "n_draws", "task", "n_episodes", *OUTCOMES, "mean_return"]
+
+
+def write_task_csv(rows: Sequence[Row], path: Path) -> None:
+    """Per-task outcomes of every row (episode counts per outcome, mean return): what a rerun on the first
+    tasks of the same list compares with."""
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(TASK_FIELDS)
+        for r in rows:
+            for t in r.per_task:
+                counts = [t.counts[o] for o in OUTCOMES]
+                writer.writerow(
+                    [r.model, r.algo, r.adaptation_steps, r.n_draws, t.task, t.n_episodes, *counts, t.mean_return]
+                )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -454,6 +545,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="MAML: sampled episodes per task and inner step (default: the model's fast_batch_size)",
     )
     parser.add_argument(
+        "--adaptation-draws",
+        type=int,
+        default=5,
+        help="MAML: independent adaptations per task, pooled in every row after k >= 1 steps (and in "
+        "every --stochastic row); default 5",
+    )
+    parser.add_argument(
         "--fast-lr",
         type=float,
         default=None,
@@ -471,7 +569,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--threads", type=int, default=1, help="torch threads (1, as MAML trains: same figures everywhere)"
     )
-    parser.add_argument("--out", default="results/evaluation", help="writes OUT.md and OUT.csv")
+    parser.add_argument(
+        "--out", default="results/evaluation", help="writes OUT.md, OUT.csv and OUT_tasks.csv (per task)"
+    )
     return parser
 
 
@@ -494,7 +594,7 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     """Evaluate every model on the same held-out tasks; print and write the table."""
     args = build_parser().parse_args(argv)
     check_model_files(args.models)  # before any work, not after the first model's minutes
-    for name in ("threads", "n_tasks", "episodes_per_task", "adaptation_episodes"):
+    for name in ("threads", "n_tasks", "episodes_per_task", "adaptation_episodes", "adaptation_draws"):
         value = getattr(args, name)
         if value is not None and value < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
@@ -520,8 +620,10 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     table = markdown_table(rows)
     out.with_suffix(".md").write_text(table)
     write_csv(rows, out.with_suffix(".csv"))
+    tasks_csv = out.with_name(out.name + "_tasks.csv")
+    write_task_csv(rows, tasks_csv)
     sys.stdout.write(table)
-    print(f"wrote {out.with_suffix('.md')} and {out.with_suffix('.csv')}")
+    print(f"wrote {out.with_suffix('.md')}, {out.with_suffix('.csv')} and {tasks_csv}")
     return rows
 
 

@@ -1,9 +1,11 @@
-"""Shared fixtures: shapely reference geometry for the env tests, independent of the numpy kernels, and
-SB3's logger folders kept inside pytest's temporary directory."""
+"""Shared fixtures: shapely reference geometry for the env tests, independent of the numpy kernels; and
+every temporary file of the code under test kept inside pytest's temporary directory."""
 
 from __future__ import annotations
 
 import math
+import os
+import tempfile
 
 import numpy as np
 import pytest
@@ -57,16 +59,34 @@ def shapely_reference():
     return shapely_scan, shapely_clearance
 
 
-@pytest.fixture(scope="session", autouse=True)
-def sb3_logs_in_pytest_tmp(tmp_path_factory):
-    """SB3 makes an ``SB3-<date>`` folder in the system temp dir for every logger it configures without a
-    folder; ``SB3_LOGDIR`` puts them under pytest's own (pruned) temporary directory, subprocesses too."""
-    import os
+# Temporary files of the code under test, the variables that send them to pytest's temporary directory.
+_TEMP_VARIABLES = ("TMPDIR", "SB3_LOGDIR")
+_saved_environment: dict[str, str | None] = {}
 
-    before = os.environ.get("SB3_LOGDIR")
-    os.environ["SB3_LOGDIR"] = str(tmp_path_factory.mktemp("sb3_logs"))
-    yield
-    if before is None:
-        os.environ.pop("SB3_LOGDIR")
-    else:
-        os.environ["SB3_LOGDIR"] = before
+
+@pytest.hookimpl(trylast=True)
+def pytest_configure(config: pytest.Config) -> None:
+    """Everything the code under test writes to the system temp dir goes under pytest's own (pruned)
+    temporary directory instead: SB3's ``SB3-<date>`` logger folders (``SB3_LOGDIR``), torchrun's
+    ``torchelastic_*`` folders, torch's ``torchinductor_<user>`` cache (made when an optimizer imports
+    ``torch._dynamo``) and multiprocessing's ``pymp-*`` (``TMPDIR``, read by ``tempfile``). Set before
+    collection, so that test modules that copy ``os.environ`` at import pass it to their subprocesses;
+    ``trylast`` because pytest's tmpdir plugin makes its factory in its own ``pytest_configure``.
+    ``tests/test_no_litter.py`` checks it."""
+    factory = config._tmp_path_factory  # the tmp_path_factory fixture's object, before any fixture runs
+    system_tmp = factory.mktemp("system_tmp", numbered=False)
+    sb3_logs = factory.mktemp("sb3_logs", numbered=False)
+    for name, value in zip(_TEMP_VARIABLES, (system_tmp, sb3_logs), strict=True):
+        _saved_environment[name] = os.environ.get(name)
+        os.environ[name] = str(value)
+    tempfile.tempdir = None  # gettempdir() reads TMPDIR again
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    for name, value in _saved_environment.items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
+    _saved_environment.clear()
+    tempfile.tempdir = None

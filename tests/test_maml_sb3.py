@@ -11,6 +11,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from float_tolerance import ACTION_ATOL
 from log_capture import capture_logs
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.monitor import Monitor
@@ -761,13 +762,22 @@ def test_learn_takes_a_budget_in_meta_iterations_and_runs_the_papers_200_with_no
         tiny_model().learn(n_meta_iterations=2.5)
 
 
-def test_a_zip_saved_by_the_previous_release_loads_predicts_identically_and_trains():
+@pytest.mark.stored_data
+def test_a_zip_saved_by_the_previous_release_loads_predicts_the_same_and_trains():
     """tests/data/maml_release_2aa7cd6.zip was saved by release 2aa7cd6 (linear baseline, no value net
-    options, no saved generators): it loads, acts as it did then, and goes on learning."""
+    options, no saved generators): it loads, acts as it did then (to float32 rounding: the stored actions
+    were computed on another CPU, see float_tolerance.py), and goes on learning."""
     data = Path(__file__).resolve().parent / "data"
     saved = np.load(data / "maml_release_2aa7cd6_actions.npz")
     model = MAML.load(data / "maml_release_2aa7cd6.zip", env=Navigation2DVecEnv(4))
-    np.testing.assert_array_equal(model.predict(saved["obs"], deterministic=True)[0], saved["deterministic"])
+    actions = model.predict(saved["obs"], deterministic=True)[0]
+    np.testing.assert_allclose(actions, saved["deterministic"], rtol=0, atol=ACTION_ATOL)
+    # The exact value (float64) is within half the tolerance of the stored one: any float32 kernel no
+    # worse than the one that stored it passes, whatever its summation order.
+    params = model.policy.get_flat_actor_params().double()
+    with th.no_grad():
+        exact, _ = model.policy.mean_log_std(params, th.as_tensor(saved["obs"], dtype=th.float64))
+    np.testing.assert_allclose(exact.numpy(), saved["deterministic"], rtol=0, atol=ACTION_ATOL / 2)
     assert model.baseline == "linear" and model.value_baseline is None
     params = model.policy.get_flat_actor_params()
     model.learn(n_meta_iterations=1, reset_num_timesteps=False)

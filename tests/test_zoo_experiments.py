@@ -165,7 +165,7 @@ def test_maml_stops_at_the_meta_iteration_budget(trained):
 def test_fresh_process_evaluates_every_experiment(trained):
     zips = [str(model_zip(trained, exp)) for exp in EXPERIMENTS]
     cmd = [sys.executable, "-m", "carml_tools.evaluate", *zips, "--n-tasks", "3", "--out", "results/eval"]
-    cmd += ["--episodes-per-task", "2", "--adaptation-episodes", "2"]
+    cmd += ["--episodes-per-task", "2", "--adaptation-episodes", "2", "--adaptation-draws", "2"]
     out = subprocess.run(cmd, cwd=trained, env=ENV, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     with (trained / "results" / "eval.csv").open() as f:
@@ -174,8 +174,10 @@ def test_fresh_process_evaluates_every_experiment(trained):
         *[(e, "td3", "-") for e in EXPERIMENTS[:3]],
         *[(e, "maml", k) for e in EXPERIMENTS[3:] for k in ("0", "1")],
     ]
-    for r in rows:  # TD3: 2 episodes per task; MAML: one deterministic episode per task after adapting
-        assert int(r["n_tasks"]) == 3 and int(r["n_episodes"]) == (6 if r["algo"] == "td3" else 3)
+    for r in rows:  # TD3: 2 episodes per task; MAML: one deterministic episode per task and adaptation draw
+        draws = 2 if r["adaptation_steps"] == "1" else 1  # the meta-policy's row needs no draws
+        assert int(r["n_tasks"]) == 3 and int(r["n_draws"]) == draws
+        assert int(r["n_episodes"]) == (6 if r["algo"] == "td3" else 3 * draws)
         rates = [float(r[f"{o}_rate"]) for o in ("success", "collision", "timeout")]
         assert sum(rates) == pytest.approx(1.0)
         assert float(r["return_ci_low"]) <= float(r["mean_return"]) <= float(r["return_ci_high"])
