@@ -8,12 +8,14 @@ import pytest
 
 from carml_tools.evaluate import (
     Episode,
+    cluster_interval,
     markdown_table,
     mean_interval,
     parse_kwargs,
     summarize,
     wilson_interval,
     write_csv,
+    write_task_csv,
 )
 
 
@@ -83,10 +85,17 @@ def test_summarize_counts_outcomes_and_averages_returns_per_task():
     ]
     row = summarize(episodes, "m.zip", "td3", "-")
     assert (row.n_tasks, row.n_episodes) == (3, 4)
-    assert row.rates["success"][0] == 0.25
+    # Rates are means over tasks (task 0's two episodes count as one task).
+    assert row.rates["success"][0] == 0.5 / 3
     assert row.rates["collision"][0] == 0.5
-    assert row.rates["timeout"][0] == 0.25
-    assert row.rates["collision"][1:] == pytest.approx(wilson_interval(2, 4))
+    assert row.rates["timeout"][0] == 1 / 3
+    assert [t.counts for t in row.per_task] == [
+        {"success": 1, "collision": 1, "timeout": 0},
+        {"success": 0, "collision": 0, "timeout": 1},
+        {"success": 0, "collision": 1, "timeout": 0},
+    ]
+    # Per-task collision rates 1/2, 0, 1: the cluster interval, not Wilson's over 4 independent episodes.
+    assert row.rates["collision"] == pytest.approx(cluster_interval([0.5, 0.0, 1.0], 4))
     assert row.mean_return[0] == pytest.approx((15.0 - 5.0 + 0.0) / 3)
     with pytest.raises(ValueError, match="unknown outcomes"):
         summarize([_episode(0, 0.0, "crashed")], "m", "td3", "-")
@@ -94,18 +103,65 @@ def test_summarize_counts_outcomes_and_averages_returns_per_task():
         summarize([], "m", "td3", "-")
 
 
+@pytest.mark.parametrize("k", [0, 1, 37, 100])
+def test_cluster_interval_with_one_episode_per_task_is_wilsons(k):
+    rates = [1.0] * k + [0.0] * (100 - k)
+    p, low, high = cluster_interval(rates, 100)
+    assert p == k / 100
+    np.testing.assert_allclose((low, high), wilson_interval(k, 100), rtol=1e-12, atol=1e-15)
+
+
+def _coverage(interval, n_tasks: int = 40, n_draws: int = 10, trials: int = 3000) -> float:
+    """How often ``interval(task_rates, counts, n_episodes)`` covers the true mean success of a layout
+    population whose per-layout success probabilities differ (Beta(2, 0.5): most layouts easy, some
+    hard), each layout scored with ``n_draws`` Bernoulli draws."""
+    rng = np.random.default_rng(0)
+    true_mean = 2.0 / 2.5
+    hits = 0
+    for _ in range(trials):
+        p = rng.beta(2.0, 0.5, size=n_tasks)
+        successes = rng.binomial(n_draws, p)
+        low, high = interval(successes / n_draws, successes, n_tasks * n_draws)
+        hits += low <= true_mean <= high
+    return hits / trials
+
+
+def test_cluster_interval_covers_the_layout_mean_where_pooled_wilson_does_not():
+    clustered = _coverage(lambda rates, _, n: cluster_interval(rates, n)[1:])
+    pooled = _coverage(lambda _, successes, n: wilson_interval(int(successes.sum()), n))
+    assert 0.93 <= clustered <= 0.97  # nominal 95 % (measured 94.3 %)
+    assert pooled < 0.8  # episodes of one layout taken as independent: far too narrow (measured 69 %)
+
+
+def test_cluster_interval_rejects_bad_input():
+    with pytest.raises(ValueError, match="at least one task"):
+        cluster_interval([], 3)
+    with pytest.raises(ValueError, match="at least the number of tasks"):
+        cluster_interval([0.5, 0.5], 1)
+    assert cluster_interval([1.0, 1.0], 10) == (1.0, *wilson_interval(2, 2))  # all 100 %: tasks as the sample
+
+
 def test_markdown_and_csv_hold_the_same_numbers(tmp_path):
     row = summarize([_episode(0, 1.0, "success"), _episode(1, 3.0, "timeout")], "a.zip", "maml", "1")
     table = markdown_table([row])
     lines = table.strip().splitlines()
     assert lines[0].startswith("| model | algo | adaptation steps |")
-    assert "| a.zip | maml | 1 | 2 | 2 | 50.0 [" in lines[2]
+    assert lines[0].startswith("| model | algo | adaptation steps | tasks | draws | episodes |")
+    assert "| a.zip | maml | 1 | 2 | 1 | 2 | 50.0 [" in lines[2]
     write_csv([row], tmp_path / "t.csv")
     with (tmp_path / "t.csv").open() as f:
         (record,) = list(csv.DictReader(f))
     assert float(record["success_rate"]) == 0.5
     assert float(record["mean_return"]) == 2.0
     assert float(record["success_ci_low"]) == pytest.approx(wilson_interval(1, 2)[0])
+    assert int(record["n_draws"]) == 1
+    write_task_csv([row], tmp_path / "tasks.csv")
+    with (tmp_path / "tasks.csv").open() as f:
+        tasks = list(csv.DictReader(f))
+    assert [(t["task"], t["success"], t["timeout"], float(t["mean_return"])) for t in tasks] == [
+        ("0", "1", "0", 1.0),
+        ("1", "0", "1", 3.0),
+    ]
 
 
 def test_parse_kwargs_reads_literals_like_rl_zoo3():

@@ -1,0 +1,74 @@
+"""The shipped agents' documented results regenerate: ``carml_tools.evaluate`` on the first held-out layouts
+gives ``docs/evaluation_tasks.csv``'s per-layout outcomes for every row that involves no sampling (TD3, PPO,
+the MAML meta-policies), and after adaptation a rate consistent with the row that ``docs/evaluation.csv``
+states (the adapted policies depend on sampled episodes, so only an interval can be checked)."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+import pytest
+import torch as th
+
+from carml_tools.evaluate import cluster_interval, main
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+SHIPPED = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "trained_agents").glob("*/CarmlNav-v0_*/CarmlNav-v0.zip"))
+N_TASKS = 3  # the first layouts of the documented 100 (sample_tasks draws them first)
+# Returns are sums of up to 300 rewards along a closed-loop path whose actions round differently on other
+# CPUs and other batch sizes (float_tolerance.py), and the loop amplifies that: on the machine that wrote the
+# docs, TD3 on a batch of 3 layouts instead of 100 moved layout 0's return by 0.17 % (264.29 for 264.73;
+# every other layout and agent by < 1e-7 relative), with the same outcome. 1 % bounds that.
+RETURN_RTOL = 1e-2
+
+
+def _read(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def _overlap(a: tuple[float, float], b: tuple[float, float]) -> bool:
+    return a[0] <= b[1] and b[0] <= a[1]
+
+
+def test_every_shipped_agent_has_documented_rows():
+    assert len(SHIPPED) == 5
+    documented = {r["model"] for r in _read(DOCS / "evaluation.csv")}
+    assert documented == set(SHIPPED)
+    tasks = _read(DOCS / "evaluation_tasks.csv")
+    for row in _read(DOCS / "evaluation.csv"):  # the per-layout file holds every row's layouts
+        mine = [t for t in tasks if (t["model"], t["adaptation_steps"]) == (row["model"], row["adaptation_steps"])]
+        assert len(mine) == int(row["n_tasks"]) == 100
+        assert sum(int(t["n_episodes"]) for t in mine) == int(row["n_episodes"])
+        success = [int(t["success"]) / int(t["n_episodes"]) for t in mine]
+        assert cluster_interval(success, int(row["n_episodes"])) == pytest.approx(
+            tuple(float(row[f"success_{k}"]) for k in ("rate", "ci_low", "ci_high"))
+        )
+
+
+@pytest.mark.stored_data
+@pytest.mark.parametrize("model", SHIPPED)
+def test_a_shipped_agents_documented_rows_regenerate(model, tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    threads = th.get_num_threads()
+    try:
+        rows = main([model, "--n-tasks", str(N_TASKS), "--adaptation-draws", "2", "--out", str(tmp_path / "e")])
+    finally:
+        th.set_num_threads(threads)
+    documented = {r["adaptation_steps"]: r for r in _read(DOCS / "evaluation.csv") if r["model"] == model}
+    per_task = [t for t in _read(DOCS / "evaluation_tasks.csv") if t["model"] == model]
+    assert sorted(r.adaptation_steps for r in rows) == sorted(documented)
+    for row in rows:
+        if row.n_draws == 1:  # no sampled data: the documented layouts' outcomes, exactly
+            stored = [t for t in per_task if t["adaptation_steps"] == row.adaptation_steps][:N_TASKS]
+            for record, saved in zip(row.per_task, stored, strict=True):
+                assert record.task == int(saved["task"])
+                assert record.counts == {o: int(saved[o]) for o in record.counts}, (model, record.task)
+                assert record.mean_return == pytest.approx(float(saved["mean_return"]), rel=RETURN_RTOL)
+        else:  # adapted on sampled episodes: consistent with the documented interval
+            doc = documented[row.adaptation_steps]
+            for outcome in ("success", "collision"):
+                stated = (float(doc[f"{outcome}_ci_low"]), float(doc[f"{outcome}_ci_high"]))
+                assert _overlap(row.rates[outcome][1:], stated), (model, outcome, row.rates[outcome], stated)
