@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 # One torch thread is fastest on this 2-core machine (see README, Benchmarks).
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: install test train bench lint tensorboard clean
+.PHONY: install test test-min train bench lint tensorboard clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,18 @@ install: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest tests
+
+# The suite on the lowest versions pyproject.toml declares (.ci/min_versions.py pins them), in its own venv,
+# with the same TORCH: the declared bounds are the tested ones.
+VENV_MIN ?= .venv-min
+test-min:
+	rm -rf $(VENV_MIN)
+	$(PYTHON) -m venv $(VENV_MIN)
+	$(VENV_MIN)/bin/python -m pip install --upgrade pip
+	$(VENV_MIN)/bin/python -m pip install "$(TORCH)"
+	$(PYTHON) .ci/min_versions.py > $(VENV_MIN)/constraints.txt
+	$(VENV_MIN)/bin/python -m pip install -e ".[dev,zoo,mujoco,metaworld]" -c $(VENV_MIN)/constraints.txt
+	$(VENV_MIN)/bin/python -m pytest tests
 
 train: $(STAMP)
 	$(PY) -m carml_tools.train
@@ -37,7 +49,7 @@ tensorboard: $(STAMP)
 	$(VENV)/bin/tensorboard --logdir runs
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) $(VENV_MIN) build *.egg-info
 
 # The paper's experiments, one command each (rl_zoo3 layout: logs/$(EXP)/<algo>/CarmlNav-v0_<n>/, TensorBoard
 # in runs/$(EXP)/): make reproduce EXP=td3_exp1 (td3_exp1..3, maml_exp1..3; td3, maml, pretrained, ppo: our

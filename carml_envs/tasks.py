@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import shapely
+import shapely.affinity  # a submodule: shapely 2.0 does not import it with the package
 from shapely.geometry import Point, Polygon, box
 from shapely.geometry.polygon import orient
 

@@ -91,7 +91,9 @@ def mean_interval(values: Sequence[float], z: float = Z95) -> tuple[float, float
     return mean, mean - half, mean + half
 
 
-def cluster_interval(task_rates: Sequence[float], n_episodes: int, z: float = Z95) -> tuple[float, float, float]:
+def cluster_interval(
+    task_rates: Sequence[float], n_episodes: int, z: float = Z95
+) -> tuple[float, float, float]:
     """Mean of per-task rates and its 95 % interval with the task as the unit of sampling.
 
     Episodes of one task (its adaptation draws, its sampled episodes) are correlated, so counting them as
@@ -519,7 +521,16 @@ def write_task_csv(rows: Sequence[Row], path: Path) -> None:
             for t in r.per_task:
                 counts = [t.counts[o] for o in OUTCOMES]
                 writer.writerow(
-                    [r.model, r.algo, r.adaptation_steps, r.n_draws, t.task, t.n_episodes, *counts, t.mean_return]
+                    [
+                        r.model,
+                        r.algo,
+                        r.adaptation_steps,
+                        r.n_draws,
+                        t.task,
+                        t.n_episodes,
+                        *counts,
+                        t.mean_return,
+                    ]
                 )
 
 

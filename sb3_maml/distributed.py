@@ -3,8 +3,12 @@
 A meta-batch's tasks are split into contiguous, balanced blocks, one per rank (rank r owns tasks
 ``task_slice(M)``); each rank samples, adapts and differentiates its own tasks, and every quantity the
 TRPO step reads (the meta-gradient, each KL-Hessian-vector product of the conjugate gradient, the line
-search's surrogate and KL, the count of tasks with data) is a sum over tasks, so one all-reduce per
-quantity makes it the whole meta-batch's on every rank: all ranks take the same step. A script started
+search's surrogate and KL, the count of tasks with data) is a sum over tasks. ``task_sum`` gathers every
+rank's per-task terms and adds them one task at a time in task order, so every rank takes the same step
+and the sum is the same arithmetic at any world size: a seeded run is bit-identical on 1 or N ranks
+(float addition is not associative, so an all-reduce of per-rank partial sums would not be, and the
+conjugate gradient on a nearly singular KL Hessian amplifies that last-bit difference to 1e-2 in the
+parameters within a few meta-iterations). A script started
 by ``torchrun`` runs this way without change: ``from_environment`` initializes the default process group
 from torchrun's variables (``WORLD_SIZE``, ``RANK``, ``MASTER_ADDR``, ``MASTER_PORT``) when the script
 has not; gloo on CPU, NCCL when the policy is on a GPU.
@@ -66,10 +70,32 @@ class Ranks:
             dist.all_reduce(out, op=dist.ReduceOp.SUM)
         return out.to(tensor.device)
 
+    def task_sum(self, rows: th.Tensor) -> th.Tensor:
+        """The sum over every rank's tasks of per-task terms ``rows`` [n_r, ...] (this rank's tasks, in
+        order), added one task at a time in task order after gathering them: the same additions in the
+        same order at any world size, on every rank."""
+        every = self.gather_rows(rows)
+        if len(every) == 0:
+            raise ValueError("task_sum needs at least one task")
+        total = every[0].clone()
+        for row in every[1:]:
+            total += row
+        return total
+
     def sums(self, values: Sequence[float]) -> np.ndarray:
-        """Sums over ranks of a few numbers, in float64 (counts and scalar losses), in one reduction."""
+        """Sums over ranks of a few numbers, in float64, in one reduction: for counts (exact at any world
+        size) and logged statistics; a sum that training reads goes through ``task_sum``."""
         local = th.tensor([float(v) for v in values], dtype=th.float64)
         return self.sum(local).numpy()
+
+    def maxima(self, values: Sequence[int]) -> list[int]:
+        """The largest of every rank's value, for each of a few integers, in one reduction."""
+        if self.world_size == 1:
+            return [int(v) for v in values]
+        out = th.tensor([int(v) for v in values], dtype=th.int64, device=self.device)
+        with _peer_failures():
+            dist.all_reduce(out, op=dist.ReduceOp.MAX)
+        return [int(v) for v in out.tolist()]
 
     def gather_rows(self, tensor: th.Tensor) -> th.Tensor:
         """Every rank's ``tensor`` [n_r, ...] concatenated along dim 0 in rank order (n_r may differ)."""

@@ -777,7 +777,17 @@ class MAML(BaseAlgorithm):
         local = self.num_timesteps - at_start
         n_total, n_stopped, n_main = ranks.sums([local, episodes is None, local if ranks.is_main else 0])
         self.num_timesteps = at_start + int(n_main if n_stopped else n_total)
-        return None if n_stopped else episodes
+        if n_stopped:
+            return None
+        if ranks.world_size > 1:
+            # Every rank pads to the meta-batch's longest episode and packs to its largest task (after
+            # dropping non-finite episodes, as one rank would): the shapes one rank would have, so each
+            # task's arithmetic is the same at any world size.
+            self._nonfinite_episodes += episodes.drop_nonfinite()
+            horizon, rows = ranks.maxima([episodes.mask.shape[1], episodes.most_valid_steps])
+            episodes = episodes.padded_to(horizon)
+            episodes.pack_rows = rows
+        return episodes
 
     def _record_iteration(self, before: Episodes, after: Episodes, timings: dict[str, float]) -> None:
         (dropped,) = self._ranks.sums([self._nonfinite_episodes])

@@ -108,10 +108,10 @@ class MetaObjective:
         self._old_mean, self._old_log_prob = pass_.mean, pass_.log_prob
         self._old_log_std = adapted[:, self.engine.log_std_slice]
         self._curvatures = curvatures
-        self._gradient = ranks.sum(self._jacobian_vp(pass_.grad, transpose=True).sum(0))
-        self._fast_lr_gradient = ranks.sum(self._step_size_gradient(pass_.grad))
+        self._gradient = ranks.task_sum(self._jacobian_vp(pass_.grad, transpose=True))
+        self._fast_lr_gradient = ranks.task_sum(self._step_size_gradient(pass_.grad))
         ones = th.ones_like(self._old_log_prob)
-        (self.loss_old,) = ranks.sums([surrogate_loss(ones, ones, v.advantages, v.mask) @ self.task_weight])
+        (self.loss_old,) = self._task_mean([surrogate_loss(ones, ones, v.advantages, v.mask)]).tolist()
 
         curvature_batch = v
         if cg_subsample < 1:
@@ -142,12 +142,19 @@ class MetaObjective:
             self._curvatures = curvatures
         return self.valid_batch.subsample_episodes(fraction, keys[-1])[0]
 
+    def _task_mean(self, per_task: Sequence[th.Tensor]) -> th.Tensor:
+        """The task-weighted means over the meta-batch of per-task values (each [M]), in float64, summed
+        in task order (``Ranks.task_sum``)."""
+        columns = th.stack([x.detach().to(th.float64) for x in per_task], dim=1)
+        return self.ranks.task_sum(columns * self.task_weight.to(th.float64)[:, None])
+
     def _step_size_gradient(self, outer: th.Tensor) -> th.Tensor:
-        """d surrogate / d alpha [P] per parameter from d surrogate / d theta^K [M, P]: theta^{k+1} depends
-        on alpha through -alpha * g_k, whose effect reaches theta^K through the later steps' Jacobians."""
-        total = th.zeros_like(outer[0])
+        """Each task's d surrogate / d alpha [M, P] per parameter from d surrogate / d theta^K [M, P]:
+        theta^{k+1} depends on alpha through -alpha * g_k, whose effect reaches theta^K through the later
+        steps' Jacobians."""
+        total = th.zeros_like(outer)
         for k in range(len(self.steps) - 1, -1, -1):
-            total = total - (self.steps[k].gradient * outer).sum(0)
+            total = total - self.steps[k].gradient * outer
             if k > 0 and not self.first_order:
                 outer = self._step_jacobian_vp(k, outer, transpose=True)
         return total
@@ -171,10 +178,10 @@ class MetaObjective:
             adapted = adapted.expand(v.obs.shape[0], -1)
         mean, log_std = self.engine.mean(adapted, v.obs), adapted[:, self.engine.log_std_slice]
         lp = gaussian_log_prob(mean, log_std, v.actions)
-        loss = surrogate_loss(lp, self._old_log_prob, v.advantages, v.mask) @ self.task_weight
+        loss = surrogate_loss(lp, self._old_log_prob, v.advantages, v.mask)
         kl = masked_mean(gaussian_kl(self._old_mean, self._old_log_std, mean, log_std), v.mask)
-        loss, kl = self.ranks.sums([loss, kl @ self.task_weight])
-        return float(loss), float(kl)
+        loss, kl = self._task_mean([loss, kl]).tolist()
+        return loss, kl
 
     # --- curvature -------------------------------------------------------------------------------
     def _jacobian_vp(self, vectors: th.Tensor, transpose: bool) -> th.Tensor:
@@ -210,7 +217,9 @@ class MetaObjective:
         """Hessian of the mean KL with respect to theta at theta_old, times a vector [P]."""
         per_task = vector.detach().expand(self.adapted_params.shape[0], -1)
         jv = self._jacobian_vp(per_task, transpose=False)
-        return self.ranks.sum(self.task_weight @ self._jacobian_vp(self.fisher_vp(jv), transpose=True))
+        return self.ranks.task_sum(
+            self.task_weight[:, None] * self._jacobian_vp(self.fisher_vp(jv), transpose=True)
+        )
 
 
 def kept_tasks(batches: Sequence[Batch]) -> th.Tensor:

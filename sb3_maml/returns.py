@@ -90,12 +90,12 @@ def gae_advantages(
     return advantages
 
 
-def _pack(mask: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+def _pack(mask: th.Tensor, min_rows: int = 0) -> tuple[th.Tensor, th.Tensor]:
     """Indices [M, N] into the flattened (t, episode) axis putting each task's valid steps first,
-    and the packed mask [M, N]."""
+    and the packed mask [M, N]; N is the largest count of valid steps, or ``min_rows`` if larger."""
     order = th.argsort(mask == 0, dim=1, stable=True)
     counts = mask.sum(1).long()
-    n = int(counts.max())
+    n = min(max(int(counts.max()), min_rows), mask.shape[1])
     packed = (th.arange(n, device=mask.device).unsqueeze(0) < counts.unsqueeze(1)).to(mask.dtype)
     return order[:, :n], packed
 
@@ -135,7 +135,7 @@ def process_episodes(
     obs = th.as_tensor(episodes.obs).to(**to).reshape(n_tasks, horizon * n_eps, -1)
     actions = th.as_tensor(episodes.actions).to(**to).reshape(n_tasks, horizon * n_eps, -1)
 
-    index, packed_mask = _pack(mask.reshape(n_tasks, -1))
+    index, packed_mask = _pack(mask.reshape(n_tasks, -1), episodes.pack_rows)
     packed_obs = _gather(obs, index)
     if value_fn is None:
         # Row (t, b) of the flattened axis is t * n_eps + b: step and episode come from the index itself.

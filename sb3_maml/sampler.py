@@ -14,7 +14,7 @@ meta-batch. No subprocesses: nothing to hang.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -68,6 +68,9 @@ class Episodes:
     truncated: np.ndarray | None = None  # [M, B] bool
     final_obs: np.ndarray | None = None  # [M, B, obs_dim] float32 (zeros where not truncated)
     dropped: np.ndarray | None = None  # [M, B] bool, set by drop_nonfinite
+    # Rows to pack each task's valid steps into, at least (``returns.process_episodes``): data-parallel
+    # ranks agree on the meta-batch's largest count, so a task's batch has the shape one rank would give it.
+    pack_rows: int = 0
 
     def drop_nonfinite(self) -> int:
         """Drop, in place, every episode with a non-finite reward or observation (or final observation)
@@ -94,6 +97,30 @@ class Episodes:
                 self.truncated[bad] = False
                 self.final_obs[bad] = 0.0
         return int(bad.sum())
+
+    @property
+    def most_valid_steps(self) -> int:
+        """The largest number of valid steps of any task (what its packed batch holds)."""
+        return int(self.mask.reshape(self.mask.shape[0], -1).sum(1).max()) if self.mask.size else 0
+
+    def padded_to(self, horizon: int) -> Episodes:
+        """The same episodes padded with masked zero steps to ``horizon`` steps (T); self if T already is.
+        Data-parallel ranks pad to the longest episode of the whole meta-batch, so every per-task array
+        has the shape it has on one rank: a reduction over a padded axis adds the same elements in the
+        same groups (SIMD loops split a row's length into blocks and a tail, and small matrix products
+        pick their kernel by shape), whatever the world size."""
+        extra = horizon - self.mask.shape[1]
+        if extra < 0:
+            raise ValueError(f"cannot pad {self.mask.shape[1]} steps to {horizon}")
+        if extra == 0:
+            return self
+
+        def pad(array: np.ndarray) -> np.ndarray:
+            return np.pad(array, [(0, 0), (0, extra)] + [(0, 0)] * (array.ndim - 2))
+
+        return replace(
+            self, obs=pad(self.obs), actions=pad(self.actions), rewards=pad(self.rewards), mask=pad(self.mask)
+        )
 
     @property
     def returns(self) -> np.ndarray:

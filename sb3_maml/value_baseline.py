@@ -48,8 +48,12 @@ class ValueBaseline:
 
     @th.no_grad()
     def __call__(self, obs: th.Tensor) -> th.Tensor:
-        """Values [...] of observations [..., obs_dim]."""
-        return self._values(obs)
+        """Values [M, ...] of per-task observations [M, ..., obs_dim], one task at a time: a matrix
+        product's kernel (and so its rounding) can depend on its row count, so each task's values are
+        computed alone, the same whichever other tasks share its rank."""
+        if obs.dim() < 3:
+            return self._values(obs)
+        return th.stack([self._values(task_obs) for task_obs in obs])
 
     def _values(self, obs: th.Tensor) -> th.Tensor:
         # The critic's modules directly: SB3's predict_values casts observations to float32, which a

@@ -65,10 +65,7 @@ def main() -> None:
         learn_fast_lr=True,  # Meta-SGD's step-size gradient, summed over ranks
         policy_kwargs=dict(net_arch=dict(pi=[16, 16], vf=[16])),
         tensorboard_log=str(args.out / "tb"),
-        seed=7,
-        # A well-conditioned conjugate gradient: at 1e-5 it amplifies the 1e-7 rounding of a sum taken
-        # in another order (4 tasks, or 2 + 2) to 1e-2 in the parameters within two iterations.
-        cg_damping=0.1,
+        seed=7,  # and MAML's default cg_damping (1e-5), where the conjugate gradient amplifies any rounding
     )
     model.learn(n_meta_iterations=3 if args.die_at_step else 2, callback=DrawsFromTheGlobalRNG())
     model.save(args.out / "model.zip")

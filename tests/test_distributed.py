@@ -52,7 +52,8 @@ def test_two_ranks_under_torchrun_give_one_ranks_run(tmp_path):
     ref = np.load(one / "rank0.npz")
     rank0, rank1 = np.load(two / "rank0.npz"), np.load(two / "rank1.npz")
     np.testing.assert_array_equal(rank0["params"], rank1["params"])  # the same step on every rank
-    np.testing.assert_allclose(rank0["params"], ref["params"], rtol=1e-4, atol=1e-5)
+    # The same arithmetic at any world size (task sums in task order): bit-identical, not just close.
+    np.testing.assert_array_equal(rank0["params"], ref["params"])
     # Every rank's transitions are counted, so the budget means the same at any world size.
     assert int(rank0["num_timesteps"]) == int(rank1["num_timesteps"]) == int(ref["num_timesteps"])
     # Rank 0 alone writes: one TensorBoard run, one checkpoint.

@@ -15,7 +15,9 @@ def _run_litter_cases(tmp_path: Path, *flags: str) -> list[str]:
     """Run tests/litter_cases.py in a fresh pytest with an empty TMPDIR; what it left there."""
     system_tmp = tmp_path / "system_tmp"
     system_tmp.mkdir()
-    env = {k: v for k, v in os.environ.items() if k != "SB3_LOGDIR"}
+    # Variables an earlier test may have set to a folder in the parent's redirected temp dir (torch sets
+    # TORCHINDUCTOR_CACHE_DIR for its subprocesses when it first makes the cache) are dropped.
+    env = {k: v for k, v in os.environ.items() if k not in ("SB3_LOGDIR", "TORCHINDUCTOR_CACHE_DIR")}
     env["TMPDIR"] = str(system_tmp)
     command = [sys.executable, "-m", "pytest", "-p", "no:cacheprovider", *flags]
     command += ["--basetemp", str(tmp_path / "pytest_basetemp"), str(TESTS / "litter_cases.py")]

@@ -15,7 +15,9 @@ from carml_tools.evaluate import cluster_interval, main
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
-SHIPPED = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "trained_agents").glob("*/CarmlNav-v0_*/CarmlNav-v0.zip"))
+SHIPPED = sorted(
+    str(p.relative_to(ROOT)) for p in (ROOT / "trained_agents").glob("*/CarmlNav-v0_*/CarmlNav-v0.zip")
+)
 N_TASKS = 3  # the first layouts of the documented 100 (sample_tasks draws them first)
 # Returns are sums of up to 300 rewards along a closed-loop path whose actions round differently on other
 # CPUs and other batch sizes (float_tolerance.py), and the loop amplifies that: on the machine that wrote the
@@ -39,7 +41,9 @@ def test_every_shipped_agent_has_documented_rows():
     assert documented == set(SHIPPED)
     tasks = _read(DOCS / "evaluation_tasks.csv")
     for row in _read(DOCS / "evaluation.csv"):  # the per-layout file holds every row's layouts
-        mine = [t for t in tasks if (t["model"], t["adaptation_steps"]) == (row["model"], row["adaptation_steps"])]
+        mine = [
+            t for t in tasks if (t["model"], t["adaptation_steps"]) == (row["model"], row["adaptation_steps"])
+        ]
         assert len(mine) == int(row["n_tasks"]) == 100
         assert sum(int(t["n_episodes"]) for t in mine) == int(row["n_episodes"])
         success = [int(t["success"]) / int(t["n_episodes"]) for t in mine]
@@ -54,7 +58,9 @@ def test_a_shipped_agents_documented_rows_regenerate(model, tmp_path, monkeypatc
     monkeypatch.chdir(ROOT)
     threads = th.get_num_threads()
     try:
-        rows = main([model, "--n-tasks", str(N_TASKS), "--adaptation-draws", "2", "--out", str(tmp_path / "e")])
+        rows = main(
+            [model, "--n-tasks", str(N_TASKS), "--adaptation-draws", "2", "--out", str(tmp_path / "e")]
+        )
     finally:
         th.set_num_threads(threads)
     documented = {r["adaptation_steps"]: r for r in _read(DOCS / "evaluation.csv") if r["model"] == model}
