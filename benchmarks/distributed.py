@@ -13,11 +13,13 @@ Every world size runs the same seed, hence the same episodes; a warm-up iteratio
 
 The scaling model: a meta-iteration's work is per task (sampling, inner step, gradient and
 Hessian-vector products, line search), so W ranks take t_1 * ceil(M / W) / M of it, plus its
-collectives: one parameter-sized all-reduce for the gradient and one per conjugate-gradient iteration,
-and about ``SCALAR_COLLECTIVES`` small ones (phase counts, losses, line-search trials, statistics). A
-ring all-reduce of b bytes on W ranks costs about 2 (W - 1) a + 2 (W - 1) / W * b / B, with the latency
-a and bandwidth B fitted to the 2-rank measurements here (loopback: across machines a is larger; pass
-``--latency-us`` / ``--gbps`` for your network).
+collectives. The gradient and each conjugate-gradient product are summed in task order
+(``Ranks.task_sum``): an all-gather of the M per-task parameter vectors (M * b bytes in all) and a small
+all-reduce of the row counts; about ``SCALAR_COLLECTIVES`` small collectives more (phase counts and
+shapes, losses, line-search trials, statistics). A ring all-reduce of b bytes on W ranks costs about
+2 (W - 1) a + 2 (W - 1) / W * b / B and a ring all-gather of n bytes in all (W - 1) a + (W - 1) / W * n / B,
+with the latency a and bandwidth B fitted to the 2-rank all-reduce measurements here (loopback: across
+machines a is larger; pass ``--latency-us`` / ``--gbps`` for your network).
 
 Usage: ``python benchmarks/distributed.py [--case carml|point] [--worlds 1 2] [--iterations 3]
 [--meta-batch-size 20]``.
@@ -165,8 +167,8 @@ def main() -> None:
         tasks = max(args.meta_batch_size, w)
         compute = t1 * math.ceil(tasks / w) / args.meta_batch_size
         ring = 2 * (w - 1) * latency
-        vector = ring + 2 * (w - 1) / w * n_bytes * per_byte
-        comm = (1 + CG_ITERS) * vector + SCALAR_COLLECTIVES * ring
+        gather = (w - 1) * latency + (w - 1) / w * tasks * n_bytes * per_byte
+        comm = (1 + CG_ITERS) * (gather + ring) + SCALAR_COLLECTIVES * ring
         print(
             f"predicted, {w} ranks, {tasks} tasks: {compute + comm:.2f} s/iter "
             f"({compute:.2f} s compute, {1e3 * comm:.1f} ms collectives)"
