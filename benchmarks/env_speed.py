@@ -1,5 +1,7 @@
 """Env step throughput: CarmlNavVecEnv at 20 and 400 envs, a single gym.make env, and a naive shapely LIDAR.
 
+The hidden-task families (``CarmlNavHiddenGoal-v0``, ``CarmlNavDynamics-v0``, their oracles with
+``observe_task``) are timed at 400 envs beside ``CarmlNav-v0``, each as a ratio to it (target >= 0.9).
 Usage: ``python benchmarks/env_speed.py [--seconds 2]``. One thread (OMP_NUM_THREADS=1 is set before
 numpy loads). A full step is vehicle + LIDAR + collision + reward + observation (+ SB3 info dicts and
 auto-resets for the vector env). Targets on the 2-core dev machine: >= 15,000 steps/s for
@@ -36,9 +38,9 @@ def _timed(step, seconds: float) -> tuple[int, float]:
     return count, elapsed
 
 
-def vec_steps_per_s(n_envs: int, seconds: float, fixed_tasks: bool) -> float:
+def vec_steps_per_s(n_envs: int, seconds: float, fixed_tasks: bool, **kwargs: object) -> float:
     """MAML-style: n_envs / 20 episodes per task on 20 tasks (or a fresh task per episode)."""
-    vec = CarmlNavVecEnv(n_envs)
+    vec = CarmlNavVecEnv(n_envs, **kwargs)
     vec.seed(0)
     vec.reset()
     if fixed_tasks:
@@ -119,6 +121,20 @@ def main() -> None:
     ]
     for name, rate in rows:
         print(f"{name:<48s} {rate:>12,.0f} steps/s")
+    # The families against CarmlNav-v0, interleaved (A B C A B C ...) so that drift hits all alike.
+    variants = {"CarmlNav-v0": {}}
+    for env_id, kwargs in carml_envs.FAMILIES.items():
+        if kwargs:
+            variants[env_id] = kwargs
+            variants[f"{env_id}, observe_task"] = {**kwargs, "observe_task": True}
+    rates: dict[str, list[float]] = {name: [] for name in variants}
+    for _ in range(3):
+        for name, kwargs in variants.items():
+            rates[name].append(vec_steps_per_s(400, args.seconds / 2, True, **kwargs))
+    base = float(np.median(rates["CarmlNav-v0"]))
+    for name, values in rates.items():
+        rate = float(np.median(values))
+        print(f"{'CarmlNavVecEnv(400) ' + name:<62s} {rate:>10,.0f} steps/s  {rate / base:.2f}x")
     print(f"load average after:  {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 

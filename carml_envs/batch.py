@@ -55,7 +55,32 @@ def observation_space(config: NavConfig) -> spaces.Box:
             goal_low, goal_high = robot_low, robot_high
         low = np.r_[np.zeros(b), robot_low, goal_low]
         high = np.r_[np.full(b, config.lidar_range), robot_high, goal_high]
+    if config.hide_goal:
+        # The constant 0 lies in the range: check_env's bounds hold, and the shape stays 135.
+        low[b + 3 :] = np.minimum(low[b + 3 :], 0.0)
+        high[b + 3 :] = np.maximum(high[b + 3 :], 0.0)
+    if config.observe_task:
+        extra_low, extra_high = [], []
+        if config.hide_goal:  # the goal entries as they would be observed
+            goal_low, goal_high = _goal_bounds(config)
+            extra_low += goal_low
+            extra_high += goal_high
+        if config.random_dynamics:
+            offset, gain, speed = config.steer_offset_range, config.steer_gain_range, config.speed_gain_range
+            extra_low += [offset[0], -gain[1], speed[0]]
+            extra_high += [offset[1], gain[1], speed[1]]
+        low, high = np.r_[low, extra_low], np.r_[high, extra_high]
     return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+
+def _goal_bounds(config: NavConfig) -> tuple[list[float], list[float]]:
+    """Bounds of the three goal entries as observed without ``hide_goal``."""
+    if config.normalize_obs:
+        return [-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]
+    if config.relative_goal:
+        diag = config.arena_size * np.sqrt(2.0)
+        return [-diag, -diag, -np.pi], [diag, diag, np.pi]
+    return [0.0, 0.0, -np.pi], [config.arena_size, config.arena_size, np.pi]
 
 
 def relative_goal(pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -95,6 +120,9 @@ class NavBatch:
         self.goal = np.zeros((self.n, 3))
         self.steps = np.zeros(self.n, dtype=np.int64)
         self.dist_to_goal = np.zeros(self.n)
+        # Each world's hidden vehicle parameters (its task's VehicleDynamics), columns (steer_offset,
+        # steer_gain, speed_gain); nominal (0, 1, 1) leaves the nominal car's arithmetic unchanged.
+        self.dynamics = np.tile([0.0, 1.0, 1.0], (self.n, 1))
         self.ranges = np.full((self.n, config.lidar_beams), config.lidar_range)
         self._allocate(1, 4)
         b, size = config.lidar_beams, config.arena_size
@@ -143,6 +171,7 @@ class NavBatch:
         self.pose[i, 2] = wrap_angle(np.float64(task.start[2]))
         self.goal[i] = task.goal
         self.goal[i, 2] = wrap_angle(np.float64(task.goal[2]))
+        self.dynamics[i] = task.dynamics.as_array()
         self.steps[i] = 0
         self.dist_to_goal[i] = np.hypot(self.goal[i, 0] - self.pose[i, 0], self.goal[i, 1] - self.pose[i, 1])
 
@@ -152,17 +181,27 @@ class NavBatch:
         cfg = self.config
         ranges = cast(local, self.valid[idx], self.offsets, cfg.lidar_range, cfg.lidar_fov)
         self.ranges[idx] = ranges
-        return self._assemble(ranges, self.pose[idx], self.goal[idx]), clearance(local, cfg.robot_radius)
+        obs = self._assemble(ranges, self.pose[idx], self.goal[idx], self.dynamics[idx])
+        return obs, clearance(local, cfg.robot_radius)
 
-    def _assemble(self, ranges: np.ndarray, pose: np.ndarray, goal: np.ndarray) -> np.ndarray:
-        b = self.config.lidar_beams
+    def _assemble(
+        self, ranges: np.ndarray, pose: np.ndarray, goal: np.ndarray, dynamics: np.ndarray
+    ) -> np.ndarray:
+        cfg = self.config
+        b = cfg.lidar_beams
         obs = np.empty((ranges.shape[0], b + 6))
         obs[:, :b] = ranges
         obs[:, b : b + 3] = pose
-        obs[:, b + 3 :] = relative_goal(pose, goal) if self.config.relative_goal else goal
+        obs[:, b + 3 :] = relative_goal(pose, goal) if cfg.relative_goal else goal
         if self._obs_scale is not None:
             obs *= self._obs_scale
             obs += self._obs_shift
+        if cfg.observe_task:
+            hidden = [obs[:, b + 3 :].copy()] if cfg.hide_goal else []
+            hidden += [dynamics] if cfg.random_dynamics else []
+            obs = np.concatenate([obs, *hidden], axis=1)
+        if cfg.hide_goal:
+            obs[:, b + 3 : b + 6] = 0.0
         return obs.astype(np.float32)
 
     def step(self, action: np.ndarray, rows: np.ndarray | None = None) -> StepResult:
@@ -180,9 +219,13 @@ class NavBatch:
         edges = self.edges if rows is None else self.edges[:, rows]
         valid = self.valid if rows is None else self.valid[rows]
         goal = self.goal if rows is None else self.goal[rows]
-        pose = bicycle_step(
-            self.pose[sel], action[:, 0] * cfg.max_speed, action[:, 1] * cfg.max_steer, cfg.dt, cfg.wheelbase
+        dynamics = self.dynamics if rows is None else self.dynamics[rows]
+        speed = action[:, 0] * cfg.max_speed * dynamics[:, 2]
+        # The wheels' stops: a no-op for the nominal car, whose commands stay within max_steer.
+        steer = np.clip(
+            action[:, 1] * cfg.max_steer * dynamics[:, 1] + dynamics[:, 0], -cfg.max_steer, cfg.max_steer
         )
+        pose = bicycle_step(self.pose[sel], speed, steer, cfg.dt, cfg.wheelbase)
         self.pose[sel] = pose
         self.steps[sel] += 1
         local = local_edges(pose, edges)
@@ -203,5 +246,5 @@ class NavBatch:
         self.dist_to_goal[sel] = dist
         terminated = collision | success
         truncated = (self.steps[sel] >= cfg.horizon) & ~terminated
-        obs = self._assemble(ranges, pose, goal)
+        obs = self._assemble(ranges, pose, goal, dynamics)
         return StepResult(obs, reward, terminated, truncated, success, collision, dist, clear)

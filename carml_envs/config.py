@@ -50,6 +50,16 @@ class NavConfig:
         chance that the first obstacle sits on the start-goal segment.
     Reward (see `carml_envs.rewards`): ``reward`` names the function; its parameters default to the
     function's own defaults when left as None, and a parameter the function does not take is an error.
+    Hidden-task families (``CarmlNavHiddenGoal-v0``, ``CarmlNavDynamics-v0``):
+        hide_goal: the goal entries of the observation (obs[132:135]) are 0, a constant; the reward still
+        depends on the goal, so only experience reveals it. random_dynamics: each sampled task also draws
+        hidden vehicle parameters (`carml_envs.tasks.VehicleDynamics`): a steering offset uniform in
+        ``steer_offset_range`` (rad), a steering gain uniform in ``steer_gain_range`` whose sign flips with
+        probability ``steer_flip_prob`` (a reversed linkage), and a speed gain uniform in
+        ``speed_gain_range`` (at most 1, so a step stays shorter than the robot's radius). A task's
+        dynamics act in any env; these fields only say how tasks are drawn. observe_task: the hidden
+        quantities are appended to the observation (the oracle): the goal's three goal entries with
+        ``hide_goal``, then (steer_offset, steer_gain, speed_gain) with ``random_dynamics``.
     """
 
     arena_size: float = 10.0
@@ -80,9 +90,16 @@ class NavConfig:
     step_cost: float | None = None
     critical_radius: float | None = None
     safety_radius: float | None = None
+    hide_goal: bool = False
+    random_dynamics: bool = False
+    steer_offset_range: tuple[float, float] = (-0.15, 0.15)
+    steer_gain_range: tuple[float, float] = (0.5, 1.0)
+    steer_flip_prob: float = 0.5
+    speed_gain_range: tuple[float, float] = (0.5, 1.0)
+    observe_task: bool = False
 
     def __post_init__(self) -> None:
-        for name in ("fixed_start", "normalize_obs", "relative_goal"):
+        for name in ("fixed_start", "normalize_obs", "relative_goal", "hide_goal", "random_dynamics"):
             if not isinstance(getattr(self, name), bool):
                 raise TypeError(f"{name} must be a bool, got {getattr(self, name)!r}")
         for name in ("lidar_beams", "horizon"):
@@ -125,6 +142,45 @@ class NavConfig:
         self._check_layout()
         self._check_start_pose()
         self._resolve_reward()
+        self._check_hidden_task()
+
+    def _check_hidden_task(self) -> None:
+        if not isinstance(self.observe_task, bool):
+            raise TypeError(f"observe_task must be a bool, got {self.observe_task!r}")
+        if self.observe_task and not (self.hide_goal or self.random_dynamics):
+            raise ValueError(
+                "observe_task=True appends the hidden task quantities, but nothing is hidden: "
+                "set hide_goal=True or random_dynamics=True"
+            )
+        offset = _pair("steer_offset_range", self.steer_offset_range, float)
+        gain = _pair("steer_gain_range", self.steer_gain_range, float)
+        speed = _pair("speed_gain_range", self.speed_gain_range, float)
+        if max(abs(offset[0]), abs(offset[1])) >= self.max_steer:
+            raise ValueError(
+                f"steer_offset_range must lie within (-max_steer, max_steer) = (-{self.max_steer:g}, "
+                f"{self.max_steer:g}), got {self.steer_offset_range!r}"
+            )
+        if gain[0] <= 0:
+            raise ValueError(f"steer_gain_range must be > 0 (steer_flip_prob flips the sign), got {gain!r}")
+        if not (speed[0] > 0 and speed[1] <= 1):
+            raise ValueError(
+                f"speed_gain_range must lie in (0, 1] (a faster car could pass through an obstacle in one "
+                f"step), got {self.speed_gain_range!r}"
+            )
+        flip = self.steer_flip_prob
+        if isinstance(flip, bool) or not isinstance(flip, int | float) or not 0 <= flip <= 1:
+            raise ValueError(f"steer_flip_prob must be in [0, 1], got {flip!r}")
+        object.__setattr__(self, "steer_offset_range", offset)
+        object.__setattr__(self, "steer_gain_range", gain)
+        object.__setattr__(self, "speed_gain_range", speed)
+        object.__setattr__(self, "steer_flip_prob", float(flip))
+
+    @property
+    def task_obs_dim(self) -> int:
+        """How many hidden-task entries ``observe_task`` appends (0 without it)."""
+        if not self.observe_task:
+            return 0
+        return 3 * self.hide_goal + 3 * self.random_dynamics
 
     def _check_layout(self) -> None:
         n_lo, n_hi = _pair("n_obstacles", self.n_obstacles, int)

@@ -1,4 +1,5 @@
-"""Tasks: `NavTask` (one layout: obstacles, start, goal) and the seeded layout generator.
+"""Tasks: `NavTask` (one layout: obstacles, start, goal; and hidden `VehicleDynamics`) and the seeded
+layout generator.
 
 A task is fully determined by an integer seed (`make_task`), so a task set is reproducible from a list
 of integers. Training seeds lie in [0, 2**31) and test seeds in [2**31, 2**32): the two splits are
@@ -77,18 +78,52 @@ def _edge_arrays(obstacles: tuple[Polygon, ...]) -> tuple[np.ndarray, np.ndarray
 
 
 @dataclass(frozen=True)
+class VehicleDynamics:
+    """Hidden vehicle parameters of a task (`CarmlNavDynamics-v0`), applied inside the vehicle model:
+    the wheels steer ``clip(steer_gain * a[1] * max_steer + steer_offset, +-max_steer)`` (a misaligned
+    wheel, a weak or reversed linkage: a negative gain steers right when told left) and the car drives at
+    ``speed_gain * a[0] * max_speed`` (a load). The default is the nominal car."""
+
+    steer_offset: float = 0.0
+    steer_gain: float = 1.0
+    speed_gain: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("steer_offset", "steer_gain", "speed_gain"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if self.steer_gain == 0:
+            raise ValueError("steer_gain must be nonzero (a car that cannot steer)")
+        if not 0 < self.speed_gain <= 1:
+            raise ValueError(
+                f"speed_gain must be in (0, 1] (no step may exceed max_speed), got {self.speed_gain}"
+            )
+
+    def as_array(self) -> np.ndarray:
+        """(steer_offset, steer_gain, speed_gain): what the oracle observes."""
+        return np.array([self.steer_offset, self.steer_gain, self.speed_gain])
+
+
+NOMINAL = VehicleDynamics()
+
+
+@dataclass(frozen=True)
 class NavTask:
     """One navigation task: obstacle polygons, a start pose and a goal pose, each pose (x, y, theta).
 
     Construction validates what needs no config (types, finite poses, valid polygons, start and goal
     outside every obstacle); `check_task` adds the config-dependent checks (inside the arena, room for
-    the robot's disc). ``seed`` records the generator seed when the task came from `make_task`.
+    the robot's disc). ``seed`` records the generator seed when the task came from `make_task`;
+    ``dynamics`` the task's hidden vehicle parameters (nominal unless drawn by ``random_dynamics``).
     """
 
     obstacles: tuple[Polygon, ...]
     start: tuple[float, float, float]
     goal: tuple[float, float, float]
     seed: int | None = field(default=None, compare=False)
+    dynamics: VehicleDynamics = NOMINAL
     edges: np.ndarray = field(init=False, repr=False, compare=False)
     edge_mask: np.ndarray = field(init=False, repr=False, compare=False)
 
@@ -112,6 +147,8 @@ class NavTask:
             isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer)
         ):
             raise TypeError(f"seed must be an int or None, got {self.seed!r}")
+        if not isinstance(self.dynamics, VehicleDynamics):
+            raise TypeError(f"dynamics must be a VehicleDynamics, got {type(self.dynamics).__name__}")
         edges, mask = _edge_arrays(obstacles)
         object.__setattr__(self, "obstacles", obstacles)
         object.__setattr__(self, "start", start)
@@ -211,7 +248,19 @@ def make_task(seed: int, config: NavConfig) -> NavTask:
             ):
                 placed.append(poly)
                 break
-    return NavTask(tuple(placed), start, goal, seed=int(seed))
+    dynamics = draw_dynamics(int(seed), config) if config.random_dynamics else NOMINAL
+    return NavTask(tuple(placed), start, goal, seed=int(seed), dynamics=dynamics)
+
+
+def draw_dynamics(seed: int, config: NavConfig) -> VehicleDynamics:
+    """The hidden vehicle parameters of task ``seed`` (`NavConfig`'s ranges), from a generator of their
+    own (seeded by (seed, 1)), so that a task's layout, start and goal are those of ``CarmlNav-v0``."""
+    rng = np.random.default_rng([int(seed), 1])
+    offset = rng.uniform(*config.steer_offset_range)
+    gain = rng.uniform(*config.steer_gain_range)
+    flip = rng.random() < config.steer_flip_prob
+    speed = rng.uniform(*config.speed_gain_range)
+    return VehicleDynamics(offset, -gain if flip else gain, speed)
 
 
 def split_of(seed: int) -> str:

@@ -4,5 +4,6 @@ from sb3_maml.adaptation import AdaptedPolicy
 from sb3_maml.evaluation import evaluate_adaptation
 from sb3_maml.maml import MAML
 from sb3_maml.policies import MAMLPolicy
+from sb3_maml.trials import TrialWrapper
 
-__all__ = ["MAML", "AdaptedPolicy", "MAMLPolicy", "evaluate_adaptation"]
+__all__ = ["MAML", "AdaptedPolicy", "MAMLPolicy", "TrialWrapper", "evaluate_adaptation"]
