@@ -85,10 +85,10 @@ def test_dynamics_are_drawn_from_the_documented_ranges_and_keep_the_layouts():
     nominal = NavConfig()
     tasks = [make_task(seed, config) for seed in range(200)]
     d = np.array([t.dynamics.as_array() for t in tasks])
-    assert np.all((-0.15 <= d[:, 0]) & (d[:, 0] <= 0.15))
-    assert np.all((0.5 <= np.abs(d[:, 1])) & (np.abs(d[:, 1]) <= 1.0))
+    assert np.all((d[:, 0] >= -0.15) & (d[:, 0] <= 0.15))
+    assert np.all((np.abs(d[:, 1]) >= 0.5) & (np.abs(d[:, 1]) <= 1.0))
     assert 0.4 < np.mean(d[:, 1] < 0) < 0.6  # steer_flip_prob 0.5
-    assert np.all((0.5 <= d[:, 2]) & (d[:, 2] <= 1.0))
+    assert np.all((d[:, 2] >= 0.5) & (d[:, 2] <= 1.0))
     for seed in (0, 7):  # layout, start and goal: those of CarmlNav-v0
         task, plain = make_task(seed, config), make_task(seed, nominal)
         assert (task.obstacles, task.start, task.goal) == (plain.obstacles, plain.start, plain.goal)
