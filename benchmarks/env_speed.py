@@ -38,9 +38,9 @@ def _timed(step, seconds: float) -> tuple[int, float]:
     return count, elapsed
 
 
-def vec_steps_per_s(n_envs: int, seconds: float, fixed_tasks: bool, **kwargs: object) -> float:
+def vec_steps_per_s(n_envs: int, seconds: float, fixed_tasks: bool) -> float:
     """MAML-style: n_envs / 20 episodes per task on 20 tasks (or a fresh task per episode)."""
-    vec = CarmlNavVecEnv(n_envs, **kwargs)
+    vec = CarmlNavVecEnv(n_envs)
     vec.seed(0)
     vec.reset()
     if fixed_tasks:
@@ -59,6 +59,29 @@ def vec_steps_per_s(n_envs: int, seconds: float, fixed_tasks: bool, **kwargs: ob
 
     count, elapsed = _timed(step, seconds)
     return count / elapsed
+
+
+def _fixed_task_stepper(n_envs: int, **kwargs: object):
+    """A warmed-up CarmlNavVecEnv on 20 fixed tasks and a function timing ``k`` of its steps (steps/s)."""
+    vec = CarmlNavVecEnv(n_envs, **kwargs)
+    vec.seed(0)
+    vec.reset()
+    tasks = vec.sample_tasks(20)
+    for i in range(n_envs):
+        vec.env_method("reset_task", tasks[i * 20 // n_envs], indices=[i])
+    vec.reset()
+    actions = np.random.default_rng(0).uniform(-1, 1, (64, n_envs, 2)).astype(np.float32)
+    done = [0]
+
+    def timed(k: int) -> float:
+        start = time.perf_counter()
+        for _ in range(k):
+            vec.step(actions[done[0] % 64])
+            done[0] += 1
+        return k * n_envs / (time.perf_counter() - start)
+
+    timed(20)
+    return timed
 
 
 def single_steps_per_s(seconds: float) -> float:
@@ -121,16 +144,19 @@ def main() -> None:
     ]
     for name, rate in rows:
         print(f"{name:<48s} {rate:>12,.0f} steps/s")
-    # The families against CarmlNav-v0, interleaved (A B C A B C ...) so that drift hits all alike.
+    # The families against CarmlNav-v0: the same 20 task seeds, the same actions, 400 envs; each
+    # variant warmed up, then timed over 200 steps, 5 rounds interleaved (A B C A B C ...) so that drift
+    # hits all alike; the median round.
     variants = {"CarmlNav-v0": {}}
     for env_id, kwargs in carml_envs.FAMILIES.items():
         if kwargs:
             variants[env_id] = kwargs
             variants[f"{env_id}, observe_task"] = {**kwargs, "observe_task": True}
+    stepper = {name: _fixed_task_stepper(400, **kwargs) for name, kwargs in variants.items()}
     rates: dict[str, list[float]] = {name: [] for name in variants}
-    for _ in range(3):
-        for name, kwargs in variants.items():
-            rates[name].append(vec_steps_per_s(400, args.seconds / 2, True, **kwargs))
+    for _ in range(5):
+        for name, step in stepper.items():
+            rates[name].append(step(200))
     base = float(np.median(rates["CarmlNav-v0"]))
     for name, values in rates.items():
         rate = float(np.median(values))

@@ -433,10 +433,24 @@ def _load_yaml(path: Path) -> dict[str, Any]:
         return yaml.load(f, Loader=_Loader) or {}  # noqa: S506 (SafeLoader subclass)
 
 
+def run_env_id(model_path: str | Path) -> str:
+    """The CarmlNav id an rl_zoo3 run trained on, from its zip's name (``<env>.zip``): a hidden-task family
+    (``carml_envs.FAMILIES``) or, for any other name, ``CarmlNav-v0``."""
+    import carml_envs
+
+    stem = Path(model_path).stem
+    return stem if stem in carml_envs.FAMILIES else ENV_ID
+
+
 def saved_env_kwargs(model_path: str | Path) -> dict[str, Any]:
-    """The env kwargs an rl_zoo3 run trained with (args.yml's --env-kwargs win over config.yml's)."""
-    folder = Path(model_path).parent / ENV_ID
-    kwargs: dict[str, Any] = {}
+    """The env kwargs an rl_zoo3 run trained with: its family's registered kwargs (``run_env_id``), then
+    config.yml's, then args.yml's --env-kwargs (the later win). The families are CarmlNav-v0 with kwargs,
+    so these kwargs on CarmlNav-v0 give the run's env."""
+    import carml_envs
+
+    env_id = run_env_id(model_path)
+    folder = Path(model_path).parent / env_id
+    kwargs: dict[str, Any] = dict(carml_envs.FAMILIES[env_id])
     config, args = folder / "config.yml", folder / "args.yml"
     if config.is_file():
         kwargs.update(_load_yaml(config).get("env_kwargs") or {})

@@ -136,6 +136,19 @@ def test_saved_env_kwargs_reads_rl_zoo3_files(tmp_path):
     (run / "args.yml").write_text(yaml.dump(OrderedDict([("env_kwargs", {"goal_bonus": 5.0, "horizon": 9})])))
     assert saved_env_kwargs(tmp_path / "CarmlNav-v0.zip") == {"reward": "r1", "goal_bonus": 5.0, "horizon": 9}
     assert saved_env_kwargs(tmp_path / "elsewhere" / "model.zip") == {}
+    # A hidden-task family's run: its registered kwargs first, the run's own on top (the oracle's).
+    family = tmp_path / "CarmlNavHiddenGoal-v0"
+    family.mkdir()
+    (family / "config.yml").write_text(yaml.dump(OrderedDict([("env_kwargs", {"observe_task": True})])))
+    assert saved_env_kwargs(tmp_path / "CarmlNavHiddenGoal-v0.zip") == {
+        "hide_goal": True,
+        "blocking_prob": 0.0,
+        "observe_task": True,
+    }
+    tasks = held_out_tasks(2, saved_env_kwargs(tmp_path / "CarmlNavHiddenGoal-v0.zip"), seed=0)
+    env = gym.make("CarmlNavHiddenGoal-v0", observe_task=True)
+    env.reset(seed=0)
+    assert tasks == env.unwrapped.sample_tasks(2, split="test")
 
 
 def test_cli_rejects_missing_model_before_evaluating_any(models, tmp_path):
