@@ -65,7 +65,7 @@ ZOO_INIT = $(if $(filter maml_warm,$(EXP)),-i $(INIT))
 # The env is the YAML's top-level key (rl_zoo3's format): CarmlNav from carml_envs, the standard meta-RL
 # benchmarks (maml_navigation2d, maml_halfcheetah_vel, ..., maml_ml1_reach) from sb3_maml.envs.
 EXP_ENV = $(shell sed -n 's/^\([A-Za-z][A-Za-z0-9_-]*-v[0-9][0-9]*\):.*/\1/p' zoo_hparams/$(EXP).yml | head -n 1)
-EXP_PACKAGES = $(if $(filter CarmlNav-v0,$(EXP_ENV)),carml_envs,sb3_maml.envs)
+EXP_PACKAGES = $(if $(filter CarmlNav%,$(EXP_ENV)),carml_envs,sb3_maml.envs)
 ZOO_TRAIN = $(if $(filter td3,$(EXP_ALGO)),-m rl_zoo3.train,-m carml_tools.zoo train)
 # No periodic EvalCallback: for MAML it would score the unadapted meta-policy ~10 times per meta-iteration,
 # and stock rl_zoo3 2.9 builds its evaluation env without the YAML's env_kwargs (carml_tools.zoo mends that,

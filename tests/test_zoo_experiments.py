@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
+from carml_tools.evaluate import main as main_evaluate
 from carml_tools.evaluate import saved_env_kwargs
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -244,3 +245,37 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
     # One meta-iteration (two tasks, one episode each, inner and validation, each at most the horizon),
     # then the callback stops the second at its first vector step of 2 envs.
     assert 0 < model.num_timesteps <= 2 * 2 * gym.spec(env_id).max_episode_steps + 2
+
+
+# The hidden-task families' baseline recipes (issue 18): blind and oracle PPO on each family.
+FAMILY_RECIPES = {
+    "ppo_hidden_goal": ("CarmlNavHiddenGoal-v0", 135),
+    "ppo_hidden_goal_oracle": ("CarmlNavHiddenGoal-v0", 138),
+    "ppo_dynamics": ("CarmlNavDynamics-v0", 135),
+    "ppo_dynamics_oracle": ("CarmlNavDynamics-v0", 138),
+}
+
+
+@pytest.mark.parametrize("exp", sorted(FAMILY_RECIPES))
+def test_family_recipe_reproduces_through_make_and_trains_on_its_family(tmp_path, exp):
+    """``make reproduce EXP=...`` launches the family's id from carml_envs; the launcher's command trains a
+    tiny budget, and the zip is evaluated on the family's held-out tasks with the run's own settings."""
+    env_id, obs_dim = FAMILY_RECIPES[exp]
+    dry = subprocess.run(
+        ["make", "-n", "reproduce", f"EXP={exp}"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout
+    assert f"--env {env_id} --gym-packages carml_envs" in dry and "-m carml_tools.zoo train" in dry
+    command = [
+        sys.executable, "-m", "carml_tools.zoo", "train", "--algo", "ppo", "--env", env_id,
+        "--gym-packages", "carml_envs", "--conf-file", str(ROOT / "zoo_hparams" / f"{exp}.yml"),
+        "-f", "logs", "--seed", "0", "--eval-freq", "-1", "--num-threads", "1", "-n", "1200",
+        "--hyperparams", "n_envs:8", "n_steps:150", "batch_size:300",
+    ]  # fmt: skip
+    out = subprocess.run(command, cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    zip_path = tmp_path / "logs" / "ppo" / f"{env_id}_1" / f"{env_id}.zip"
+    from stable_baselines3 import PPO
+
+    assert PPO.load(zip_path, device="cpu").observation_space.shape == (obs_dim,)
+    rows = main_evaluate([str(zip_path), "--n-tasks", "2", "--out", str(tmp_path / "eval")])
+    assert [(r.algo, r.n_tasks) for r in rows] == [("ppo", 2)]

@@ -1,0 +1,21 @@
+# Blind multi-task PPO on CarmlNavDynamics-v0 (each task's car has hidden steering and speed parameters): the same observation as MAML, no adaptation; the
+# lower bound of the family's comparison (issue 18). A fresh training task every episode.
+# ppo.yml's settings otherwise. make reproduce EXP=ppo_dynamics
+CarmlNavDynamics-v0:
+  n_timesteps: !!float 5e7
+  policy: "MlpPolicy"
+  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[100, 100]), activation_fn=nn.ReLU, log_std_init=-0.5)"
+  n_envs: 400
+  n_steps: 150
+  batch_size: 6000
+  n_epochs: 5
+  learning_rate: !!float 3e-4
+  gamma: 0.99
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  callback: sb3_maml.callbacks.EpisodeReturnLogger
+  env_kwargs:
+    normalize_obs: true
+    relative_goal: true
+    collision_penalty: 100.0
