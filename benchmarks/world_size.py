@@ -24,14 +24,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
-
-ROOT = Path(__file__).resolve().parents[1]
+from distributed import run_ranks  # benchmarks/distributed.py: its launcher, beside this script
 
 
 def worker(args: argparse.Namespace) -> None:
@@ -70,23 +65,24 @@ def worker(args: argparse.Namespace) -> None:
     model.learn(n_meta_iterations=args.iterations, callback=record)
     record.params.append(flat(model))
     if int(os.environ.get("RANK", "0")) == 0:
-        Path(args.out).write_text(json.dumps(record.params))
+        print("RESULT " + json.dumps({"params": record.params}), flush=True)
 
 
-def run(slots: int, world: int, cg_damping: float, iterations: int, out: Path, **env: str) -> np.ndarray:
-    """Parameters after each meta-iteration [iterations, P] of one setup."""
-    full = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT), **env}
+def run(slots: int, world: int, cg_damping: float, iterations: int, **env: str) -> np.ndarray:
+    """Parameters after each meta-iteration [iterations, P] of one setup, launched as
+    ``benchmarks/distributed.py`` launches its ranks (torchrun for more than one), with ``env`` set."""
     script = [__file__, "--worker", "--slots", str(slots), "--cg-damping", str(cg_damping)]
-    script += ["--iterations", str(iterations), "--out", str(out)]
-    command = [sys.executable, *script]
-    if world > 1:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        launcher = [sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={world}"]
-        command = [*launcher, f"--master_port={port}", *script]
-    subprocess.run(command, env=full, check=True, capture_output=True, timeout=1800)
-    return np.asarray(json.loads(out.read_text()))
+    script += ["--iterations", str(iterations)]
+    saved = {name: os.environ.get(name) for name in env}
+    os.environ.update(env)
+    try:
+        return np.asarray(run_ranks(world, script)["params"])
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name)
+            else:
+                os.environ[name] = value
 
 
 def main() -> None:
@@ -94,27 +90,23 @@ def main() -> None:
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--slots", type=int, default=12, help=argparse.SUPPRESS)
     parser.add_argument("--cg-damping", type=float, default=1e-5, help=argparse.SUPPRESS)
-    parser.add_argument("--out", default="", help=argparse.SUPPRESS)
     parser.add_argument("--iterations", type=int, default=10)
     args = parser.parse_args()
     if args.worker:
         worker(args)
         return
-    import tempfile
-
     setups = {
         "1 rank, 4 slots": (4, 1, {}),
         "2 ranks, 6 slots": (6, 2, {}),
         "1 rank, MKL_CBWR=COMPATIBLE": (12, 1, {"MKL_CBWR": "COMPATIBLE"}),
     }
-    with tempfile.TemporaryDirectory() as tmp:
-        for damping in (1e-5, 0.1):
-            print(f"cg_damping={damping:g}: relative L2 distance from 1 rank, 12 slots, after iteration 1..")
-            ref = run(12, 1, damping, args.iterations, Path(tmp) / "ref.json")
-            for name, (slots, world, env) in setups.items():
-                params = run(slots, world, damping, args.iterations, Path(tmp) / "p.json", **env)
-                rel = np.linalg.norm(params - ref, axis=1) / np.linalg.norm(ref, axis=1)
-                print(f"  {name:28s} " + " ".join(f"{r:.1e}" for r in rel))
+    for damping in (1e-5, 0.1):
+        print(f"cg_damping={damping:g}: relative L2 distance from 1 rank, 12 slots, after iteration 1..")
+        ref = run(12, 1, damping, args.iterations)
+        for name, (slots, world, env) in setups.items():
+            params = run(slots, world, damping, args.iterations, **env)
+            rel = np.linalg.norm(params - ref, axis=1) / np.linalg.norm(ref, axis=1)
+            print(f"  {name:28s} " + " ".join(f"{r:.1e}" for r in rel))
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from vec_equality import step_alongside
 
 import carml_envs
 from carml_envs import CarmlNavEnv, CarmlNavVecEnv, NavConfig, VehicleDynamics, make_task
@@ -129,17 +130,7 @@ def test_family_vec_env_equals_single_envs(env_id):
         env.reset_task(tasks[i])
     obs = vec.reset()
     np.testing.assert_array_equal(obs, np.stack([env.reset()[0] for env in singles]))
-    rng = np.random.default_rng(1)
-    for _ in range(40):
-        actions = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
-        obs, rewards, dones, infos = vec.step(actions)
-        for i, env in enumerate(singles):
-            o, r, terminated, truncated, _ = env.step(actions[i])
-            assert rewards[i] == np.float32(r) and dones[i] == (terminated or truncated)
-            if terminated or truncated:
-                np.testing.assert_array_equal(infos[i]["terminal_observation"], o)
-                o, _ = env.reset()
-            np.testing.assert_array_equal(obs[i], o)
+    assert step_alongside(vec, singles, 40, np.random.default_rng(1)) > 0
 
 
 def test_bad_family_settings_raise_errors_naming_them():

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
+from vec_equality import step_alongside
 
 from carml_envs import CarmlNavEnv, CarmlNavVecEnv, NavTask
 
@@ -134,17 +135,4 @@ def test_vec_env_equals_single_envs_with_relative_goal(normalize):
     vec.seed(seed)
     obs = vec.reset()
     np.testing.assert_array_equal(obs, np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(singles)]))
-    rng = np.random.default_rng(0)
-    ended = 0
-    for _ in range(80):
-        actions = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
-        obs, rewards, dones, infos = vec.step(actions)
-        for i, env in enumerate(singles):
-            o, r, terminated, truncated, _ = env.step(actions[i])
-            assert rewards[i] == np.float32(r) and dones[i] == (terminated or truncated)
-            if terminated or truncated:
-                np.testing.assert_array_equal(infos[i]["terminal_observation"], o)
-                ended += 1
-                o, _ = env.reset()
-            np.testing.assert_array_equal(obs[i], o)
-    assert ended > 0
+    assert step_alongside(vec, singles, 80, np.random.default_rng(0)) > 0
