@@ -72,8 +72,8 @@ ZOO_TRAIN = $(if $(filter td3,$(EXP_ALGO)),-m rl_zoo3.train,-m carml_tools.zoo t
 # see _eval_env_gets_yaml_env_kwargs), so for TD3 it scores the wrong observation. Every agent is scored
 # on held-out layouts by `make evaluate` instead; the shipped zip is the run's final model.
 ZOO_EVAL = --eval-freq -1
-# Every trained model under logs/ unless MODELS=... is given.
-MODELS ?= $(wildcard logs/*/*/CarmlNav-v0_*/CarmlNav-v0.zip)
+# Every trained CarmlNav model under logs/ (the hidden-task families too) unless MODELS=... is given.
+MODELS ?= $(wildcard logs/*/*/CarmlNav*-v0_*/CarmlNav*-v0.zip)
 
 .PHONY: check-exp reproduce evaluate figures ship
 
