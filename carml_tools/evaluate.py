@@ -265,6 +265,12 @@ def evaluate_model(
     """Table rows of one model: one for a plain policy, one per adaptation step count for MAML."""
     if algo == "maml":
         return evaluate_maml(model, name, tasks, env_kwargs, args)
+    if algo == "ppo_lstm":  # RL²: one trial of K episodes per task, its last episode scored
+        from carml_tools.trial_evaluation import evaluate_trials, run_config, saved_episodes_per_trial
+
+        k = args.episodes_per_trial or saved_episodes_per_trial(run_config(name, run_env_id(name)))
+        episodes = evaluate_trials(model, tasks, env_kwargs, k, not args.stochastic, args.seed)
+        return [summarize(episodes, name, algo, f"trial of {k}")]
     episodes = evaluate_policy_on_tasks(
         model,
         tasks,
@@ -370,14 +376,16 @@ def task_predictor(
     return lambda obs: model.predict(obs, deterministic=True)[0]
 
 
-# Stock SB3 algorithms the table can score with their own ``predict``; MAML is the one that adapts.
-SB3_ALGOS = ("td3", "ppo", "trpo")
+# Stock SB3 algorithms the table can score with their own ``predict``; MAML is the one that adapts, and
+# ppo_lstm (sb3-contrib's RecurrentPPO on sb3_maml.TrialWrapper, RL²) adapts in its memory over a trial.
+SB3_ALGOS = ("td3", "ppo", "trpo", "ppo_lstm")
 
 
 def detect_algo(model_path: str | Path) -> str:
     """The zip's algorithm from its policy class: ``"maml"`` for sb3_maml's policies, ``"td3"`` for
     SB3's TD3 policy, ``"ppo"`` for SB3's ActorCriticPolicy (PPO, A2C or sb3-contrib's TRPO, which act
     alike: pass ``--algo trpo`` for TRPO zips)."""
+    from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.td3.policies import TD3Policy
 
@@ -389,6 +397,8 @@ def detect_algo(model_path: str | Path) -> str:
         return "maml"
     if issubclass(policy_class, TD3Policy):
         return "td3"
+    if issubclass(policy_class, RecurrentActorCriticPolicy):
+        return "ppo_lstm"
     if issubclass(policy_class, ActorCriticPolicy):
         return "ppo"
     raise ValueError(
@@ -410,6 +420,10 @@ def load_model(model_path: str | Path, algo: str) -> BaseAlgorithm:
         from sb3_contrib import TRPO
 
         return TRPO.load(model_path, device="cpu")
+    if algo == "ppo_lstm":
+        from sb3_contrib import RecurrentPPO
+
+        return RecurrentPPO.load(model_path, device="cpu")
     if algo == "maml":
         from sb3_maml import MAML
 
@@ -564,6 +578,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--num-steps", type=int, nargs="+", default=[0, 1], help="MAML adaptation steps")
     parser.add_argument(
+        "--episodes-per-trial",
+        type=int,
+        default=None,
+        help="ppo_lstm (RL²): K, the episodes of one task per trial, the last one scored (default: the run's "
+        "TrialWrapper setting in its config.yml, else 5)",
+    )
+    parser.add_argument(
         "--adaptation-episodes",
         type=int,
         default=None,
@@ -619,7 +640,8 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     """Evaluate every model on the same held-out tasks; print and write the table."""
     args = build_parser().parse_args(argv)
     check_model_files(args.models)  # before any work, not after the first model's minutes
-    for name in ("threads", "n_tasks", "episodes_per_task", "adaptation_episodes", "adaptation_draws"):
+    names = ("threads", "n_tasks", "episodes_per_task", "adaptation_episodes", "adaptation_draws")
+    for name in (*names, "episodes_per_trial"):
         value = getattr(args, name)
         if value is not None and value < 1:
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
