@@ -61,6 +61,12 @@ class CarmlNavEnv(gym.Env):
     D = arena_size * sqrt(2), the arena diagonal. With `normalize_obs=True` as well, the offsets are
     divided by D and the bearing by pi (all in [-1, 1]). The goal's own heading is then not observed.
 
+    Hidden-task families: with `hide_goal=True` (`CarmlNavHiddenGoal-v0`) obs[132:135] are the constant 0,
+    and the reward alone reveals the goal. With `random_dynamics=True` (`CarmlNavDynamics-v0`) each task's
+    car has hidden `VehicleDynamics` (steering offset, steering gain of either sign, speed gain). With
+    `observe_task=True` (the oracle) the hidden quantities follow obs[135:]: the three goal entries as they
+    would be observed with `hide_goal`, then (steer_offset, steer_gain, speed_gain) with `random_dynamics`.
+
     ## Rewards
 
     `reward="progress"` (default, designed to learn): `25 (d_prev - d) + 100 [goal] - 25 [collision]
