@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # Installed first so the package's torch requirement is already met (a bare `torch` may pull a CUDA build).
 TORCH ?= torch==2.13.0
 STAMP := $(VENV)/.installed
-# One torch thread is fastest on this 2-core machine (see README, Benchmarks).
+# One torch thread is fastest on this 2-core machine (see docs/benchmarks.md).
 export OMP_NUM_THREADS ?= 1
 
 .PHONY: install test test-min train bench lint tensorboard clean

@@ -55,6 +55,7 @@ def observation_space(config: NavConfig) -> spaces.Box:
             goal_low, goal_high = robot_low, robot_high
         low = np.r_[np.zeros(b), robot_low, goal_low]
         high = np.r_[np.full(b, config.lidar_range), robot_high, goal_high]
+    observed_goal = (low[b + 3 :].copy(), high[b + 3 :].copy())  # the goal entries' bounds when observed
     if config.hide_goal:
         # The constant 0 lies in the range: check_env's bounds hold, and the shape stays 135.
         low[b + 3 :] = np.minimum(low[b + 3 :], 0.0)
@@ -62,25 +63,14 @@ def observation_space(config: NavConfig) -> spaces.Box:
     if config.observe_task:
         extra_low, extra_high = [], []
         if config.hide_goal:  # the goal entries as they would be observed
-            goal_low, goal_high = _goal_bounds(config)
-            extra_low += goal_low
-            extra_high += goal_high
+            extra_low += list(observed_goal[0])
+            extra_high += list(observed_goal[1])
         if config.random_dynamics:
             offset, gain, speed = config.steer_offset_range, config.steer_gain_range, config.speed_gain_range
             extra_low += [offset[0], -gain[1], speed[0]]
             extra_high += [offset[1], gain[1], speed[1]]
         low, high = np.r_[low, extra_low], np.r_[high, extra_high]
     return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
-
-
-def _goal_bounds(config: NavConfig) -> tuple[list[float], list[float]]:
-    """Bounds of the three goal entries as observed without ``hide_goal``."""
-    if config.normalize_obs:
-        return [-1.0, -1.0, -1.0], [1.0, 1.0, 1.0]
-    if config.relative_goal:
-        diag = config.arena_size * np.sqrt(2.0)
-        return [-diag, -diag, -np.pi], [diag, diag, np.pi]
-    return [0.0, 0.0, -np.pi], [config.arena_size, config.arena_size, np.pi]
 
 
 def relative_goal(pose: np.ndarray, goal: np.ndarray) -> np.ndarray:

@@ -15,10 +15,9 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from carml_envs import ENV_ID
 from sb3_maml.evaluation import Episode, classify
 from sb3_maml.trials import DEFAULT_EPISODES_PER_TRIAL, TrialWrapper
-
-ENV_ID = "CarmlNav-v0"
 
 
 def saved_episodes_per_trial(config: dict[str, Any]) -> int:
@@ -50,7 +49,7 @@ def evaluate_trials(
     n, last = len(envs), episodes_per_trial - 1
     state, starts = None, np.ones(n, dtype=bool)
     returns, lengths = np.zeros(n), np.zeros(n, dtype=int)
-    xy = slice(129, 131)  # the robot's position, right after the LIDAR ranges
+    xy = envs[0].unwrapped.config.position_slice  # the robot's position in an observation
     paths: list[list[np.ndarray]] = [[o[xy].astype(np.float64)] if last == 0 else [] for o in first]
     records: dict[int, Episode] = {}
     while len(records) < n:

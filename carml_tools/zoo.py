@@ -49,7 +49,8 @@ def register_maml() -> None:
 
 
 def sample_maml_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
-    """rl_zoo3's optuna sampler for MAML (``-optimize``): the levers that mattered on CarmlNav (README):
+    """rl_zoo3's optuna sampler for MAML (``-optimize``): the levers that mattered on CarmlNav
+    (docs/results.md):
     the inner step (its size, and whether Meta-SGD learns one per parameter), the trust region, the action
     noise and the advantages' bias-variance trade-off.
     The network stays the paper's 2x100 ReLU. rl_zoo3's objective is its ``TrialEvalCallback``, which

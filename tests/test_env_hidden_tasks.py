@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
-from vec_equality import step_alongside
+from vec_equality import seeded_alike, step_alongside
 
 import carml_envs
-from carml_envs import CarmlNavEnv, CarmlNavVecEnv, NavConfig, VehicleDynamics, make_task
+from carml_envs import CarmlNavEnv, NavConfig, VehicleDynamics, make_task
 from carml_envs.vehicle import bicycle_step
 
 FAMILIES = ["CarmlNavHiddenGoal-v0", "CarmlNavDynamics-v0"]
@@ -118,12 +118,7 @@ def test_family_tasks_are_seeded_picklable_and_their_splits_disjoint(env_id):
 def test_family_vec_env_equals_single_envs(env_id):
     n, seed = 4, 21
     kwargs = _family_kwargs(env_id, horizon=30, observe_task=True)
-    vec = CarmlNavVecEnv(n, **kwargs)
-    singles = [CarmlNavEnv(**kwargs) for _ in range(n)]
-    vec.seed(seed)
-    vec.reset()
-    for i, env in enumerate(singles):
-        env.reset(seed=seed + i)
+    vec, singles = seeded_alike(n, seed, **kwargs)
     tasks = vec.sample_tasks(n)
     for i, env in enumerate(singles):
         vec.env_method("reset_task", tasks[i], indices=[i])

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecMonitor
+from vec_equality import seeded_alike
 
 from carml_envs import CarmlNavEnv, CarmlNavVecEnv
 
@@ -14,12 +15,7 @@ from carml_envs import CarmlNavEnv, CarmlNavVecEnv
 def test_vec_env_equals_single_envs_with_auto_reset():
     """Same seeds and tasks, same actions: identical obs, rewards, dones, infos, terminal obs."""
     n, seed, kwargs = 6, 11, {"horizon": 40}
-    vec = CarmlNavVecEnv(n, **kwargs)
-    singles = [CarmlNavEnv(**kwargs) for _ in range(n)]
-    vec.seed(seed)
-    vec.reset()
-    for i, env in enumerate(singles):
-        env.reset(seed=seed + i)
+    vec, singles = seeded_alike(n, seed, **kwargs)
     tasks = vec.sample_tasks(2)
     for i in (0, 3):  # fixed tasks for some sub-envs, fresh tasks per episode for the others
         vec.env_method("reset_task", tasks[i // 3], indices=[i])

@@ -5,6 +5,20 @@ from __future__ import annotations
 
 import numpy as np
 
+from carml_envs import CarmlNavEnv, CarmlNavVecEnv
+
+
+def seeded_alike(n: int, seed: int, **kwargs: object) -> tuple[CarmlNavVecEnv, list[CarmlNavEnv]]:
+    """A `CarmlNavVecEnv` of ``n`` envs seeded with ``seed`` and reset, and ``n`` single envs reset with
+    the seeds SB3 gives its sub-envs (``seed + i``)."""
+    vec = CarmlNavVecEnv(n, **kwargs)
+    singles = [CarmlNavEnv(**kwargs) for _ in range(n)]
+    vec.seed(seed)
+    vec.reset()
+    for i, env in enumerate(singles):
+        env.reset(seed=seed + i)
+    return vec, singles
+
 
 def step_alongside(vec, singles, n_steps: int, rng: np.random.Generator) -> int:
     """Step ``vec`` and ``singles`` (already reset alike) with the same random actions for ``n_steps``,

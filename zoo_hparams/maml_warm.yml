@@ -1,6 +1,6 @@
 # MAML started from the shipped pretrained baseline (multi-task TRPO with the value net, 92 % held out)
 # with Meta-SGD's per-parameter inner step sizes, starting small (fast_lr 0.002, the size that cost the
-# pretrained agent least: README, Results), for 150 meta-iterations. Otherwise maml.yml's settings. It asks
+# pretrained agent least: docs/results.md), for 150 meta-iterations. Otherwise maml.yml's settings. It asks
 # whether MAML, given a policy that already crosses the layouts, learns an adaptation that adds to it.
 # make reproduce EXP=maml_warm   (adds -i $(INIT), default the shipped pretrained zip)
 CarmlNav-v0:
@@ -13,7 +13,7 @@ CarmlNav-v0:
   meta_batch_size: 20
   fast_batch_size: 20
   num_inner_steps: 1
-  # Meta-SGD: one step size per actor parameter, from 0.002, Adam on their logs (README, MAML).
+  # Meta-SGD: one step size per actor parameter, from 0.002, Adam on their logs (docs/maml.md).
   fast_lr: 0.002
   learn_fast_lr: true
   fast_lr_learning_rate: 0.01

@@ -22,6 +22,6 @@ CarmlNav-v0:
     normalize_obs: true
     relative_goal: true
     # A crash costs 4 m of progress, not 1 m (the default 25): under the default, steering straight at
-    # the goal blind to obstacles (82 % crashes) out-earns standing still by 71 (README, reward table),
+    # the goal blind to obstacles (82 % crashes) out-earns standing still by 71 (docs/environment.md, reward table),
     # and MAML's stochastic policy learned exactly that (40-70 % collisions, success stalled at 0.3).
     collision_penalty: 100.0
