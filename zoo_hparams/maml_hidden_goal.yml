@@ -1,11 +1,11 @@
 # MAML on CarmlNavHiddenGoal-v0 (the goal is hidden: obs[132:135] are 0, the reward still depends on it), so
 # the 20 episodes of the inner step are the only way to learn where the goal is: the row of the family's
 # comparison that meta-learning exists for (issue 18). maml.yml's settings (the paper's 20 tasks x 20
-# trajectories, 2x100 ReLU, second order, policy-gradient inner step, TRPO outer step) for 250
-# meta-iterations (n_timesteps = 250 x 240,000, the most they can step), to fit the 2-hour recipe budget.
+# trajectories, 2x100 ReLU, second order, policy-gradient inner step, TRPO outer step) for 150
+# meta-iterations (n_timesteps = 150 x 240,000, the most they can step): 29 s each on the AMD EPYC, about 75 min.
 # make reproduce EXP=maml_hidden_goal
 CarmlNavHiddenGoal-v0:
-  n_timesteps: !!float 6e7
+  n_timesteps: !!float 3.6e7
   policy: "MlpPolicy"
   policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU, log_std_init=-0.5)"
   n_envs: 400
@@ -26,7 +26,7 @@ CarmlNavHiddenGoal-v0:
   curvature_dtype: "bfloat16"
   callback:
     - sb3_maml.callbacks.StopAfterMetaIterations:
-        max_meta_iterations: 250
+        max_meta_iterations: 150
   env_kwargs:
     normalize_obs: true
     relative_goal: true
