@@ -1,8 +1,8 @@
 # Blind multi-task PPO on CarmlNavDynamics-v0 (each task's car has hidden steering and speed parameters): the same observation as MAML, no adaptation; the
 # lower bound of the family's comparison (issue 18). A fresh training task every episode.
-# ppo.yml's settings otherwise. make reproduce EXP=ppo_dynamics
+# ppo.yml's settings otherwise, for 2e7 transitions (about 17 min on the AMD EPYC). make reproduce EXP=ppo_dynamics
 CarmlNavDynamics-v0:
-  n_timesteps: !!float 5e7
+  n_timesteps: !!float 2e7
   policy: "MlpPolicy"
   policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[100, 100]), activation_fn=nn.ReLU, log_std_init=-0.5)"
   n_envs: 400
