@@ -242,14 +242,15 @@ def batched_vec_env(env_fns: Sequence[Callable[[], gym.Env]], **vec_env_kwargs: 
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
-    from carml_envs.nav_env import CarmlNavEnv
-
     if not env_fns:
         raise ValueError("batched_vec_env needs at least one env factory")
     probe = env_fns[0]()
     base, spec = probe.unwrapped, probe.unwrapped.spec
     plain = _only_standard_wrappers(probe.env if isinstance(probe, Monitor) else probe)
-    if not isinstance(base, CarmlNavEnv) or spec is None or not plain:
+    # An env that names this function its batching is a CarmlNavEnv (asked so, not by isinstance, so that
+    # this module need not import nav_env, which imports it).
+    declared = getattr(base, "sb3_vec_env_cls", None) is batched_vec_env
+    if not declared or spec is None or not plain:
         return DummyVecEnv([lambda: probe, *env_fns[1:]], **vec_env_kwargs)
     kwargs = dict(spec.kwargs)
     # gym.make's TimeLimit (whose limit only the outer spec carries) cuts episodes at max_episode_steps:

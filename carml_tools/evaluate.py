@@ -39,6 +39,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
+from carml_tools.run_files import load_run_yaml, run_config
 from sb3_maml.checkpoint import check_checkpoint
 from sb3_maml.evaluation import OUTCOMES, Episode, classify, episode_records
 
@@ -266,7 +267,7 @@ def evaluate_model(
     if algo == "maml":
         return evaluate_maml(model, name, tasks, env_kwargs, args)
     if algo == "ppo_lstm":  # RL²: one trial of K episodes per task, its last episode scored
-        from carml_tools.trial_evaluation import evaluate_trials, run_config, saved_episodes_per_trial
+        from carml_tools.trial_evaluation import evaluate_trials, saved_episodes_per_trial
 
         k = args.episodes_per_trial or saved_episodes_per_trial(run_config(name, run_env_id(name)))
         episodes = evaluate_trials(model, tasks, env_kwargs, k, not args.stochastic, args.seed)
@@ -431,22 +432,6 @@ def load_model(model_path: str | Path, algo: str) -> BaseAlgorithm:
     raise ValueError(f"unknown algo {algo!r}; valid: {', '.join((*SB3_ALGOS, 'maml'))}")
 
 
-def _load_yaml(path: Path) -> dict[str, Any]:
-    """Read an rl_zoo3 config/args file (it writes OrderedDicts) without yaml's unsafe loader."""
-    import yaml
-
-    class _Loader(yaml.SafeLoader):
-        pass
-
-    def ordered_dict(loader: yaml.SafeLoader, node: yaml.Node) -> dict[str, Any]:
-        (pairs,) = loader.construct_sequence(node, deep=True)
-        return dict(pairs)
-
-    _Loader.add_constructor("tag:yaml.org,2002:python/object/apply:collections.OrderedDict", ordered_dict)
-    with path.open() as f:
-        return yaml.load(f, Loader=_Loader) or {}  # noqa: S506 (SafeLoader subclass)
-
-
 def run_env_id(model_path: str | Path) -> str:
     """The CarmlNav id an rl_zoo3 run trained on, from its zip's name (``<env>.zip``): a hidden-task family
     (``carml_envs.FAMILIES``) or, for any other name, ``CarmlNav-v0``."""
@@ -467,9 +452,9 @@ def saved_env_kwargs(model_path: str | Path) -> dict[str, Any]:
     kwargs: dict[str, Any] = dict(carml_envs.FAMILIES[env_id])
     config, args = folder / "config.yml", folder / "args.yml"
     if config.is_file():
-        kwargs.update(_load_yaml(config).get("env_kwargs") or {})
+        kwargs.update(load_run_yaml(config).get("env_kwargs") or {})
     if args.is_file():
-        kwargs.update(_load_yaml(args).get("env_kwargs") or {})
+        kwargs.update(load_run_yaml(args).get("env_kwargs") or {})
     return kwargs
 
 

@@ -9,7 +9,6 @@ the agent does once it has had K − 1 episodes to find out the task).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -74,11 +73,3 @@ def evaluate_trials(
     for env in envs:
         env.close()
     return [records[i] for i in range(n)]
-
-
-def run_config(model_path: str | Path, env_id: str) -> dict[str, Any]:
-    """rl_zoo3's ``config.yml`` of the run next to ``model_path`` ({} when there is none)."""
-    from carml_tools.evaluate import _load_yaml
-
-    path = Path(model_path).parent / env_id / "config.yml"
-    return _load_yaml(path) if path.is_file() else {}

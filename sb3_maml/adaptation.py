@@ -3,18 +3,36 @@ returns."""
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterator, Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 import torch as th
+from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_maml.inner_loop import InnerLoop
 from sb3_maml.policies import MAMLPolicy
+from sb3_maml.returns import Batch
 from sb3_maml.sampler import Episodes, TaskSampler
 
-if TYPE_CHECKING:
-    from sb3_maml.maml import MAML
+
+class MetaLearner(Protocol):
+    """What adapting and evaluating need of a meta-learner (``MAML`` is one): its policy, its inner loop,
+    its episode processing and its evaluation env. Typed by this protocol rather than by the class, so
+    that this module does not import the algorithm that imports it."""
+
+    policy: MAMLPolicy
+    fast_batch_size: int
+
+    def inner_loop(self, fast_lr: float | None = None) -> InnerLoop: ...
+
+    def process_episodes(self, episodes: Episodes, valid: bool = False) -> Batch: ...
+
+    def evaluation_env(self, env: GymEnv | None = None) -> VecEnv: ...
+
+    def using_torch_threads(self) -> contextlib.AbstractContextManager[None]: ...
 
 
 class AdaptedPolicy:
@@ -50,7 +68,7 @@ class AdaptedPolicy:
 
 
 def adaptation_path(
-    model: MAML,
+    model: MetaLearner,
     env: VecEnv,
     tasks: Sequence[Any],
     num_steps: int,

@@ -120,7 +120,7 @@ class MLPDerivatives:
 
     @classmethod
     def for_policy(cls, policy: MAMLPolicy) -> MLPDerivatives | None:
-        plan = layer_plan(policy)
+        plan = layer_plan(policy, policy.actor_names)
         if plan is None:
             return None
         ops = []

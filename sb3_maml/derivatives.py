@@ -11,8 +11,8 @@
 ``MLPDerivatives`` (``sb3_maml.curvature``) computes them in closed form for MLPs of Linear and ReLU /
 Tanh / Identity layers (the paper's policy), on layer outputs alone, and can run its products in a lower
 precision; ``AutogradDerivatives`` does the same by autograd on kept graphs for any policy.
-``derivatives_for`` picks the closed form where the policy allows it. The tests check the two against
-each other and against finite differences.
+``sb3_maml.derivative_engines.derivatives_for`` picks the closed form where the policy allows it. The
+tests check the two against each other and against finite differences.
 """
 
 from __future__ import annotations
@@ -60,20 +60,6 @@ class Derivatives(Protocol):
     ) -> Callable[[th.Tensor], th.Tensor]: ...
 
     def mean(self, params: th.Tensor, obs: th.Tensor) -> th.Tensor: ...
-
-
-def derivatives_for(policy: MAMLPolicy, closed_form: bool | None = None) -> Derivatives:
-    """The closed form where the policy allows it (``closed_form=None``), autograd (False), or the closed
-    form required (True: ValueError for another policy)."""
-    from sb3_maml.curvature import MLPDerivatives  # which returns this module's Gradient
-
-    closed = None if closed_form is False else MLPDerivatives.for_policy(policy)
-    if closed_form and closed is None:
-        raise ValueError(
-            "closed-form derivatives need an actor MLP of Linear and ReLU / Tanh / Identity layers, got a "
-            f"{type(policy).__name__} with other modules"
-        )
-    return closed if closed is not None else AutogradDerivatives(policy)
 
 
 @dataclass

@@ -5,17 +5,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from stable_baselines3.common.type_aliases import GymEnv
 
-from sb3_maml.adaptation import adaptation_path
+from sb3_maml.adaptation import MetaLearner, adaptation_path
 from sb3_maml.sampler import Episodes
-
-if TYPE_CHECKING:
-    from sb3_maml.maml import MAML
-
 
 OUTCOMES = ("success", "collision", "timeout")
 
@@ -62,7 +58,7 @@ def _rate(flags: np.ndarray) -> float:
 
 
 def evaluate_adaptation(
-    model: MAML,
+    model: MetaLearner,
     tasks: Sequence[Any],
     num_steps: Sequence[int] = (0, 1),
     n_episodes: int | None = None,

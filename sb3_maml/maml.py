@@ -2,99 +2,49 @@
 
 from __future__ import annotations
 
-import contextlib
-import glob
-import io
-import numbers
-import os
-import random
-import sys
-import tempfile
 import time
 import warnings
-from collections.abc import Iterable, Iterator
-from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import get_device
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_maml.adaptation import AdaptedPolicy, adaptation_path
-from sb3_maml.checkpoint import check_checkpoint, read_checkpoint_data
-from sb3_maml.derivatives import derivatives_for
+from sb3_maml.derivative_engines import derivatives_for
 from sb3_maml.distributed import Ranks, from_environment
 from sb3_maml.episode_seeds import IterationSeeds
+from sb3_maml.hyperparameters import (
+    HYPERPARAMETERS,
+    as_dtype,
+    check_budget,
+    check_hyperparameters,
+    dtype_name,
+)
 from sb3_maml.inner_loop import InnerLoop
 from sb3_maml.malloc import release_freed_memory
+from sb3_maml.meta_env import check_meta_env
 from sb3_maml.meta_objective import MetaObjective, kept_tasks
-from sb3_maml.objectives import INNER_LOSSES
+from sb3_maml.meta_sampling import MetaSamplingMixin
 from sb3_maml.policies import MAMLPolicy
-from sb3_maml.returns import Batch, process_episodes
-from sb3_maml.sampler import Episodes, TaskSampler, episode_step_limit
+from sb3_maml.sampler import TaskSampler, episode_step_limit
+from sb3_maml.saving import SavingMixin
 from sb3_maml.trpo import trpo_step
 from sb3_maml.value_baseline import ValueBaseline
 from sb3_maml.vec_envs import VecEnvClass, make_meta_vec_env
 
 SelfMAML = TypeVar("SelfMAML", bound="MAML")
 
-_SET_TASK_NAMES = ("reset_task", "set_task")
-BASELINES = ("linear", "value_net")
 PAPER_META_ITERATIONS = 200  # what learn() runs with no budget: the paper's 200 meta-iterations
 
 
-def _vec_has(env: VecEnv, name: str) -> bool:
-    """Whether a VecEnv's sub-envs (or the VecEnv itself, for batched envs) offer ``name``."""
-    try:
-        if env.has_attr(name):
-            return True
-    except Exception:  # some VecEnvs cannot look attributes up; fall back to the object itself
-        pass
-    return hasattr(env.unwrapped, name)
-
-
-def _wrapped_has(env: gym.Env, name: str) -> bool:
-    """Whether ``env`` or any wrapper down to the unwrapped env offers ``name`` (gymnasium's
-    ``get_wrapper_attr`` lookup, which is also how a ``DummyVecEnv`` finds it)."""
-    while True:
-        if hasattr(env, name):  # a gymnasium Wrapper forwards no attributes: each level is asked
-            return True
-        if not isinstance(env, gym.Wrapper):
-            return False
-        env = env.env
-
-
-def check_meta_env(env: gym.Env | VecEnv) -> None:
-    """Raise TypeError/ValueError unless ``env`` has Box observation and action spaces and the task API."""
-    if not isinstance(env, (gym.Env, VecEnv)):
-        raise TypeError(f"env must be an env id, a gymnasium Env or an SB3 VecEnv, got {type(env).__name__}")
-    if not isinstance(env.observation_space, spaces.Box):
-        raise TypeError(f"MAML needs a Box observation space, got {env.observation_space}")
-    if not isinstance(env.action_space, spaces.Box):
-        raise TypeError(f"MAML needs a continuous (Box) action space, got {env.action_space}")
-    if isinstance(env, VecEnv):
-        has = lambda name: _vec_has(env, name)  # noqa: E731
-    else:
-        has = lambda name: _wrapped_has(env, name)  # noqa: E731
-    missing = [] if has("sample_tasks") else ["sample_tasks(n)"]
-    if not any(has(name) for name in _SET_TASK_NAMES):
-        missing.append("reset_task(task) (or set_task(task))")
-    if missing:
-        raise ValueError(
-            f"MAML needs an env whose unwrapped env offers the task API; missing: {', '.join(missing)}"
-        )
-
-
-class MAML(BaseAlgorithm):
+class MAML(SavingMixin, MetaSamplingMixin):
     """
     Model-Agnostic Meta-Learning for reinforcement learning, second order, with a policy-gradient inner
     loop and a TRPO outer loop.
@@ -235,8 +185,8 @@ class MAML(BaseAlgorithm):
         vec_env_cls: VecEnvClass | None = None,
         _init_setup_model: bool = True,
     ) -> None:
-        _check_hyperparameters(locals())
-        curvature_dtype = _dtype_name(curvature_dtype)
+        check_hyperparameters(locals())
+        curvature_dtype = dtype_name(curvature_dtype)
         # numpy reals (np.float32 from a YAML or a sweep) become floats: SB3's schedules want floats.
         fast_lr = fast_lr if callable(fast_lr) else float(fast_lr)
         gamma, gae_lambda, max_kl, cg_damping, cg_subsample, ls_backtrack_ratio, vf_learning_rate = map(
@@ -307,8 +257,8 @@ class MAML(BaseAlgorithm):
 
     def _setup_model(self) -> None:
         # Again here: MAML.load(..., name=value) sets attributes without the constructor.
-        _check_hyperparameters({name: getattr(self, name) for name in _HYPERPARAMETERS})
-        self.curvature_dtype = _dtype_name(self.curvature_dtype)
+        check_hyperparameters({name: getattr(self, name) for name in HYPERPARAMETERS})
+        self.curvature_dtype = dtype_name(self.curvature_dtype)
         self.learning_rate = self.fast_lr  # the schedule follows fast_lr, also when load overrides it
         self._setup_lr_schedule()
         # Not set_random_seed: on load that would discard the generators the zip carries.
@@ -342,266 +292,6 @@ class MAML(BaseAlgorithm):
                 self.policy, self.vf_learning_rate, self.vf_epochs, self.vf_batch_size, self._ranks
             )
         self._sampler = None
-
-    def set_parameters(
-        self,
-        load_path_or_dict: str | dict[str, Any],
-        exact_match: bool = True,
-        device: th.device | str = "auto",
-    ) -> None:
-        """SB3's ``set_parameters``, across baselines and step-size settings: a zip saved with the other
-        baseline loads (the value net's Adam moments start fresh, or are ignored), and so does one saved with
-        the other ``learn_fast_lr`` (learned step sizes start at ``fast_lr``, or are dropped with a warning);
-        the value net's and the step sizes' Adam step sizes are this model's (``vf_learning_rate``,
-        ``fast_lr_learning_rate``: Adam's saved state would bring back the saved ones)."""
-        if isinstance(load_path_or_dict, dict):
-            params = dict(load_path_or_dict)
-        else:  # a path: read here, so that it gets the same treatment as a dict
-            _, params, _ = load_from_zip_file(load_path_or_dict, device=device)
-        for name, owner in (
-            ("value_baseline.optimizer", self.value_baseline),
-            ("fast_lr_optimizer", self.fast_lr_optimizer),
-        ):
-            if owner is None:
-                params.pop(name, None)
-            elif name not in params:
-                exact_match = False  # saved without it: a fresh optimizer
-        policy_state = params.get("policy")
-        if self.fast_lr_optimizer is None and policy_state is not None and "log_fast_lr" in policy_state:
-            warnings.warn(
-                "MAML: the zip's per-parameter step sizes (learn_fast_lr=True) are dropped: this model "
-                "adapts with fast_lr; load with learn_fast_lr=True to keep them",
-                stacklevel=2,
-            )
-            params["policy"] = {k: v for k, v in policy_state.items() if k != "log_fast_lr"}
-        super().set_parameters(params, exact_match=exact_match, device=device)
-        if self.value_baseline is not None:
-            for group in self.value_baseline.optimizer.param_groups:
-                group["lr"] = self.vf_learning_rate
-        if self.fast_lr_optimizer is not None:
-            for group in self.fast_lr_optimizer.param_groups:
-                group["lr"] = self.fast_lr_learning_rate
-
-    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        state_dicts, variables = super()._get_torch_save_params()
-        if self.value_baseline is not None:  # Adam's moments: a resumed run fits on as it would have
-            state_dicts = [*state_dicts, "value_baseline.optimizer"]
-        if self.fast_lr_optimizer is not None:
-            state_dicts = [*state_dicts, "fast_lr_optimizer"]
-        return state_dicts, variables
-
-    def save(
-        self,
-        path: str | Path | io.BufferedIOBase,
-        exclude: Iterable[str] | None = None,
-        include: Iterable[str] | None = None,
-    ) -> None:
-        """SB3's zip save, atomic for paths: written beside the target, then renamed over it, so an
-        interrupted save (a full disk, a killed process) never destroys the previous checkpoint. In a
-        data-parallel run only rank 0 writes (all ranks hold the same model); the others return."""
-        if not self._ranks.is_main:
-            return
-        # The generators go into the zip's data, so that a run resumed from it continues exactly (a
-        # loaded model that has not trained yet saves the ones it loaded, still to be restored).
-        pending = self._rng_state
-        self._rng_state = pending if pending is not None else self._capture_rng_state()
-        try:
-            self._save(path, exclude, include)
-        finally:
-            self._rng_state = pending
-
-    def _save(
-        self,
-        path: str | Path | io.BufferedIOBase,
-        exclude: Iterable[str] | None,
-        include: Iterable[str] | None,
-    ) -> None:
-        if isinstance(path, io.BufferedIOBase):
-            super().save(path, exclude, include)
-            return
-        target = Path(path)
-        target = target if target.suffix else target.with_suffix(".zip")  # SB3's naming
-        target.parent.mkdir(parents=True, exist_ok=True)
-        _remove_stale_temporaries(target)
-        fd, tmp = tempfile.mkstemp(
-            dir=target.parent, prefix=f".{target.name}.{os.getpid()}.", suffix=_TMP_SUFFIX
-        )
-        try:
-            with os.fdopen(fd, "wb") as f:
-                super().save(f, exclude, include)
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfMAML], path: str | Path | io.BufferedIOBase, *args: Any, **kwargs: Any
-    ) -> SelfMAML:
-        """SB3's ``load``, with errors that name the file (``check_checkpoint``): a missing path is
-        reported as given (SB3 says ``<path>.zip`` when the path already ends in .zip), a corrupt or
-        truncated zip or one without SB3's data is a ValueError. A ``seed`` other than the zip's starts
-        fresh generators from it (as rl_zoo3's ``-i`` with ``--seed`` expects); without one, or with the
-        zip's own, learning resumes the saved generators exactly."""
-        saved_seed = None
-        if isinstance(path, (str, Path)):
-            path = check_checkpoint(path)
-            if kwargs.get("seed") is not None:
-                saved_seed = read_checkpoint_data(path).get("seed")
-        model = super().load(path, *args, **kwargs)
-        seed = kwargs.get("seed")
-        if seed is not None and seed != saved_seed:
-            model.set_random_seed(seed)
-        return model
-
-    @classmethod
-    def load_untrusted(
-        cls: type[SelfMAML],
-        path: str | Path,
-        env: GymEnv,
-        policy_kwargs: dict[str, Any] | None = None,
-        device: th.device | str = "auto",
-        **kwargs: Any,
-    ) -> SelfMAML:
-        """Load a zip from someone you do not trust without unpickling anything: an SB3 zip stores
-        some fields as pickles, and unpickling runs whatever code the pickle names. Every pickled field
-        is replaced (SB3's ``custom_objects``): the policy class by ``MAMLPolicy``, the spaces by
-        ``env``'s, ``policy_kwargs`` by the given ones or a rebuild from the zip's readable text
-        (Python literals and the activations of ``torch.nn``), the learning-rate schedule by the zip's
-        plain ``fast_lr``, and the rest (last observations, episode buffers, saved generators) by None.
-        Weights are read with ``torch.load(weights_only=True)``. A zip whose ``fast_lr`` is a schedule
-        needs ``fast_lr=<float>`` among ``kwargs``.
-        """
-        fields = read_checkpoint_data(path)
-        custom: dict[str, Any] = {}
-        for key, value in fields.items():
-            if isinstance(value, dict) and ":serialized:" in value:
-                custom[key] = None
-        vec_env = cls._wrap_env(env) if not isinstance(env, VecEnv) else env
-        custom.update(
-            policy_class=MAMLPolicy,
-            observation_space=vec_env.observation_space,
-            action_space=vec_env.action_space,
-            policy_kwargs=_literal_policy_kwargs(fields.get("policy_kwargs"))
-            if policy_kwargs is None
-            else policy_kwargs,
-        )
-        for name in ("fast_lr", "learning_rate"):
-            if name in custom and "fast_lr" not in kwargs:
-                raise ValueError(
-                    f"{path}: fast_lr is a schedule, which cannot be loaded without unpickling; pass fast_lr="
-                )
-        if "fast_lr" in kwargs:
-            custom["learning_rate"] = kwargs["fast_lr"]
-        custom.update(kwargs)
-        return cls.load(path, env=vec_env, device=device, custom_objects=custom, **kwargs)
-
-    def _excluded_save_params(self) -> list[str]:
-        excluded = ("_sampler", "_seed_reset_pending", "value_baseline", "derivatives", "_ranks")
-        excluded += ("_warned_task_generator",)
-        return [*super()._excluded_save_params(), *excluded]
-
-    def _capture_rng_state(self) -> dict[str, Any]:
-        """Python's, numpy's and torch's global generators and, where the env exposes them
-        (``get_attr("np_random")``), its sub-envs' generators, which draw the tasks and starts."""
-        state: dict[str, Any] = {"python": random.getstate(), "numpy": np.random.get_state()}
-        state["torch"] = th.get_rng_state()
-        if th.cuda.is_available() and th.cuda.is_initialized():  # the sampler's noise on a GPU policy
-            state["cuda"] = th.cuda.get_rng_state_all()
-        if self.env is not None:
-            with contextlib.suppress(AttributeError, NotImplementedError):  # an env without generators
-                state["env"] = self.env.get_attr("np_random")
-        return state
-
-    def _restore_rng_state(self) -> None:
-        """Put back the generators saved with a loaded model, once, so that ``learn`` goes on exactly as the
-        saved run would have; an env of another size keeps its own."""
-        state, self._rng_state = self._rng_state, None
-        if not state:
-            return
-        random.setstate(state["python"])
-        np.random.set_state(state["numpy"])
-        th.set_rng_state(state["torch"])
-        if (
-            state.get("cuda") is not None
-            and th.cuda.is_available()
-            and len(state["cuda"]) == th.cuda.device_count()
-        ):
-            th.cuda.set_rng_state_all(state["cuda"])
-        generators = state.get("env")
-        if generators is not None and self.env is not None and len(generators) == self.env.num_envs:
-            for i, generator in enumerate(generators):
-                self.env.set_attr("np_random", generator, indices=[i])
-
-    def set_random_seed(self, seed: int | None = None) -> None:
-        """Seed the RNGs and the env; the env's seeds take effect at its next reset (SB3's VecEnv). A
-        seed given after loading wins over the generators the zip carried."""
-        self._rng_state = None
-        self._seed(seed)
-        if seed is not None:
-            self._episode_seed = int(seed)
-
-    def _seed(self, seed: int | None) -> None:
-        if self._rng_state is not None:  # a loaded model: learn puts back the generators it saved instead
-            return
-        super().set_random_seed(seed)
-        if seed is not None and self.env is not None:
-            self._seed_reset_pending = self.env
-
-    def _apply_pending_seed(self) -> None:
-        """Reset the env once if it was seeded and not reset since, so its sub-envs' generators are
-        seeded before tasks are drawn or episodes sampled outside ``learn``."""
-        env = getattr(self, "_seed_reset_pending", None)
-        self._seed_reset_pending = None
-        if env is not None and env is self.env:
-            env.reset()
-
-    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
-        check_meta_env(env)
-        super().set_env(env, force_reset)
-        self._sampler = None
-
-    # --- pieces of a meta-iteration --------------------------------------------------------------
-    def _get_sampler(self) -> TaskSampler:
-        if self.env is None:
-            raise ValueError("this MAML model has no env: pass one to MAML.load(..., env=) or set_env()")
-        self._apply_pending_seed()
-        if self._sampler is None or self._sampler.env is not self.env:
-            self._sampler = TaskSampler(self.env, self.policy)
-        return self._sampler
-
-    def sample_tasks(self, n: int) -> list[Any]:
-        """``n`` training tasks from the env's task distribution (drawn by its first sub-env)."""
-        return list(self._get_sampler().env.env_method("sample_tasks", n, indices=[0])[0])
-
-    def _baselines(self) -> tuple[str, str]:
-        """(inner, validation) baseline names."""
-        return self.baseline, self.baseline if self.valid_baseline is None else self.valid_baseline
-
-    def process_episodes(self, episodes: Episodes, valid: bool = False) -> Batch:
-        """Baseline, GAE advantages and packing with this model's settings (``valid``: with the
-        validation episodes' baseline). Episodes with a non-finite reward or observation are dropped
-        first (counted in ``rollout/nonfinite_episodes``)."""
-        self._nonfinite_episodes += episodes.drop_nonfinite()
-        dtype = next(self.policy.parameters()).dtype
-        return process_episodes(
-            episodes,
-            self.gamma,
-            self.gae_lambda,
-            self.normalize_advantages,
-            dtype=dtype,
-            device=self.device,
-            value_fn=self.value_baseline if self._baselines()[valid] == "value_net" else None,
-        )
-
-    def _step_hook(self, callback: BaseCallback):
-        def on_step(n_real: int, locals_: dict[str, Any]) -> bool:
-            self.num_timesteps += n_real  # real transitions only (DESIGN: no filler steps)
-            callback.update_locals(locals_)
-            return callback.on_step()
-
-        return on_step
 
     def inner_loop(self, fast_lr: float | None = None) -> InnerLoop:
         """The inner loop with this model's derivative engine and inner loss, at ``fast_lr`` (default: the
@@ -726,7 +416,7 @@ class MAML(BaseAlgorithm):
             valid_batch,
             self.first_order,
             self.cg_subsample,
-            _as_dtype(self.curvature_dtype),
+            as_dtype(self.curvature_dtype),
             ranks,
             curvature_keys,
         )
@@ -745,92 +435,6 @@ class MAML(BaseAlgorithm):
         before = valid_episodes if first_episodes is None else first_episodes
         self._record_iteration(before, valid_episodes, timings)
         return True
-
-    def _draw_tasks(self, seeds: IterationSeeds) -> list[Any]:
-        """The meta-batch's tasks, drawn by sub-env 0 from the iteration's task generator (where the
-        env lets its generator be set) on rank 0, and sent to every rank."""
-        tasks = None
-        if self._ranks.is_main:
-            env = self._get_sampler().env
-            try:
-                env.set_attr("np_random", seeds.task_generator(), indices=[0])
-            except (AttributeError, NotImplementedError, TypeError) as error:
-                if not self._warned_task_generator:
-                    warnings.warn(
-                        f"MAML: cannot set the env's np_random ({error}); tasks come from its own generator, "
-                        "so they may depend on how many slots each rank has",
-                        stacklevel=2,
-                    )
-                    self._warned_task_generator = True
-            tasks = self.sample_tasks(self.meta_batch_size)
-        return self._ranks.broadcast_object(tasks)
-
-    def _sample_phase(
-        self, sampler: TaskSampler, tasks: list[Any], params: th.Tensor, on_step: Any, seeds: Any
-    ) -> Episodes | None:
-        """One sampling phase on this rank's tasks; then ``num_timesteps`` counts every rank's
-        transitions, and None (stop) on all ranks if rank 0's callbacks stopped training. A phase they
-        stopped counts rank 0's transitions only, the ones its callbacks saw (the other ranks, which run
-        no callbacks, learn of the stop when the phase ends)."""
-        at_start, ranks = self.num_timesteps, self._ranks
-        episodes = sampler.sample(tasks, params, self.fast_batch_size, on_step, seeds)
-        local = self.num_timesteps - at_start
-        n_total, n_stopped, n_main = ranks.sums([local, episodes is None, local if ranks.is_main else 0])
-        self.num_timesteps = at_start + int(n_main if n_stopped else n_total)
-        if n_stopped:
-            return None
-        if ranks.world_size > 1:
-            # Every rank pads to the meta-batch's longest episode and packs to its largest task (after
-            # dropping non-finite episodes, as one rank would): the shapes one rank would have, so each
-            # task's arithmetic is the same at any world size.
-            self._nonfinite_episodes += episodes.drop_nonfinite()
-            horizon, rows = ranks.maxima([episodes.mask.shape[1], episodes.most_valid_steps])
-            episodes = episodes.padded_to(horizon)
-            episodes.pack_rows = rows
-        return episodes
-
-    def _record_iteration(self, before: Episodes, after: Episodes, timings: dict[str, float]) -> None:
-        (dropped,) = self._ranks.sums([self._nonfinite_episodes])
-        self._nonfinite_episodes = 0
-        self.logger.record("rollout/nonfinite_episodes", int(dropped))
-        if dropped:
-            warnings.warn(
-                f"MAML: dropped {int(dropped)} episodes with non-finite rewards or observations "
-                "this meta-iteration",
-                stacklevel=3,
-            )
-        means = self._episode_means(before, after)
-        for name, value in means.items():
-            if not (np.isnan(value) and name.startswith(("meta/success", "meta/collision"))):
-                self.logger.record(name, value)
-        for name, seconds in timings.items():
-            self.logger.record(f"time/{name}_s", seconds)
-        elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
-        self.logger.record("time/fps", int((self.num_timesteps - self._num_timesteps_at_start) / elapsed))
-        self.logger.record("time/iterations", self._n_updates, exclude="tensorboard")
-        self.logger.record("time/time_elapsed", int(elapsed), exclude="tensorboard")
-        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
-
-    def _episode_means(self, before: Episodes, after: Episodes) -> dict[str, float]:
-        """The iteration's episode statistics over every rank's episodes (NaN where there are none):
-        means of returns and lengths over kept episodes, of the success and collision flags where set."""
-        columns: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        for name, episodes in (("before", before), ("after", after)):
-            kept = np.ones(episodes.mask.shape[::2], bool) if episodes.dropped is None else ~episodes.dropped
-            columns[f"meta/return_{name}"] = (episodes.returns, kept)
-            columns[f"meta/success_{name}"] = (episodes.success, ~np.isnan(episodes.success))
-            columns[f"meta/collision_{name}"] = (episodes.collision, ~np.isnan(episodes.collision))
-            if name == "after":
-                columns["rollout/ep_len_mean"] = (episodes.lengths, kept)
-        sums = self._ranks.sums(
-            [x for values, where in columns.values() for x in (values[where].sum(), where.sum())]
-        )
-        means = {
-            name: float(sums[2 * i] / sums[2 * i + 1]) if sums[2 * i + 1] else float("nan")
-            for i, name in enumerate(columns)
-        }
-        means["rollout/ep_rew_mean"] = means["meta/return_after"]
-        return means
 
     # --- public API ------------------------------------------------------------------------------
     def learn(
@@ -860,24 +464,11 @@ class MAML(BaseAlgorithm):
             raise ValueError("this MAML model has no env: pass one to MAML.load(..., env=) or set_env()")
         if total_timesteps is None and n_meta_iterations is None:
             n_meta_iterations = PAPER_META_ITERATIONS
-        if n_meta_iterations is not None and (
-            not isinstance(n_meta_iterations, (int, np.integer)) or isinstance(n_meta_iterations, bool)
-        ):
-            raise TypeError(f"n_meta_iterations must be an integer, got {n_meta_iterations!r}")
-        if n_meta_iterations is not None and n_meta_iterations < 1:
-            raise ValueError(f"n_meta_iterations must be >= 1, got {n_meta_iterations!r}")
-        if total_timesteps is None:
-            # The most transitions the iterations can step (every episode a whole horizon long): the
-            # iteration budget then always ends the run first.
-            limit = episode_step_limit(self.env)
+        most = None
+        if total_timesteps is None:  # the most the iterations can step: the iteration budget ends the run
             rounds = (self.num_inner_steps + 1) * self.meta_batch_size * self.fast_batch_size
-            total_timesteps = n_meta_iterations * rounds * limit
-        # A float such as 1e6 is fine, as with SB3's algorithms.
-        if not _is_real(total_timesteps):
-            raise TypeError(f"total_timesteps must be a number, got {total_timesteps!r}")
-        if not 1 <= total_timesteps < np.inf:
-            raise ValueError(f"total_timesteps must be a finite number >= 1, got {total_timesteps!r}")
-        total_timesteps = int(total_timesteps)
+            most = rounds * episode_step_limit(self.env)
+        total_timesteps = check_budget(total_timesteps, n_meta_iterations, most)
         iterations_at_start = self._n_updates
         if not self._ranks.is_main:  # rank 0 alone logs and runs the callbacks; it decides when to stop
             callback, progress_bar = None, False
@@ -907,29 +498,6 @@ class MAML(BaseAlgorithm):
             callback.on_training_end()
         return self
 
-    def _broadcast_parameters(self) -> None:
-        """Rank 0's policy (and value net) and episode seed on every rank, so that all ranks start from the
-        same model and draw the same tasks (a collective: ``learn`` runs it on every rank)."""
-        if self._ranks.world_size == 1:
-            return
-        self._episode_seed = int(self._ranks.broadcast_object(self._episode_seed))
-        with th.no_grad():
-            for tensor in self.policy.state_dict().values():
-                tensor.copy_(self._ranks.broadcast(tensor))
-
-    @contextlib.contextmanager
-    def using_torch_threads(self) -> Iterator[None]:
-        """Run the block on ``torch_threads`` torch threads (restored afterwards, also on errors); used by
-        ``learn``, ``adapt`` and ``evaluate_adaptation``, so their figures do not depend on the caller's
-        thread setting. ``torch_threads=None`` leaves torch's setting alone."""
-        before = th.get_num_threads()
-        if self.torch_threads is not None:
-            th.set_num_threads(self.torch_threads)
-        try:
-            yield
-        finally:
-            th.set_num_threads(before)
-
     def adapt(
         self,
         task_or_env: Any,
@@ -956,168 +524,3 @@ class MAML(BaseAlgorithm):
             path = adaptation_path(self, env, tasks, num_steps, n_episodes, fast_lr, sample_last=False)
             *_, (_, adapted, _) = path
         return AdaptedPolicy(self.policy, adapted[0])
-
-    def _adaptation_env(self, task_or_env: Any) -> tuple[VecEnv, list[Any]]:
-        if isinstance(task_or_env, (gym.Env, VecEnv)):
-            env = self._wrap_env(task_or_env, self.verbose)
-            self._check_spaces(env)
-            if _vec_has(env, "get_task") and any(task is None for task in env.env_method("get_task")):
-                raise ValueError(
-                    "adapt(env): the env has no task set (get_task() is None), so every reset would "
-                    "draw a new task; set one first with env.reset_task(task), or pass the task itself"
-                )
-            return env, [None]
-        return self._get_sampler().env, [task_or_env]
-
-    def _check_spaces(self, env: VecEnv) -> None:
-        for name in ("observation_space", "action_space"):
-            if getattr(env, name) != getattr(self, name):
-                raise ValueError(
-                    f"the env's {name} {getattr(env, name)} differs from the model's {getattr(self, name)}"
-                )
-
-    def evaluation_env(self, env: GymEnv | None = None) -> VecEnv:
-        """The VecEnv to evaluate in: ``env`` wrapped if given (its spaces must equal the model's), else
-        the model's env."""
-        if env is not None:
-            check_meta_env(env)
-            vec_env = self._wrap_env(env, self.verbose)
-            self._check_spaces(vec_env)
-            return vec_env
-        return self._get_sampler().env
-
-
-_TMP_SUFFIX = ".tmp"
-
-
-def _remove_stale_temporaries(target: Path) -> None:
-    """Delete what killed saves of ``target`` left beside it (``.<name>.<pid>.*.tmp``): a save that finishes
-    renames its temporary file, so one whose process is gone is an interrupted save. A temporary of a
-    process still running (another save of the same path under way) is left alone."""
-    prefix = f".{target.name}."
-    for stale in target.parent.glob(f"{glob.escape(prefix)}*{_TMP_SUFFIX}"):
-        pid = stale.name[len(prefix) :].partition(".")[0]
-        if pid.isdigit() and _process_alive(int(pid)):
-            continue
-        stale.unlink(missing_ok=True)
-
-
-def _process_alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return False  # this process saves one file at a time: its own leftovers are stale
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-_NN_ACTIVATIONS = ("ReLU", "Tanh", "ELU", "LeakyReLU", "Sigmoid", "GELU", "SiLU", "Softplus", "Identity")
-
-
-def _literal_policy_kwargs(field: Any) -> dict[str, Any]:
-    """``policy_kwargs`` rebuilt from an SB3 zip's readable text of them: Python literals
-    (``ast.literal_eval``) and ``torch.nn`` activations by class name; anything else is a ValueError."""
-    import ast
-
-    if field is None:
-        return {}
-    if not isinstance(field, dict):
-        return dict(field)
-    kwargs: dict[str, Any] = {}
-    for key, text in field.items():
-        if key.startswith(":"):
-            continue
-        if not isinstance(text, str):  # already plain JSON
-            kwargs[key] = text
-            continue
-        name = text.removeprefix("<class '").removesuffix("'>").rpartition(".")[2]
-        if text.startswith("<class 'torch.nn.modules.") and name in _NN_ACTIVATIONS:
-            kwargs[key] = getattr(th.nn, name)
-            continue
-        try:
-            kwargs[key] = ast.literal_eval(text)
-        except (ValueError, SyntaxError) as error:
-            raise ValueError(
-                f"policy_kwargs[{key!r}] = {text} is not a literal: pass policy_kwargs= to load_untrusted"
-            ) from error
-    return kwargs
-
-
-def _is_real(value: Any) -> bool:
-    """A real number (Python or numpy, e.g. np.float32), not a bool."""
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
-def _dtype_name(dtype: str | th.dtype | None) -> str | None:
-    """The name of a floating torch dtype ("bfloat16"), kept as a string so that it saves as one."""
-    if dtype is None:
-        return None
-    candidate = getattr(th, dtype, None) if isinstance(dtype, str) else dtype
-    if not isinstance(candidate, th.dtype) or not candidate.is_floating_point:
-        raise ValueError(
-            f"curvature_dtype must be None or a floating torch dtype (or its name), got {dtype!r}"
-        )
-    return str(candidate).removeprefix("torch.")
-
-
-def _as_dtype(name: str | None) -> th.dtype | None:
-    return None if name is None else getattr(th, name)
-
-
-# What _check_hyperparameters reads: the constructor's arguments, which are also the model's attributes.
-_HYPERPARAMETERS = (
-    "fast_lr", "learn_fast_lr", "fast_lr_learning_rate", "num_inner_steps", "meta_batch_size",
-    "fast_batch_size", "gamma", "gae_lambda", "max_kl",
-    "cg_iters", "cg_damping", "ls_max_steps", "ls_backtrack_ratio", "inner_loss", "baseline",
-    "valid_baseline", "vf_learning_rate", "vf_epochs", "vf_batch_size", "cg_subsample", "torch_threads",
-)  # fmt: skip
-
-
-def _check_hyperparameters(args: dict[str, Any]) -> None:
-    """ValueError/TypeError naming the first invalid constructor argument."""
-    fast_lr = args["fast_lr"]
-    if not callable(fast_lr) and not (_is_real(fast_lr) and 0 < fast_lr < np.inf):
-        raise ValueError(f"fast_lr must be a positive finite float or a schedule, got {fast_lr!r}")
-    if not isinstance(args["learn_fast_lr"], (bool, np.bool_)):
-        raise TypeError(f"learn_fast_lr must be a bool, got {args['learn_fast_lr']!r}")
-    if args["learn_fast_lr"] and callable(fast_lr):
-        raise ValueError("learn_fast_lr needs a float fast_lr (the step sizes' start), not a schedule")
-    if args["learn_fast_lr"] and args["num_inner_steps"] == 0:
-        raise ValueError("learn_fast_lr needs num_inner_steps >= 1: with no inner step there is no step size")
-    meta_lr = args["fast_lr_learning_rate"]
-    if not (_is_real(meta_lr) and 0 < meta_lr < np.inf):
-        raise ValueError(f"fast_lr_learning_rate must be a positive finite float, got {meta_lr!r}")
-    counts = ("meta_batch_size", "fast_batch_size", "cg_iters", "ls_max_steps", "vf_epochs", "vf_batch_size")
-    for name in ("num_inner_steps", *counts):
-        value, low = args[name], 0 if name == "num_inner_steps" else 1
-        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
-            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    checks = {
-        "gamma": lambda v: 0 < v <= 1,
-        "gae_lambda": lambda v: 0 <= v <= 1,
-        "max_kl": lambda v: 0 < v < np.inf,
-        "cg_damping": lambda v: 0 <= v < np.inf,
-        "cg_subsample": lambda v: 0 < v <= 1,
-        "ls_backtrack_ratio": lambda v: 0 < v < 1,
-    }
-    for name, ok in checks.items():
-        value = args[name]
-        if not _is_real(value) or not ok(value):
-            raise ValueError(f"{name} has an invalid value {value!r}")
-    threads = args["torch_threads"]
-    if threads is not None and (
-        not isinstance(threads, (int, np.integer)) or isinstance(threads, bool) or threads < 1
-    ):
-        raise ValueError(f"torch_threads must be None or an integer >= 1, got {threads!r}")
-    if args["baseline"] not in BASELINES:
-        raise ValueError(f"baseline must be one of {BASELINES}, got {args['baseline']!r}")
-    if args["valid_baseline"] is not None and args["valid_baseline"] not in BASELINES:
-        raise ValueError(f"valid_baseline must be None or one of {BASELINES}, got {args['valid_baseline']!r}")
-    vf_lr = args["vf_learning_rate"]
-    if not (_is_real(vf_lr) and 0 < vf_lr < np.inf):
-        raise ValueError(f"vf_learning_rate must be a positive finite float, got {vf_lr!r}")
-    if args["inner_loss"] not in INNER_LOSSES:
-        raise ValueError(f"inner_loss must be one of {INNER_LOSSES}, got {args['inner_loss']!r}")

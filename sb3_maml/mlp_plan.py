@@ -11,14 +11,11 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import torch as th
+from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
-
-if TYPE_CHECKING:
-    from sb3_maml.policies import MAMLPolicy
 
 # Stateless elementwise activations, applied to a [tasks, rows, units] tensor as they are.
 ELEMENTWISE = (
@@ -45,8 +42,9 @@ class LinearStep:
 PlanStep = LinearStep | nn.Module
 
 
-def layer_plan(policy: MAMLPolicy) -> list[PlanStep] | None:
-    """The actor (policy MLP then action head) as steps, or None if some module is not a biased
+def layer_plan(policy: ActorCriticPolicy, actor_names: Sequence[str]) -> list[PlanStep] | None:
+    """The actor (policy MLP then action head) of an SB3 actor-critic policy as steps, its parameters
+    found by name in ``actor_names`` (the flat layout's order), or None if some module is not a biased
     ``Linear`` or one of ``ELEMENTWISE``, or the features extractor is not a plain flatten."""
     if type(policy.pi_features_extractor) is not FlattenExtractor:
         return None
@@ -59,7 +57,7 @@ def layer_plan(policy: MAMLPolicy) -> list[PlanStep] | None:
         for name, module in children:
             if type(module) is nn.Linear and module.bias is not None:
                 base = f"{prefix}{name}." if name else prefix
-                index = policy.actor_names.index
+                index = list(actor_names).index
                 plan.append(LinearStep(index(base + "weight"), index(base + "bias")))
             elif type(module) in ELEMENTWISE:
                 plan.append(module)

@@ -91,7 +91,7 @@ class MAMLPolicy(ActorCriticPolicy):
         self.actor_shapes = [named[n].shape for n in self.actor_names]
         self.actor_sizes = [named[n].numel() for n in self.actor_names]
         # The actor as Linear / activation steps (None: not a plain MLP): tasks then run as batched matmuls.
-        self.layer_plan = layer_plan(self)
+        self.layer_plan = layer_plan(self, self.actor_names)
 
     # --- flat actor parameters -------------------------------------------------------------------
     @property

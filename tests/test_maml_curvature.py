@@ -13,7 +13,7 @@ from torch import nn
 
 import sb3_maml.curvature as curvature
 from sb3_maml.curvature import MLPDerivatives
-from sb3_maml.derivatives import derivatives_for
+from sb3_maml.derivative_engines import derivatives_for
 from sb3_maml.inner_loop import InnerLoop
 from sb3_maml.objectives import StepLoss, inner_loss
 from sb3_maml.policies import MAMLPolicy, gaussian_log_prob

@@ -14,7 +14,7 @@ from objective_from_batches import objective_from_batches
 from torch import nn
 
 from sb3_maml.baseline import baseline_features, fit_linear_baseline
-from sb3_maml.derivatives import derivatives_for
+from sb3_maml.derivative_engines import derivatives_for
 from sb3_maml.inner_loop import InnerLoop
 from sb3_maml.meta_objective import MetaObjective
 from sb3_maml.objectives import inner_loss, surrogate_loss
