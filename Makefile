@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed
 # One torch thread is fastest on this 2-core machine (see docs/benchmarks.md).
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: install test test-min train bench lint tensorboard clean
+.PHONY: install test test-min train bench lint type tensorboard clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -44,6 +44,10 @@ bench: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+
+# mypy as SB3 runs it (pyproject.toml's [tool.mypy]) over the three packages.
+type: $(STAMP)
+	$(VENV)/bin/mypy sb3_maml carml_envs carml_tools
 
 tensorboard: $(STAMP)
 	$(VENV)/bin/tensorboard --logdir runs
