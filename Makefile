@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 # Installed first so the package's torch requirement is already met (a bare `torch` may pull a CUDA build).
 TORCH ?= torch==2.13.0
 STAMP := $(VENV)/.installed
-# One torch thread is fastest on this 2-core machine (see docs/benchmarks.md).
+# One torch thread is fastest on this 2-core machine (see docs/misc/benchmarks.md).
 export OMP_NUM_THREADS ?= 1
 
 .PHONY: install test test-min train bench lint type tensorboard clean
@@ -63,9 +63,13 @@ EXP ?= td3_exp1
 SEED ?= 0
 ZOO_FLAGS ?=
 EXP_ALGO = $(firstword $(subst _, ,$(EXP)))
-# maml_warm starts from a trained pretrained baseline (rl_zoo3's -i): the shipped one unless INIT=... .
-INIT ?= trained_agents/pretrained/CarmlNav-v0_1/CarmlNav-v0.zip
-ZOO_INIT = $(if $(filter maml_warm,$(EXP)),-i $(INIT))
+# A recipe declares what make reads of it under a top-level `recipe:` key (rl_zoo3 reads only the env's):
+# `init:` the agent it starts from (rl_zoo3's -i; INIT=... overrides it) and `ship:` where make ship puts
+# its run (<algo>/<env>_<n> under trained_agents/).
+recipe_key = $(shell sed -n '/^recipe:/,/^[^ #]/s/^  $(1): *//p' zoo_hparams/$(EXP).yml 2>/dev/null)
+INIT ?=
+RECIPE_INIT = $(call recipe_key,init)
+ZOO_INIT = $(if $(RECIPE_INIT),-i $(or $(INIT),$(RECIPE_INIT)))
 # The env is the YAML's top-level key (rl_zoo3's format): CarmlNav from carml_envs, the standard meta-RL
 # benchmarks (maml_navigation2d, maml_halfcheetah_vel, ..., maml_ml1_reach) from sb3_maml.envs.
 EXP_ENV = $(shell sed -n 's/^\([A-Za-z][A-Za-z0-9_-]*-v[0-9][0-9]*\):.*/\1/p' zoo_hparams/$(EXP).yml | head -n 1)
@@ -97,17 +101,25 @@ figures: $(STAMP)
 	$(PY) -m carml_tools.figures --runs runs --out docs/figures $(if $(MODELS),--model $(MODELS))
 
 # Copy the latest run of EXP (its final zip, for off-policy algorithms without the critics' weights, see
-# carml_tools.zoo.strip_for_acting; rl_zoo3's config.yml / args.yml; no logs) to
-# trained_agents/<algo>/CarmlNav-v0_1/ (maml_warm: maml/CarmlNav-v0_2/), the layout
-# `enjoy -f trained_agents --exp-id N` reads. Only the recommended recipes ship; the copy is built beside the
-# folder and moved in, so a failure keeps the old one.
-SHIP_DIR = trained_agents/$(EXP_ALGO)/CarmlNav-v0_$(if $(filter maml_warm,$(EXP)),2,1)
-SHIPPABLE = td3 maml pretrained ppo maml_warm
+# carml_tools.zoo.strip_for_acting; rl_zoo3's config.yml / args.yml; no logs) to the recipe's
+# `ship:` folder under trained_agents/, the layout `enjoy -f trained_agents --exp-id N` reads. Only recipes
+# that declare one ship; the copy is built beside the folder and moved in, so a failure keeps the old one.
+SHIP_DIR = trained_agents/$(call recipe_key,ship)
 ship: check-exp
-	@test -n "$(filter $(EXP),$(SHIPPABLE))" || { echo "make ship takes EXP in: $(SHIPPABLE)"; exit 2; }; \
-	run=$$(ls -d logs/$(EXP)/$(EXP_ALGO)/CarmlNav-v0_* 2>/dev/null | sort -V | tail -n 1); \
-	test -f "$$run/CarmlNav-v0.zip" || { echo "no finished run under logs/$(EXP)/$(EXP_ALGO)/; run make reproduce EXP=$(EXP) first"; exit 2; }; \
-	tmp=$(SHIP_DIR).new && rm -rf $$tmp && mkdir -p $$tmp/CarmlNav-v0 && \
-	$(PY) -c "from carml_tools.zoo import strip_for_acting; strip_for_acting('$(EXP_ALGO)', '$$run/CarmlNav-v0.zip', '$$tmp/CarmlNav-v0.zip')" && \
-	cp $$run/CarmlNav-v0/config.yml $$run/CarmlNav-v0/args.yml $$tmp/CarmlNav-v0/ && \
+	@test -n "$(call recipe_key,ship)" || { echo "zoo_hparams/$(EXP).yml declares no ship folder (recipe: ship: <algo>/<env>_<n>)"; exit 2; }; \
+	run=$$(ls -d logs/$(EXP)/$(EXP_ALGO)/$(EXP_ENV)_* 2>/dev/null | sort -V | tail -n 1); \
+	test -f "$$run/$(EXP_ENV).zip" || { echo "no finished run under logs/$(EXP)/$(EXP_ALGO)/; run make reproduce EXP=$(EXP) first"; exit 2; }; \
+	tmp=$(SHIP_DIR).new && rm -rf $$tmp && mkdir -p $$tmp/$(EXP_ENV) && \
+	$(PY) -c "from carml_tools.zoo import strip_for_acting; strip_for_acting('$(EXP_ALGO)', '$$run/$(EXP_ENV).zip', '$$tmp/$(EXP_ENV).zip')" && \
+	cp $$run/$(EXP_ENV)/config.yml $$run/$(EXP_ENV)/args.yml $$tmp/$(EXP_ENV)/ && \
 	rm -rf $(SHIP_DIR) && mv $$tmp $(SHIP_DIR) && echo "shipped $$run -> $(SHIP_DIR)"
+
+# The documentation site (Sphinx + MyST, docs/), offline, warnings as errors: a broken page or reference fails.
+DOCS_STAMP := $(VENV)/.docs-installed
+$(DOCS_STAMP): $(STAMP)
+	$(PY) -m pip install -e ".[docs]"
+	touch $(DOCS_STAMP)
+
+.PHONY: doc
+doc: $(DOCS_STAMP)
+	$(VENV)/bin/sphinx-build -W --keep-going -q -b html docs docs/_build/html

@@ -1,5 +1,5 @@
 """MAML on a standard meta-RL benchmark of ``sb3_maml.envs`` at a zoo recipe's settings, for a budget that
-fits, then adaptation on held-out tasks: the figures docs/meta_rl_benchmarks.md sets beside the papers'.
+fits, then adaptation on held-out tasks: the figures docs/guide/meta_rl_benchmarks.md sets beside the papers'.
 
 Trains ``MAML`` with the settings of ``zoo_hparams/<recipe>.yml`` for ``--iterations`` meta-iterations
 (data-parallel on ``--ranks`` ranks under torchrun, one thread each), prints the training curve

@@ -1,4 +1,4 @@
-"""MAML training curves as window means: the figures of docs/results.md's tables of MAML variants.
+"""MAML training curves as window means: the figures of docs/misc/results.md's tables of MAML variants.
 
 Usage: ``python benchmarks/training_windows.py RUN_DIR [RUN_DIR ...] [--window 25]``, each a TensorBoard
 run folder of a MAML run (``runs/<exp>/CarmlNav-v0/MAML_<n>``). Per window of meta-iterations it prints

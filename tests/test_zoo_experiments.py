@@ -25,8 +25,16 @@ ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ("td3_exp1", "td3_exp2", "td3_exp3", "maml_exp1", "maml_exp2", "maml_exp3")
 # The recommended recipes of the README's results (the shipped agents were trained with these).
 RECIPES = ("td3", "maml", "pretrained", "ppo", "maml_warm")
-# maml_warm starts from the shipped pretrained agent (rl_zoo3's -i, as make reproduce passes it).
-INIT = ["-i", str(ROOT / "trained_agents" / "pretrained" / "CarmlNav-v0_1" / "CarmlNav-v0.zip")]
+
+
+def recipe_init(exp: str) -> list[str]:
+    """rl_zoo3's -i for a recipe that declares the agent it starts from (``recipe: init:``, as make reproduce
+    passes it): maml_warm starts from the shipped pretrained agent."""
+    with (ROOT / "zoo_hparams" / f"{exp}.yml").open() as f:
+        init = (yaml.safe_load(f).get("recipe") or {}).get("init")
+    return ["-i", str(ROOT / init)] if init else []
+
+
 HORIZON = 40
 # Shrinks only the budget. MAML's n_timesteps stays large: the YAML's meta-iteration cap, lowered to 2,
 # must end the run.
@@ -79,7 +87,7 @@ def train_command(exp: str) -> list[str]:
         "--num-threads",
         "1",
         *TINY[algo],
-        *(INIT if exp == "maml_warm" else []),
+        *recipe_init(exp),
         "--env-kwargs",
         *[f"{k}:{v!r}" for k, v in env_kwargs.items()],
     ]

@@ -170,3 +170,40 @@ def test_stripped_td3_copy_acts_identically_and_is_small(tmp_path):
     assert (tmp_path / "small.zip").stat().st_size < 0.5 * (tmp_path / "full.zip").stat().st_size
     with pytest.raises(ValueError, match="unknown algo"):
         strip_for_acting("nope", str(tmp_path / "full.zip"), str(tmp_path / "x.zip"))
+
+
+def recipe_block(exp: str) -> dict:
+    import yaml
+
+    with (ROOT / "zoo_hparams" / f"{exp}.yml").open() as f:
+        return yaml.safe_load(f).get("recipe") or {}
+
+
+def test_a_recipe_declares_its_starting_agent_and_make_passes_it_or_the_override():
+    assert recipe_block("maml_warm")["init"] == "trained_agents/pretrained/CarmlNav-v0_1/CarmlNav-v0.zip"
+    assert (ROOT / recipe_block("maml_warm")["init"]).is_file()
+    dry = lambda *args: (
+        subprocess.run(  # noqa: E731
+            ["make", "-n", "reproduce", *args], cwd=ROOT, capture_output=True, text=True, check=True
+        ).stdout
+    )
+    assert "-i trained_agents/pretrained/CarmlNav-v0_1/CarmlNav-v0.zip" in dry("EXP=maml_warm")
+    assert "-i other.zip" in dry("EXP=maml_warm", "INIT=other.zip")
+    assert " -i " not in dry("EXP=maml")  # no init declared: a fresh start
+
+
+@pytest.mark.parametrize("exp", sorted(p.stem for p in (ROOT / "zoo_hparams").glob("*.yml")))
+def test_a_declared_ship_folder_is_the_recipes_algo_and_env_and_make_ship_uses_it(exp):
+    import yaml
+
+    with (ROOT / "zoo_hparams" / f"{exp}.yml").open() as f:
+        data = yaml.safe_load(f)
+    ship = recipe_block(exp).get("ship")
+    out = subprocess.run(["make", "-n", "ship", f"EXP={exp}"], cwd=ROOT, capture_output=True, text=True)
+    if ship is None:
+        assert "declares no ship folder" in out.stdout
+        return
+    (env_id,) = [key for key in data if key != "recipe"]
+    algo, _, run = ship.partition("/")
+    assert algo == exp.split("_")[0] and run.rpartition("_")[0] == env_id and run.rpartition("_")[2].isdigit()
+    assert f"trained_agents/{ship}.new" in out.stdout and f"logs/{exp}/{algo}/{env_id}_" in out.stdout

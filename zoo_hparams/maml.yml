@@ -2,7 +2,7 @@
 # see carml_envs.rewards): the paper's MAML structure (20 tasks x 20 trajectories, 2x100 ReLU, second
 # order, policy-gradient inner step, TRPO outer step) with a random start per task, for 400
 # meta-iterations (n_timesteps = 400 x 240,000, the most transitions one meta-iteration can step, and the
-# callback that stops at exactly 400). What differs from the paper's settings, and why (docs/results.md):
+# callback that stops at exactly 400). What differs from the paper's settings, and why (docs/misc/results.md):
 # - log_std_init -0.5 (action std 0.61, not SB3's 1 on actions in [-1, 1]); fast_lr 0.05, since the
 #   inner gradient of a Gaussian mean scales with 1 / std^2 (0.05 / 0.61^2 ~ 0.1 / 1^2: the same step);
 # - max_kl 0.05 and GAE lambda 0.95 (lower-variance advantages over a 300-step horizon);
@@ -22,7 +22,7 @@ CarmlNav-v0:
   gamma: 0.99
   gae_lambda: 0.95
   # The linear baseline (MAML's): with baseline "value_net" (a shared 2x100 critic, as pretrained.yml uses)
-  # the same recipe reached 59 % after adaptation on the held-out layouts, not 66 % (docs/results.md).
+  # the same recipe reached 59 % after adaptation on the held-out layouts, not 66 % (docs/misc/results.md).
   baseline: "linear"
   max_kl: 0.05
   cg_iters: 10
@@ -42,6 +42,9 @@ CarmlNav-v0:
     normalize_obs: true
     relative_goal: true
     # A crash costs 4 m of progress, not 1 m (the default 25): under the default, steering straight at
-    # the goal blind to obstacles (82 % crashes) out-earns standing still by 71 (docs/environment.md, reward table),
+    # the goal blind to obstacles (82 % crashes) out-earns standing still by 71 (docs/guide/carmlnav.md, reward table),
     # and MAML's stochastic policy learned exactly that (40-70 % collisions, success stalled at 0.3).
     collision_penalty: 100.0
+# What make reads of this recipe (rl_zoo3 reads only the env's key): where make ship puts the run.
+recipe:
+  ship: maml/CarmlNav-v0_1

@@ -2,7 +2,7 @@
 # pytorch-maml-rl's halfcheetah-dir config): 40 tasks x 20 episodes x 200 steps, 2x100 ReLU, fast_lr 0.1,
 # one inner step, TRPO max_kl 0.01, second order, 500 meta-iterations (each counts at most
 # 2 x 40 x 20 x 200 = 320,000 transitions). Its cost per meta-iteration is that of HalfCheetahVel-v0:
-# the same env, another reward (docs/meta_rl_benchmarks.md).
+# the same env, another reward (docs/guide/meta_rl_benchmarks.md).
 # make reproduce EXP=maml_halfcheetah_dir
 HalfCheetahDir-v0:
   n_timesteps: !!float 1.6e8

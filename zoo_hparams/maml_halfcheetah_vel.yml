@@ -2,7 +2,7 @@
 # pytorch-maml-rl's halfcheetah-vel config): 40 tasks x 20 episodes x 200 steps, 2x100 ReLU, fast_lr 0.1,
 # one inner step, TRPO max_kl 0.01, second order, 500 meta-iterations (each counts at most
 # 2 x 40 x 20 x 200 = 320,000 transitions). Measured here: 31 s per meta-iteration on one core, 21 s on
-# 2 ranks (torchrun; docs/meta_rl_benchmarks.md).
+# 2 ranks (torchrun; docs/guide/meta_rl_benchmarks.md).
 # make reproduce EXP=maml_halfcheetah_vel
 HalfCheetahVel-v0:
   n_timesteps: !!float 1.6e8

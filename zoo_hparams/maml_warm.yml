@@ -1,8 +1,8 @@
 # MAML started from the shipped pretrained baseline (multi-task TRPO with the value net, 92 % held out)
 # with Meta-SGD's per-parameter inner step sizes, starting small (fast_lr 0.002, the size that cost the
-# pretrained agent least: docs/results.md), for 150 meta-iterations. Otherwise maml.yml's settings. It asks
+# pretrained agent least: docs/misc/results.md), for 150 meta-iterations. Otherwise maml.yml's settings. It asks
 # whether MAML, given a policy that already crosses the layouts, learns an adaptation that adds to it.
-# make reproduce EXP=maml_warm   (adds -i $(INIT), default the shipped pretrained zip)
+# make reproduce EXP=maml_warm   (adds -i with the recipe's init below; INIT=... overrides it)
 CarmlNav-v0:
   n_timesteps: !!float 3.6e7
   policy: "MlpPolicy"
@@ -13,7 +13,7 @@ CarmlNav-v0:
   meta_batch_size: 20
   fast_batch_size: 20
   num_inner_steps: 1
-  # Meta-SGD: one step size per actor parameter, from 0.002, Adam on their logs (docs/maml.md).
+  # Meta-SGD: one step size per actor parameter, from 0.002, Adam on their logs (docs/modules/maml.md).
   fast_lr: 0.002
   learn_fast_lr: true
   fast_lr_learning_rate: 0.01
@@ -38,3 +38,8 @@ CarmlNav-v0:
     normalize_obs: true
     relative_goal: true
     collision_penalty: 100.0
+# What make reads of this recipe (rl_zoo3 reads only the env's key): the agent it starts from
+# (rl_zoo3's -i; INIT=... overrides it) and where make ship puts the run.
+recipe:
+  init: trained_agents/pretrained/CarmlNav-v0_1/CarmlNav-v0.zip
+  ship: maml/CarmlNav-v0_2

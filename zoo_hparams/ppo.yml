@@ -22,6 +22,9 @@ CarmlNav-v0:
     normalize_obs: true
     relative_goal: true
     # A crash costs 4 m of progress, not 1 m (the default 25): under the default, steering straight at
-    # the goal blind to obstacles (82 % crashes) out-earns standing still by 71 (docs/environment.md, reward table),
+    # the goal blind to obstacles (82 % crashes) out-earns standing still by 71 (docs/guide/carmlnav.md, reward table),
     # and MAML's stochastic policy learned exactly that (40-70 % collisions, success stalled at 0.3).
     collision_penalty: 100.0
+# What make reads of this recipe (rl_zoo3 reads only the env's key): where make ship puts the run.
+recipe:
+  ship: ppo/CarmlNav-v0_1

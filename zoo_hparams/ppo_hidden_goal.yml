@@ -19,3 +19,6 @@ CarmlNavHiddenGoal-v0:
     normalize_obs: true
     relative_goal: true
     collision_penalty: 100.0
+# What make reads of this recipe (rl_zoo3 reads only the env's key): where make ship puts the run.
+recipe:
+  ship: ppo/CarmlNavHiddenGoal-v0_1

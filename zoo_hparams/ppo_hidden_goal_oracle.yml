@@ -20,3 +20,6 @@ CarmlNavHiddenGoal-v0:
     relative_goal: true
     collision_penalty: 100.0
     observe_task: true  # the hidden quantities appended: the upper bound
+# What make reads of this recipe (rl_zoo3 reads only the env's key): where make ship puts the run.
+recipe:
+  ship: ppo/CarmlNavHiddenGoal-v0_2

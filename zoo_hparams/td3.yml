@@ -26,3 +26,6 @@ CarmlNav-v0:
   env_kwargs:
     normalize_obs: true
     relative_goal: true
+# What make reads of this recipe (rl_zoo3 reads only the env's key): where make ship puts the run.
+recipe:
+  ship: td3/CarmlNav-v0_1
