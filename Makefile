@@ -62,14 +62,16 @@ clean:
 EXP ?= td3_exp1
 SEED ?= 0
 ZOO_FLAGS ?=
-EXP_ALGO = $(firstword $(subst _, ,$(EXP)))
 # A recipe declares what make reads of it under a top-level `recipe:` key (rl_zoo3 reads only the env's):
-# `init:` the agent it starts from (rl_zoo3's -i; INIT=... overrides it) and `ship:` where make ship puts
-# its run (<algo>/<env>_<n> under trained_agents/).
+# `algo:` rl_zoo3's algorithm name where the recipe's first word is not it, `init:` the agent it starts from
+# (rl_zoo3's -i; INIT=... overrides it) and `ship:` where make ship puts its run (<algo>/<env>_<n> under
+# trained_agents/).
 recipe_key = $(shell sed -n '/^recipe:/,/^[^ #]/s/^  $(1): *//p' zoo_hparams/$(EXP).yml 2>/dev/null)
 INIT ?=
 RECIPE_INIT = $(call recipe_key,init)
 ZOO_INIT = $(if $(RECIPE_INIT),-i $(or $(INIT),$(RECIPE_INIT)))
+# The algorithm is the recipe name's first word (td3_exp1: td3) unless the recipe declares it (`algo:`).
+EXP_ALGO = $(or $(call recipe_key,algo),$(firstword $(subst _, ,$(EXP))))
 # The env is the YAML's top-level key (rl_zoo3's format): CarmlNav from carml_envs, the standard meta-RL
 # benchmarks (maml_navigation2d, maml_halfcheetah_vel, ..., maml_ml1_reach) from sb3_maml.envs.
 EXP_ENV = $(shell sed -n 's/^\([A-Za-z][A-Za-z0-9_-]*-v[0-9][0-9]*\):.*/\1/p' zoo_hparams/$(EXP).yml | head -n 1)

@@ -64,6 +64,8 @@ def test_rl2_rows_score_the_last_episode_of_one_trial_per_task(rl2_zip, tmp_path
     assert (
         saved_episodes_per_trial({"env_wrapper": [{"sb3_maml.TrialWrapper": {"episodes_per_trial": 7}}]}) == 7
     )
+    batched = {"vec_env_wrapper": [{"sb3_maml.TrialVecEnv": {"episodes_per_trial": 4}}]}
+    assert saved_episodes_per_trial(batched) == 4
     assert saved_episodes_per_trial({}) == 5
     tasks = held_out_tasks(3, KWARGS, seed=0)
     episodes = evaluate_trials(model, tasks, KWARGS, K)

@@ -205,5 +205,5 @@ def test_a_declared_ship_folder_is_the_recipes_algo_and_env_and_make_ship_uses_i
         return
     (env_id,) = [key for key in data if key != "recipe"]
     algo, _, run = ship.partition("/")
-    assert algo == exp.split("_")[0] and run.rpartition("_")[0] == env_id and run.rpartition("_")[2].isdigit()
+    assert algo == recipe_block(exp).get("algo", exp.split("_")[0]) and run.rpartition("_")[0] == env_id and run.rpartition("_")[2].isdigit()
     assert f"trained_agents/{ship}.new" in out.stdout and f"logs/{exp}/{algo}/{env_id}_" in out.stdout
