@@ -3,9 +3,9 @@
 # the previous reward and an inner-episode-done flag; the LSTM state spans one task's 5 episodes and
 # restarts with the next). Scored on the 5th episode of a trial on each held-out task, so it has 4
 # episodes of experience where MAML has 20. ppo.yml's network and PPO settings, an LSTM of 128 between the
-# features and both heads, for 8e6 transitions (RecurrentPPO trains at about a third of PPO's speed). make reproduce EXP=ppo_lstm_hidden_goal
+# features and both heads, for 6e6 transitions (RecurrentPPO trains at about a third of PPO's speed). make reproduce EXP=ppo_lstm_hidden_goal
 CarmlNavHiddenGoal-v0:
-  n_timesteps: !!float 8e6
+  n_timesteps: !!float 6e6
   policy: "MlpLstmPolicy"
   policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[100, 100]), activation_fn=nn.ReLU, log_std_init=-0.5, lstm_hidden_size=128)"
   n_envs: 400
