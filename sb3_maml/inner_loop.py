@@ -33,6 +33,16 @@ class InnerStep:
     curvature: Curvature | None = None
 
 
+def step_jacobian_vp(
+    curvature: Curvature, fast_lr: float | th.Tensor, vectors: th.Tensor, transpose: bool
+) -> th.Tensor:
+    """The Jacobian of one inner step, d theta^{k+1} / d theta^k = I - diag(alpha) H_k, times vectors [M, P]
+    (or its transpose, I - H_k diag(alpha), since H_k is symmetric), with ``curvature`` the step's inner-loss
+    Hessian product: how a derivative with respect to the adapted parameters reaches the ones before."""
+    alpha = fast_lr.to(vectors.dtype) if isinstance(fast_lr, th.Tensor) else fast_lr
+    return vectors - (curvature(alpha * vectors) if transpose else alpha * curvature(vectors))
+
+
 class InnerLoop:
     """Policy-gradient inner steps of step size ``fast_lr`` (a float, or per-parameter [P]) on the inner
     loss ``inner_loss``."""

@@ -30,13 +30,13 @@ Hessian of the same meta-objective restricted to the chosen episodes.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import torch as th
 
 from sb3_maml.derivatives import Curvature
 from sb3_maml.distributed import Ranks
-from sb3_maml.inner_loop import InnerLoop, InnerStep
+from sb3_maml.inner_loop import InnerLoop, InnerStep, step_jacobian_vp
 from sb3_maml.objectives import StepLoss, masked_mean, surrogate_loss
 from sb3_maml.policies import gaussian_kl, gaussian_log_prob
 from sb3_maml.returns import Batch
@@ -95,7 +95,10 @@ class MetaObjective:
         self.task_weight = kept.to(valid_batch.mask.dtype) / n_kept
         adapted = steps[-1].adapted if steps else self.theta_old.expand(n_tasks, -1)
         self.adapted_params = adapted
-        curvatures: list[Curvature] = [] if first_order else [step.curvature for step in steps]
+        # Second order: every step kept its curvature (checked above).
+        curvatures: list[Curvature] = (
+            [] if first_order else [step.curvature for step in steps if step.curvature is not None]
+        )
         for step in self.steps:  # the objective owns the curvature now: one copy, converted in place
             step.curvature = None
 
@@ -115,7 +118,9 @@ class MetaObjective:
 
         curvature_batch = v
         if cg_subsample < 1:
-            keys = [None] * (len(steps) + 1) if curvature_keys is None else list(curvature_keys)
+            keys: list[th.Tensor | None] = (
+                [None] * (len(steps) + 1) if curvature_keys is None else list(curvature_keys)
+            )
             if len(keys) != len(steps) + 1:
                 raise ValueError(
                     f"curvature_keys needs one entry per batch ({len(steps) + 1}), got {len(keys)}"
@@ -125,20 +130,24 @@ class MetaObjective:
             for k, c in enumerate(self._curvatures):  # one at a time: both copies never all coexist
                 self._curvatures[k] = c.to(curvature_dtype)
         weight = curvature_batch.mask / curvature_batch.mask.sum(1, keepdim=True).clamp(min=1)
-        self._fisher = self.engine.fisher(adapted, curvature_batch.obs, weight, curvature_dtype)
+        self._fisher: Callable[[th.Tensor], th.Tensor] | None = self.engine.fisher(
+            adapted, curvature_batch.obs, weight, curvature_dtype
+        )
 
     def _subsample_curvature(self, fraction: float, keys: list[th.Tensor | None]) -> Batch:
         """Rebuild the inner Hessian products on episode subsets (at the same theta^k; the full-batch
         ones, whose only other use, the gradient, is done, are freed) and return the validation
         subset for the Fisher."""
         if not self.first_order:  # J = I otherwise: no inner curvature to subsample
-            curvatures = []
+            curvatures: list[Curvature] = []
             for step, step_keys in zip(self.steps, keys, strict=False):
                 self._curvatures.pop(0)
                 step.curvature = None
                 sub, index = step.batch.subsample_episodes(fraction, step_keys)
                 old = th.gather(step.old_log_prob, 1, index)
-                curvatures.append(self.inner_loop.step(step.params, sub, old, keep_curvature=True).curvature)
+                curvature = self.inner_loop.step(step.params, sub, old, keep_curvature=True).curvature
+                assert curvature is not None  # kept: keep_curvature=True
+                curvatures.append(curvature)
             self._curvatures = curvatures
         return self.valid_batch.subsample_episodes(fraction, keys[-1])[0]
 
@@ -195,14 +204,11 @@ class MetaObjective:
 
     def _step_jacobian_vp(self, k: int, vectors: th.Tensor, transpose: bool) -> th.Tensor:
         """(I - diag(alpha) H_k) v, or its transpose (I - H_k diag(alpha)) v (H_k is symmetric)."""
-        alpha = self.inner_loop.fast_lr
-        if isinstance(alpha, th.Tensor):
-            alpha = alpha.to(vectors.dtype)
-        hessian = self._curvatures[k]
-        return vectors - (hessian(alpha * vectors) if transpose else alpha * hessian(vectors))
+        return step_jacobian_vp(self._curvatures[k], self.inner_loop.fast_lr, vectors, transpose)
 
     def fisher_vp(self, vectors: th.Tensor) -> th.Tensor:
         """Per-task Hessian of the KL at theta'_old times vectors [M, P]."""
+        assert self._fisher is not None, "the curvature was released (release_curvature)"
         return self._fisher(vectors)
 
     def release_curvature(self) -> None:

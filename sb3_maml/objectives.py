@@ -22,7 +22,9 @@ Inner losses (Rothfuss et al. 2019, "ProMP", section 4):
   sampled estimate away from theta_old), so its derivatives can be checked by finite differences.
 
 The outer loss is TRPO's importance-sampled surrogate, -E[pi_new / pi_old A]: the ``"lvc"`` form on the
-validation batch.
+validation batch. ProMP's outer loss is PPO's clipped surrogate, -E[min(r A, clip(r, 1 - eps, 1 + eps) A)]
+with r = pi_new / pi_old (``StepLoss("clip", ..., clip_range=eps)``), which equals the ``"lvc"`` form where
+r is inside the clip range or the clipping would raise the objective.
 """
 
 from __future__ import annotations
@@ -60,17 +62,27 @@ class StepLoss:
     mask: th.Tensor
     old_log_prob: th.Tensor | None = None
     scale: float | th.Tensor = 1.0
+    clip_range: float | None = None  # the "clip" kind's epsilon
 
     def __post_init__(self) -> None:
-        if self.kind not in _TERMS:
+        if self.kind == "clip":
+            if self.clip_range is None or not 0 < self.clip_range < 1:
+                raise ValueError(f"the clipped surrogate needs clip_range in (0, 1), got {self.clip_range!r}")
+        elif self.kind not in _TERMS:
             raise ValueError(f"inner_loss must be one of {INNER_LOSSES}, got {self.kind!r}")
 
     def per_step(self, log_prob: th.Tensor, tasks: slice = slice(None)) -> th.Tensor:
         """The loss's per-step terms [m, N] for the tasks ``tasks`` (their sum is the loss)."""
         old = log_prob.detach() if self.old_log_prob is None else self.old_log_prob[tasks]
         mask = self.mask[tasks]
-        weight = self.advantages[tasks] * mask / mask.sum(1, keepdim=True).clamp(min=1)
         scale = self.scale[tasks].unsqueeze(1) if isinstance(self.scale, th.Tensor) else self.scale
+        if self.kind == "clip":
+            assert self.clip_range is not None  # checked in __post_init__
+            ratio, adv = th.exp(log_prob - old), self.advantages[tasks]
+            clipped = ratio.clamp(1 - self.clip_range, 1 + self.clip_range)
+            objective = th.minimum(ratio * adv, clipped * adv)
+            return -scale * objective * mask / mask.sum(1, keepdim=True).clamp(min=1)
+        weight = self.advantages[tasks] * mask / mask.sum(1, keepdim=True).clamp(min=1)
         return -scale * weight * _TERMS[self.kind](log_prob, old)
 
     def per_task(self, log_prob: th.Tensor) -> th.Tensor:
