@@ -9,6 +9,8 @@ batched SB3 vector env `CarmlNavVecEnv` (``gym.make_vec`` gives its gymnasium tw
 `record_episode` and `save_video` write episodes as GIF or MP4.
 """
 
+from typing import Any
+
 from gymnasium.envs.registration import register, registry
 
 from carml_envs.config import NavConfig
@@ -21,7 +23,7 @@ from carml_envs.vec_env import CarmlNavVecEnv
 ENV_ID = "CarmlNav-v0"
 # The hidden-task families: the same env with kwargs. The hidden goal comes without the obstacle that
 # usually blocks the start-goal segment (blocking_prob 0), which would point at the goal.
-FAMILIES = {
+FAMILIES: dict[str, dict[str, Any]] = {
     ENV_ID: {},
     "CarmlNavHiddenGoal-v0": {"hide_goal": True, "blocking_prob": 0.0},
     "CarmlNavDynamics-v0": {"random_dynamics": True},

@@ -17,5 +17,5 @@ def clearance(local: LocalEdges, robot_radius: float) -> np.ndarray:
     n = local.dist_sq.shape[0]
     dist = np.sqrt(local.dist_sq.reshape(n, -1).min(axis=1))
     # Inside a convex (counter-clockwise) piece <=> on the inner side of all its edges.
-    inside = (local.cross >= 0).all(axis=2).any(axis=1)
+    inside = np.all(local.cross >= 0, axis=2).any(axis=1)
     return np.where(inside, -dist, dist) - robot_radius

@@ -35,7 +35,7 @@ class NavConfig:
         lidar_beams, lidar_fov, lidar_range: 129 beams over 180 deg (pi rad), ranges clipped at 5 m.
         robot_radius: the robot is a disc (m). goal_radius: success when the centre is this close (m).
     Vehicle (kinematic bicycle, see `carml_envs.vehicle`):
-        dt (s), max_speed (m/s; |a[0]| = 1 commands it), max_steer (rad), wheelbase (m).
+        dt (s), max_speed (m/s; abs(a[0]) = 1 commands it), max_steer (rad), wheelbase (m).
         max_speed * dt must stay below robot_radius so that one step cannot tunnel through an obstacle.
     Episodes:
         horizon: steps before truncation. fixed_start: every task starts at ``start_pose`` (the paper's
@@ -48,8 +48,10 @@ class NavConfig:
         convex polygons; obstacle_gap: free gap kept between obstacles, walls, start and goal (m), at
         more than the robot's diameter so every goal is reachable; min_start_goal_dist (m); blocking_prob:
         chance that the first obstacle sits on the start-goal segment.
+
     Reward (see `carml_envs.rewards`): ``reward`` names the function; its parameters default to the
     function's own defaults when left as None, and a parameter the function does not take is an error.
+
     Hidden-task families (``CarmlNavHiddenGoal-v0``, ``CarmlNavDynamics-v0``):
         hide_goal: the goal entries of the observation (obs[132:135]) are 0, a constant; the reward still
         depends on the goal, so only experience reveals it. random_dynamics: each sampled task also draws
@@ -106,7 +108,7 @@ class NavConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        positive = (
+        positive: tuple[str, ...] = (
             "arena_size",
             "lidar_fov",
             "lidar_range",
@@ -243,11 +245,14 @@ class NavConfig:
             if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
                 raise ValueError(f"{name} must be a finite number, got {value!r}")
             object.__setattr__(self, name, float(value))
-        if self.reward == "r1" and not 0 <= self.critical_radius <= self.safety_radius:
-            raise ValueError(
-                f"r1 needs 0 <= critical_radius <= safety_radius, got {self.critical_radius!r}, "
-                f"{self.safety_radius!r}"
-            )
+        if self.reward == "r1":
+            # r1 declares both radii, so the loop above has made each a float.
+            assert self.critical_radius is not None and self.safety_radius is not None
+            if not 0 <= self.critical_radius <= self.safety_radius:
+                raise ValueError(
+                    f"r1 needs 0 <= critical_radius <= safety_radius, got {self.critical_radius!r}, "
+                    f"{self.safety_radius!r}"
+                )
 
     @property
     def position_slice(self) -> slice:

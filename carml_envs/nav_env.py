@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -11,6 +11,9 @@ from carml_envs.batch import NavBatch, action_space, observation_space
 from carml_envs.config import NavConfig
 from carml_envs.tasks import NavTask, check_task, sample_tasks
 from carml_envs.vec_env import batched_vec_env
+
+if TYPE_CHECKING:
+    from carml_envs.rendering import NavRenderer
 
 _ZERO = np.zeros(1, dtype=np.int64)
 
@@ -116,7 +119,7 @@ class CarmlNavEnv(gym.Env):
         self.action_space = action_space()
         self._batch = NavBatch(1, self.config)
         self._fixed_task: NavTask | None = None
-        self._renderer = None
+        self._renderer: NavRenderer | None = None
 
     # Task API (pytorch-maml-rl names, with the learn2learn / Meta-World alias set_task).
     def sample_tasks(self, n: int, split: str = "train") -> list[NavTask]:

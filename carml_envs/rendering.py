@@ -38,6 +38,7 @@ class NavRenderer:
 
     def draw(self, batch: NavBatch, i: int) -> np.ndarray | None:
         """Draw world ``i`` of ``batch``; an ``uint8 [H, W, 3]`` image, or None in human mode."""
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.collections import LineCollection
         from matplotlib.patches import Circle
         from matplotlib.patches import Polygon as PolygonPatch
@@ -50,7 +51,7 @@ class NavRenderer:
         ax.set_axis_off()
         ax.add_patch(
             PolygonPatch(
-                [[0, 0], [cfg.arena_size, 0], [cfg.arena_size, cfg.arena_size], [0, cfg.arena_size]],
+                [[0.0, 0.0], [cfg.arena_size, 0.0], [cfg.arena_size, cfg.arena_size], [0.0, cfg.arena_size]],
                 closed=True,
                 fill=False,
                 edgecolor="dimgrey",
@@ -65,7 +66,8 @@ class NavRenderer:
         ranges = batch.ranges[i]
         hits = np.stack([x + ranges * np.cos(angles), y + ranges * np.sin(angles)], axis=1)
         rays = np.stack([np.broadcast_to([x, y], hits.shape), hits], axis=1)
-        ax.add_collection(LineCollection(rays, colors="orange", linewidths=0.4, alpha=0.6))
+        # matplotlib's stubs want a sequence of segments; it takes an [M, 2, 2] array as well.
+        ax.add_collection(LineCollection(rays, colors="orange", linewidths=0.4, alpha=0.6))  # type: ignore[arg-type]
         gx, gy, _ = batch.goal[i]
         ax.add_patch(Circle((gx, gy), cfg.goal_radius, color="red", zorder=3))
         ax.add_patch(Circle((x, y), cfg.robot_radius, color="green", zorder=3))
@@ -77,8 +79,10 @@ class NavRenderer:
             self.fig.canvas.draw_idle()
             plt.pause(0.001)
             return None
-        self.fig.canvas.draw()
-        return np.asarray(self.fig.canvas.buffer_rgba())[..., :3].copy()
+        canvas = self.fig.canvas
+        assert isinstance(canvas, FigureCanvasAgg)  # attached in __init__ when not in human mode
+        canvas.draw()
+        return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
     def close(self) -> None:
         if self.human:

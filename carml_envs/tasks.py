@@ -28,7 +28,7 @@ SPLITS = {"train": (0, 2**31), "test": (2**31, 2**32)}
 
 def _pose(name: str, value: object) -> tuple[float, float, float]:
     try:
-        pose = tuple(float(v) for v in value)  # type: ignore[union-attr]
+        pose = tuple(float(v) for v in value)  # type: ignore[attr-defined]
     except (TypeError, ValueError):
         raise TypeError(f"{name} must be a sequence (x, y, theta) of numbers, got {value!r}") from None
     if len(pose) != 3 or not all(math.isfinite(v) for v in pose):

@@ -9,7 +9,7 @@ tasks, including SB3's auto-reset (``terminal_observation``, ``TimeLimit.truncat
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -20,6 +20,9 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices,
 from carml_envs.batch import NavBatch, action_space, observation_space
 from carml_envs.config import NavConfig
 from carml_envs.tasks import NavTask, check_task, sample_tasks
+
+if TYPE_CHECKING:
+    from carml_envs.rendering import NavRenderer
 
 
 class SubEnv:
@@ -88,6 +91,9 @@ class CarmlNavVecEnv(VecEnv):
     `sample_tasks` / `set_tasks` below.
     """
 
+    observation_space: spaces.Box
+    action_space: spaces.Box
+
     def __init__(self, n_envs: int, render_mode: str | None = None, **kwargs: Any) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: None, 'rgb_array' (SB3 tiles it)")
@@ -97,7 +103,7 @@ class CarmlNavVecEnv(VecEnv):
         self._rngs = [seeding.np_random()[0] for _ in range(self._batch.n)]
         self._fixed: list[NavTask | None] = [None] * self._batch.n
         self._views = [SubEnv(self, i) for i in range(self._batch.n)]
-        self._renderer = None
+        self._renderer: NavRenderer | None = None
         self._actions = np.zeros((self._batch.n, 2))
         super().__init__(self._batch.n, observation_space(self.config), action_space())
 
@@ -141,7 +147,7 @@ class CarmlNavVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         return self._step_rows(None, self._actions)
 
-    def step_subset(self, indices: Sequence[int], actions: np.ndarray) -> VecEnvStepReturn:
+    def step_subset(self, indices: Sequence[int] | np.ndarray, actions: np.ndarray) -> VecEnvStepReturn:
         """Step only sub-envs ``indices`` with ``actions[len(indices), 2]``, the others stay where they
         are: (obs, rewards, dones, infos) of those sub-envs, auto-reset as ``step``. A sampler that
         collects one episode per sub-env steps only the episodes still running (``sb3_maml``'s does)."""

@@ -10,10 +10,14 @@ curvature goes to zero.
 
 from __future__ import annotations
 
+from typing import TypeVar
+
 import numpy as np
 
+_Angles = TypeVar("_Angles", np.ndarray, np.float64)
 
-def wrap_angle(theta: np.ndarray) -> np.ndarray:
+
+def wrap_angle(theta: _Angles) -> _Angles:
     """Angles mapped to [-pi, pi)."""
     return (theta + np.pi) % (2 * np.pi) - np.pi
 

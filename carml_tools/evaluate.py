@@ -31,7 +31,7 @@ import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -42,6 +42,9 @@ from stable_baselines3.common.vec_env import VecEnv
 from carml_tools.run_files import load_run_yaml, run_config
 from sb3_maml.checkpoint import check_checkpoint
 from sb3_maml.evaluation import OUTCOMES, Episode, classify, episode_records
+
+if TYPE_CHECKING:
+    from carml_envs import CarmlNavEnv, CarmlNavVecEnv
 
 ENV_ID = "CarmlNav-v0"
 Z95 = 1.959963984540054  # two-sided 95 % standard normal quantile
@@ -175,14 +178,15 @@ def rollout(venv: VecEnv, predictor: Predictor, task_ids: Sequence[int]) -> list
     n = venv.num_envs
     if len(task_ids) != n:
         raise ValueError(f"need one task id per sub-env ({n}), got {len(task_ids)}")
-    obs = venv.reset()
+    obs = cast(np.ndarray, venv.reset())  # CarmlNav's Box observations
     xy = venv.get_attr("config", indices=[0])[0].position_slice
     returns = np.zeros(n)
     lengths = np.zeros(n, dtype=int)
     paths: list[list[np.ndarray]] = [[o[xy].copy()] for o in obs]
     episodes: dict[int, Episode] = {}
     while len(episodes) < n:
-        obs, rewards, dones, infos = venv.step(predictor(obs))
+        step_obs, rewards, dones, infos = venv.step(predictor(obs))
+        obs = cast(np.ndarray, step_obs)
         for i in range(n):
             if i in episodes:
                 continue
@@ -197,7 +201,7 @@ def rollout(venv: VecEnv, predictor: Predictor, task_ids: Sequence[int]) -> list
     return [episodes[i] for i in range(n)]
 
 
-def make_eval_env(n_envs: int, env_kwargs: dict[str, Any], seed: int) -> VecEnv:
+def make_eval_env(n_envs: int, env_kwargs: dict[str, Any], seed: int) -> CarmlNavVecEnv:
     """The batched CarmlNav vector env used for evaluation rollouts."""
     import carml_envs
 
@@ -214,7 +218,7 @@ def held_out_tasks(n_tasks: int, env_kwargs: dict[str, Any], seed: int) -> list[
         raise ValueError(f"n_tasks must be >= 1, got {n_tasks}")
     env = gym.make(ENV_ID, **env_kwargs)
     env.reset(seed=seed)
-    tasks = env.unwrapped.sample_tasks(n_tasks, split="test")
+    tasks = cast("CarmlNavEnv", env.unwrapped).sample_tasks(n_tasks, split="test")
     env.close()
     return list(tasks)
 
@@ -319,6 +323,7 @@ def evaluate_maml(
             if k not in steps or draw >= draws[k]:
                 continue
             if args.stochastic:
+                assert episodes is not None  # sample_last: every step's episodes are sampled
                 records = episode_records(episodes, venv.config.position_slice)
             else:
                 records = episodes_on_tasks(

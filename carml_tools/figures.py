@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import matplotlib
 
@@ -185,6 +185,7 @@ def draw_episode(
     ``normalized``: the path was observed with ``normalize_obs=True`` (x -> 2 x / arena_size - 1)."""
     from matplotlib.patches import Circle, Polygon, Rectangle
 
+    assert episode.path is not None  # CarmlNav evaluations track the path
     path = (episode.path + 1.0) * arena_size / 2 if normalized else episode.path
 
     ax.add_patch(Rectangle((0, 0), arena_size, arena_size, fill=False, lw=1.5, color="k"))
@@ -277,7 +278,11 @@ def save_episode_gif(
         if done or t % frame_skip == 0:
             frames.append(env.render())
     env.close()
-    small = [np.asarray(Image.fromarray(f).resize((size_px, size_px), Image.LANCZOS)) for f in frames]
+    # rgb_array frames are images; Image.LANCZOS is Image.Resampling.LANCZOS, which PIL's stubs name.
+    small = [
+        np.asarray(Image.fromarray(cast(np.ndarray, f)).resize((size_px, size_px), Image.Resampling.LANCZOS))
+        for f in frames
+    ]
     out_gif.parent.mkdir(parents=True, exist_ok=True)
     fps = max(1, round(env.metadata.get("render_fps", 10) / frame_skip))
     return save_video(small, out_gif, fps=fps)

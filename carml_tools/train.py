@@ -59,6 +59,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     # Upper bound of transitions per meta-iteration (every episode a whole horizon long); the callback
     # stops at exactly --iterations, since only real transitions count and episodes end early.
+    assert model.env is not None  # built from args.env
     horizon = episode_step_limit(model.env)
     per_iteration = (args.num_inner_steps + 1) * args.meta_batch_size * args.fast_batch_size * horizon
     start = time.perf_counter()

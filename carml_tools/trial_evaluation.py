@@ -9,25 +9,27 @@ the agent does once it has had K − 1 episodes to find out the task).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
 
-from carml_envs import ENV_ID
+from carml_envs import ENV_ID, CarmlNavEnv
 from sb3_maml.evaluation import Episode, classify
 from sb3_maml.trials import DEFAULT_EPISODES_PER_TRIAL, TrialWrapper
 
 
 def saved_episodes_per_trial(config: dict[str, Any]) -> int:
-    """K of a run from its rl_zoo3 hyperparameters (``env_wrapper`` naming ``TrialWrapper``, as a string or a
-    ``{name: kwargs}`` entry, alone or in a list); the wrapper's default if the run names none."""
-    wrappers = config.get("env_wrapper") or []
-    for entry in wrappers if isinstance(wrappers, list) else [wrappers]:
-        if isinstance(entry, dict):
-            for name, kwargs in entry.items():
-                if name.endswith("TrialWrapper"):
-                    return int((kwargs or {}).get("episodes_per_trial", DEFAULT_EPISODES_PER_TRIAL))
+    """K of a run from its rl_zoo3 hyperparameters (``env_wrapper`` naming ``TrialWrapper`` or
+    ``vec_env_wrapper`` naming ``TrialVecEnv``, as a string or a ``{name: kwargs}`` entry, alone or in a
+    list); the wrappers' default if the run names neither."""
+    for key in ("env_wrapper", "vec_env_wrapper"):
+        wrappers = config.get(key) or []
+        for entry in wrappers if isinstance(wrappers, list) else [wrappers]:
+            if isinstance(entry, dict):
+                for name, kwargs in entry.items():
+                    if name.endswith(("TrialWrapper", "TrialVecEnv")):
+                        return int((kwargs or {}).get("episodes_per_trial", DEFAULT_EPISODES_PER_TRIAL))
     return DEFAULT_EPISODES_PER_TRIAL
 
 
@@ -48,7 +50,7 @@ def evaluate_trials(
     n, last = len(envs), episodes_per_trial - 1
     state, starts = None, np.ones(n, dtype=bool)
     returns, lengths = np.zeros(n), np.zeros(n, dtype=int)
-    xy = envs[0].unwrapped.config.position_slice  # the robot's position in an observation
+    xy = cast(CarmlNavEnv, envs[0].unwrapped).config.position_slice  # the robot's position in an observation
     paths: list[list[np.ndarray]] = [[o[xy].astype(np.float64)] if last == 0 else [] for o in first]
     records: dict[int, Episode] = {}
     while len(records) < n:

@@ -25,9 +25,12 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from sb3_maml.vec_envs import auto_vec_env
+
+if TYPE_CHECKING:
+    from rl_zoo3.exp_manager import ExperimentManager
 
 SCRIPTS = ("train", "enjoy")
 ALGO_NAMES = ("maml", "pretrained")
@@ -45,12 +48,13 @@ def register_maml() -> None:
     for name in ALGO_NAMES:
         ALGOS[name] = MAML
         HYPERPARAMS_SAMPLER[name] = sample_maml_params
-        HYPERPARAMS_CONVERTER[name] = convert_maml_params
+        # rl_zoo3 types its table by its converters' parameter name (sampled_params); it calls by position.
+        HYPERPARAMS_CONVERTER[name] = convert_maml_params  # type: ignore[assignment]
 
 
 def sample_maml_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """rl_zoo3's optuna sampler for MAML (``-optimize``): the levers that mattered on CarmlNav
-    (docs/results.md):
+    (docs/misc/results.md):
     the inner step (its size, and whether Meta-SGD learns one per parameter), the trust region, the action
     noise and the advantages' bias-variance trade-off.
     The network stays the paper's 2x100 ReLU. rl_zoo3's objective is its ``TrialEvalCallback``, which
@@ -101,6 +105,7 @@ def strip_for_acting(algo: str, src: str, dst: str) -> None:
 
     import torch as th
     from rl_zoo3.utils import ALGOS
+    from stable_baselines3.common.policies import BaseModel
 
     register_maml()
     if algo not in ALGOS:
@@ -112,8 +117,8 @@ def strip_for_acting(algo: str, src: str, dst: str) -> None:
                 module = getattr(model.policy, name, None)
                 for param in [] if module is None else module.parameters():
                     param.zero_()
-        for net in (model.policy.actor, model.policy.critic):
-            net.optimizer.state.clear()
+        for net in (model.policy.actor, model.policy.critic):  # an off-policy policy's: each has an optimizer
+            cast(BaseModel, net).optimizer.state.clear()
     with tempfile.TemporaryDirectory() as tmp:
         plain = Path(tmp) / "model.zip"
         model.save(plain)
@@ -122,7 +127,7 @@ def strip_for_acting(algo: str, src: str, dst: str) -> None:
                 target.writestr(item.filename, source.read(item.filename))
 
 
-def _eval_env_gets_yaml_env_kwargs(manager_cls: type) -> None:
+def _eval_env_gets_yaml_env_kwargs(manager_cls: type[ExperimentManager]) -> None:
     """Give rl_zoo3's evaluation env the YAML's ``env_kwargs`` (idempotent).
 
     rl_zoo3 2.9 copies the command line's ``--env-kwargs`` to the evaluation env when no
@@ -142,7 +147,7 @@ def _eval_env_gets_yaml_env_kwargs(manager_cls: type) -> None:
         return result
 
     preprocess._carml_patched = True  # type: ignore[attr-defined]
-    manager_cls._preprocess_hyperparams = preprocess
+    manager_cls._preprocess_hyperparams = preprocess  # type: ignore[method-assign]  # the patch itself
 
 
 def main(argv: Sequence[str] | None = None) -> None:

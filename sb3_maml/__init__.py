@@ -4,6 +4,7 @@ from sb3_maml.adaptation import AdaptedPolicy
 from sb3_maml.evaluation import evaluate_adaptation
 from sb3_maml.maml import MAML
 from sb3_maml.policies import MAMLPolicy
+from sb3_maml.trial_vec_env import TrialVecEnv
 from sb3_maml.trials import TrialWrapper
 
-__all__ = ["MAML", "AdaptedPolicy", "MAMLPolicy", "TrialWrapper", "evaluate_adaptation"]
+__all__ = ["MAML", "AdaptedPolicy", "MAMLPolicy", "TrialVecEnv", "TrialWrapper", "evaluate_adaptation"]

@@ -63,8 +63,8 @@ class AdaptedPolicy:
         with th.no_grad():
             mean, log_std = self.policy.mean_log_std(self.params, obs_t.to(self.params.dtype))
             actions = mean if deterministic else mean + th.exp(log_std) * th.randn_like(mean)
-        actions = np.clip(actions.cpu().numpy(), self.action_space.low, self.action_space.high)
-        return (actions[0] if single else actions), state
+        clipped = np.clip(actions.cpu().numpy(), self.action_space.low, self.action_space.high)
+        return (clipped[0] if single else clipped), state
 
 
 def adaptation_path(
@@ -89,5 +89,6 @@ def adaptation_path(
         episodes = sampler.sample(tasks, params, n_episodes) if (k < num_steps or sample_last) else None
         yield k, params, episodes
         if k < num_steps:
+            assert episodes is not None  # sampled (k < num_steps), and no on_step stops the sampler
             batch = model.process_episodes(episodes)
             params = inner_loop.step(params, batch).adapted

@@ -7,13 +7,14 @@ from __future__ import annotations
 
 import ast
 import glob
+import io
 import json
 import os
 import tempfile
 import zipfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
 import torch as th
 
@@ -51,7 +52,7 @@ def read_checkpoint_data(path: str | Path) -> dict[str, Any]:
 _TMP_SUFFIX = ".tmp"
 
 
-def atomic_write(target: Path, write: Callable[[BinaryIO], None]) -> None:
+def atomic_write(target: Path, write: Callable[[io.BufferedWriter], None]) -> None:
     """``write`` a file beside ``target`` and rename it over ``target``, so that an interrupted save (a full
     disk, a killed process) never destroys the previous checkpoint."""
     target.parent.mkdir(parents=True, exist_ok=True)

@@ -169,9 +169,10 @@ class MLPDerivatives:
                 slopes[j] = x  # phi' = [x > 0], applied by _slope; x is the next op's input anyway
             elif op.kind == "tanh":
                 x = th.tanh(x)
-                slopes[j] = 1 - x * x
+                slope = 1 - x * x
+                slopes[j] = slope
                 if hessian:
-                    second[j] = -2 * x * slopes[j]
+                    second[j] = -2 * x * slope
         return x, inputs, slopes, second
 
     def _backward(
@@ -186,16 +187,20 @@ class MLPDerivatives:
         for j in range(len(self.ops) - 1, -1, -1):
             op = self.ops[j]
             if op.kind == "linear":
+                x = lin.inputs[j]
+                assert x is not None  # _forward keeps the input of every linear op
                 if second is not None and j > 0:
+                    assert lin.deltas is not None  # with ``second``, a Hessian linearization (gradient)
                     lin.deltas[j] = delta
-                out[op.weight] = th.bmm(delta.transpose(1, 2), lin.inputs[j])
+                out[op.weight] = th.bmm(delta.transpose(1, 2), x)
                 out[op.bias] = delta.sum(1)
                 if j > 0:
                     delta = th.bmm(delta, lin.params[op.weight])
-            elif lin.slopes[j] is not None:
-                if second is not None and second[j] is not None:
-                    lin.bends[j] = delta * second[j]
-                delta = _slope(op.kind, delta, lin.slopes[j])
+            elif (slope := lin.slopes[j]) is not None:
+                if second is not None and (bend := second[j]) is not None:
+                    assert lin.bends is not None  # with ``second``, a Hessian linearization (gradient)
+                    lin.bends[j] = delta * bend
+                delta = _slope(op.kind, delta, slope)
 
     def _r_forward(
         self, lin: Linearization, direction: list[th.Tensor], keep: bool
@@ -208,16 +213,18 @@ class MLPDerivatives:
             if op.kind == "linear":
                 if keep:
                     kept[j] = r
-                out = th.baddbmm(
-                    direction[op.bias].unsqueeze(1), lin.inputs[j], direction[op.weight].transpose(1, 2)
-                )
+                x = lin.inputs[j]
+                assert x is not None  # _forward keeps the input of every linear op
+                out = th.baddbmm(direction[op.bias].unsqueeze(1), x, direction[op.weight].transpose(1, 2))
                 r = out if r is None else out.baddbmm_(r, lin.params[op.weight].transpose(1, 2))
-            elif lin.slopes[j] is not None:
+            elif (slope := lin.slopes[j]) is not None:
+                assert r is not None  # the first op is linear (for_policy)
                 if keep and op.kind == "tanh":
                     kept[j] = r
-                    r = r * lin.slopes[j]
+                    r = r * slope
                 else:
-                    r = _slope(op.kind, r, lin.slopes[j])
+                    r = _slope(op.kind, r, slope)
+        assert r is not None  # the first op is linear (for_policy)
         return r, kept
 
     def _r_backward(
@@ -232,19 +239,26 @@ class MLPDerivatives:
         for j in range(len(self.ops) - 1, -1, -1):
             op = self.ops[j]
             if op.kind == "linear":
-                grad_w = th.bmm(r_delta.transpose(1, 2), lin.inputs[j])
+                x = lin.inputs[j]
+                assert x is not None  # _forward keeps the input of every linear op
+                grad_w = th.bmm(r_delta.transpose(1, 2), x)
                 out[op.bias] = r_delta.sum(1)
                 if j > 0:
-                    out[op.weight] = grad_w.baddbmm_(lin.deltas[j].transpose(1, 2), r_inputs[j])
-                    r_delta = th.bmm(lin.deltas[j], direction[op.weight]).baddbmm_(
-                        r_delta, lin.params[op.weight]
-                    )
+                    # Kept for the linear ops after the first: deltas by gradient, R inputs by _r_forward.
+                    assert lin.deltas is not None
+                    delta, r_x = lin.deltas[j], r_inputs[j]
+                    assert delta is not None and r_x is not None
+                    out[op.weight] = grad_w.baddbmm_(delta.transpose(1, 2), r_x)
+                    r_delta = th.bmm(delta, direction[op.weight]).baddbmm_(r_delta, lin.params[op.weight])
                 else:
                     out[op.weight] = grad_w
-            elif lin.slopes[j] is not None:
-                r_delta = _slope(op.kind, r_delta, lin.slopes[j])
-                if lin.bends[j] is not None:
-                    r_delta = r_delta.addcmul_(lin.bends[j], r_inputs[j])
+            elif (slope := lin.slopes[j]) is not None:
+                r_delta = _slope(op.kind, r_delta, slope)
+                assert lin.bends is not None  # a Hessian linearization (gradient with keep)
+                if (bend := lin.bends[j]) is not None:
+                    r_x = r_inputs[j]
+                    assert r_x is not None  # _r_forward keeps R of every tanh's input (the bent ones)
+                    r_delta = r_delta.addcmul_(bend, r_x)
         return out
 
     def _log_std(self, params: list[th.Tensor]) -> th.Tensor:
@@ -297,7 +311,9 @@ class MLPDerivatives:
             direction = self._split(vectors[lin.tasks].to(lin.inv_var.dtype))
             r_mu, r_inputs = self._r_forward(lin, direction, keep=True)
             v_s = self._log_std(direction)
-            e, q, d1 = lin.e, lin.q, lin.d1.unsqueeze(-1)
+            e, q, d1 = lin.e, lin.q, lin.d1
+            assert e is not None and q is not None and d1 is not None  # a Hessian linearization (gradient)
+            d1 = d1.unsqueeze(-1)
             r_delta = d1 * (-r_mu * lin.inv_var - 2 * e * v_s)  # l' R{e}
             hv_s = (d1 * (-2 * e * r_mu - 2 * (q + 1) * v_s)).sum(1)  # sum_t l' R{q}
             if lin.d2 is not None:
@@ -330,10 +346,12 @@ class MLPDerivatives:
         chunks = []
         for lin in linearizations:
             direction = self._split(vectors[lin.tasks].to(lin.inv_var.dtype))
+            weight = lin.weight
+            assert weight is not None  # a Fisher linearization (fisher)
             r_mu, _ = self._r_forward(lin, direction, keep=False)
             out: list[th.Tensor] = [th.empty(0)] * len(self.sizes)
-            self._backward(lin, r_mu.mul_(lin.weight.unsqueeze(-1) * lin.inv_var), out)
-            out[self.log_std] = 2 * lin.weight.sum(1, keepdim=True) * direction[self.log_std]
+            self._backward(lin, r_mu.mul_(weight.unsqueeze(-1) * lin.inv_var), out)
+            out[self.log_std] = 2 * weight.sum(1, keepdim=True) * direction[self.log_std]
             chunks.append(self._join(out))
         return th.cat(chunks).to(vectors.dtype)
 

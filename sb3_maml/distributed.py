@@ -82,9 +82,10 @@ class Ranks:
             total += row
         return total
 
-    def sums(self, values: Sequence[float]) -> np.ndarray:
-        """Sums over ranks of a few numbers, in float64, in one reduction: for counts (exact at any world
-        size) and logged statistics; a sum that training reads goes through ``task_sum``."""
+    def sums(self, values: Sequence[float | th.Tensor]) -> np.ndarray:
+        """Sums over ranks of a few numbers (or one-element tensors), in float64, in one reduction: for counts
+        (exact at any world size) and logged statistics; a sum that training reads goes through
+        ``task_sum``."""
         local = th.tensor([float(v) for v in values], dtype=th.float64)
         return self.sum(local).numpy()
 
@@ -101,10 +102,10 @@ class Ranks:
         """Every rank's ``tensor`` [n_r, ...] concatenated along dim 0 in rank order (n_r may differ)."""
         if self.world_size == 1:
             return tensor
-        counts = self.sum(
+        rows = self.sum(
             th.nn.functional.one_hot(th.tensor(self.rank), self.world_size).to(th.float64) * len(tensor)
         )
-        counts = [int(c) for c in counts.tolist()]
+        counts = [int(c) for c in rows.tolist()]
         padded = th.zeros((max(counts), *tensor.shape[1:]), dtype=tensor.dtype, device=self.device)
         padded[: len(tensor)] = tensor.to(self.device)
         parts = [th.empty_like(padded) for _ in range(self.world_size)]

@@ -90,6 +90,7 @@ def evaluate_adaptation(
         path = list(adaptation_path(model, vec_env, list(tasks), steps[-1], n_episodes, fast_lr))
     for k, _, episodes in path:
         if k in steps:
+            assert episodes is not None  # adaptation_path samples at every step (sample_last)
             returns = episodes.returns
             results[k] = {
                 "mean_return": float(returns.mean()),

@@ -102,7 +102,7 @@ def check_budget(total_timesteps: Any, n_meta_iterations: Any, most_per_iteratio
         raise TypeError(f"n_meta_iterations must be an integer, got {n_meta_iterations!r}")
     if n_meta_iterations is not None and n_meta_iterations < 1:
         raise ValueError(f"n_meta_iterations must be >= 1, got {n_meta_iterations!r}")
-    if total_timesteps is None and most_per_iteration is not None:
+    if total_timesteps is None and most_per_iteration is not None and n_meta_iterations is not None:
         total_timesteps = n_meta_iterations * most_per_iteration
     if not is_real(total_timesteps):
         raise TypeError(f"total_timesteps must be a number, got {total_timesteps!r}")

@@ -283,7 +283,9 @@ class MAML(SavingMixin, MetaSamplingMixin):
         self.fast_lr_optimizer = None
         if self.learn_fast_lr:  # a Parameter, not a buffer: dtype and device moves keep Adam's reference
             n_params = self.policy.get_flat_actor_params().numel()
-            log_fast_lr = th.full((n_params,), float(np.log(self.fast_lr)), device=self.device)
+            fast_lr = self.fast_lr
+            assert not callable(fast_lr)  # check_hyperparameters: learn_fast_lr needs a float fast_lr
+            log_fast_lr = th.full((n_params,), float(np.log(fast_lr)), device=self.device)
             self.policy.log_fast_lr = th.nn.Parameter(log_fast_lr, requires_grad=False)
             self.fast_lr_optimizer = th.optim.Adam([self.policy.log_fast_lr], lr=self.fast_lr_learning_rate)
         self.value_baseline = None
@@ -350,6 +352,7 @@ class MAML(SavingMixin, MetaSamplingMixin):
             warnings.warn("MAML: non-finite step-size gradient; step sizes left unchanged", stacklevel=3)
             return
         log_fast_lr.grad = grad
+        assert self.fast_lr_optimizer is not None  # train steps alpha with learn_fast_lr only
         self.fast_lr_optimizer.step()
         log_fast_lr.grad = None
         alpha = log_fast_lr.detach().exp()
@@ -363,6 +366,7 @@ class MAML(SavingMixin, MetaSamplingMixin):
         sampler, on_step, ranks = self._get_sampler(), self._step_hook(callback), self._ranks
         self._nonfinite_episodes = 0
         callback.on_rollout_start()
+        assert self._episode_seed is not None  # set by _setup_model
         seeds = IterationSeeds(self._episode_seed, self._n_updates)
         block = ranks.task_slice(self.meta_batch_size)
         tasks = self._draw_tasks(seeds)[block]

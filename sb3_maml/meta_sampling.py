@@ -126,6 +126,7 @@ class MetaSamplingMixin(SeedingMixin):
         self.num_timesteps = at_start + int(n_main if n_stopped else n_total)
         if n_stopped:
             return None
+        assert episodes is not None  # a stopped phase on this rank counts in n_stopped
         if ranks.world_size > 1:
             # Every rank pads to the meta-batch's longest episode and packs to its largest task (after
             # dropping non-finite episodes, as one rank would): the shapes one rank would have, so each

@@ -56,6 +56,9 @@ class MAMLPolicy(ActorCriticPolicy):
     :param kwargs: passed to ``ActorCriticPolicy``
     """
 
+    action_space: spaces.Box  # checked in __init__
+    log_fast_lr: nn.Parameter  # Meta-SGD's log step sizes [P]: only set by MAML(learn_fast_lr=True)
+
     def __init__(
         self,
         observation_space: spaces.Space,
@@ -136,7 +139,9 @@ class MAMLPolicy(ActorCriticPolicy):
     def _batched_mean(self, flat: th.Tensor) -> Callable[[th.Tensor], th.Tensor]:
         """obs [M, N, ...] (or [M, ...], one per task) -> means under ``flat`` [M, P], prepared once: the
         sampler calls it at every vector step."""
-        return batched_mean(self.layer_plan, self.actor_shapes, flat, len(self.observation_space.shape))
+        plan, obs_shape = self.layer_plan, self.observation_space.shape
+        assert plan is not None and obs_shape is not None  # callers check the plan; SB3 spaces have shapes
+        return batched_mean(plan, self.actor_shapes, flat, len(obs_shape))
 
     def mean_function(self, flat: th.Tensor) -> Callable[[th.Tensor], th.Tensor]:
         """obs -> ``mean_log_std(flat, obs)[0]``, prepared once for repeated calls under the same

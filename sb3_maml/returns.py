@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypedDict, Unpack
 
 import torch as th
 
@@ -113,6 +114,13 @@ def _gather(x: th.Tensor, index: th.Tensor) -> th.Tensor:
     )
 
 
+class _To(TypedDict):
+    """Where `process_episodes` puts its tensors (``.to(**to)``)."""
+
+    dtype: th.dtype
+    device: th.device | str
+
+
 def process_episodes(
     episodes: Episodes,
     gamma: float,
@@ -128,7 +136,7 @@ def process_episodes(
     after an episode's last step is 0), or ``value_fn`` (observations [..., d] -> values [...]), a
     learned value: then a truncated episode is bootstrapped with the value of the observation it was
     cut at, and the batch carries the TD(lambda) returns (advantages + values) to fit it on."""
-    to = dict(dtype=dtype, device=device)
+    to = _To(dtype=dtype, device=device)
     n_tasks, horizon, n_eps = episodes.rewards.shape
     rewards = th.as_tensor(episodes.rewards).to(**to)
     mask = th.as_tensor(episodes.mask).to(**to)
@@ -158,7 +166,7 @@ def process_episodes(
 
 
 def _bootstrap(
-    episodes: Episodes, value_fn: Callable[[th.Tensor], th.Tensor], mask: th.Tensor, **to: object
+    episodes: Episodes, value_fn: Callable[[th.Tensor], th.Tensor], mask: th.Tensor, **to: Unpack[_To]
 ) -> th.Tensor:
     """[M, T, B]: V(final observation) at the last step of each truncated episode, 0 elsewhere."""
     bootstrap = th.zeros_like(mask)

@@ -15,12 +15,13 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Protocol, cast
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from sb3_maml.episode_seeds import PhaseSeeds
 from sb3_maml.policies import MAMLPolicy
@@ -31,6 +32,12 @@ StepHook = Callable[[int, dict[str, Any]], bool]
 
 # Steps per episode allowed when the env declares no limit (no spec.max_episode_steps, no horizon).
 DEFAULT_MAX_EPISODE_STEPS = 10_000
+
+
+class _SubsetStepping(Protocol):
+    """A VecEnv whose class offers ``step_subset`` (as ``CarmlNavVecEnv`` does)."""
+
+    def step_subset(self, indices: Sequence[int] | np.ndarray, actions: np.ndarray) -> VecEnvStepReturn: ...
 
 
 def episode_step_limit(env: VecEnv) -> int:
@@ -94,6 +101,7 @@ class Episodes:
             self.success[bad] = np.nan
             self.collision[bad] = np.nan
             if self.truncated is not None:
+                assert self.final_obs is not None  # the sampler records both or neither
                 self.truncated[bad] = False
                 self.final_obs[bad] = 0.0
         return int(bad.sum())
@@ -167,8 +175,9 @@ class _StepBuffers:
             self.arrays = [np.concatenate([a, np.empty_like(a)]) for a in self.arrays]
         return [a[t] for a in self.arrays]
 
-    def view(self, t: int) -> list[np.ndarray]:
-        return [a[:t] for a in self.arrays]
+    def view(self, t: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        obs, actions, rewards = self.arrays
+        return obs[:t], actions[:t], rewards[:t]
 
 
 class TaskSampler:
@@ -240,7 +249,7 @@ class TaskSampler:
         if seeds is not None:  # slot i runs job start + i (SB3's seed gives slot i seed + i)
             self.env.seed(seeds.env_seed + seeds.first_job + start)
             generators = seeds.noise_generators(start, n_jobs)
-        obs = self.env.reset()
+        obs = cast(np.ndarray, self.env.reset())  # array observations: the sampler reshapes them
         act_fn = self.actor(params, slot_task, generators)
         active = np.arange(n_envs) < n_jobs
         lengths = np.zeros(n_envs, dtype=np.int64)
@@ -267,6 +276,8 @@ class TaskSampler:
             actions = act_fn(obs_row if finite else np.where(np.isfinite(obs_row), obs_row, 0.0), act_row)
             np.clip(actions, self._low, self._high, out=clipped)
             n_real = int(active.sum())
+            new_obs: VecEnvObs
+            infos: list[dict[str, Any]] | dict[int, dict[str, Any]]  # by slot: all, or those that ended
             if self._step_subset:
                 new_obs, rewards, dones, infos = self._step_live(obs, clipped, active)
             else:
@@ -275,7 +286,7 @@ class TaskSampler:
             lengths += active
             finished = dones & active
             if finished.any():
-                for i in np.flatnonzero(finished):
+                for i in np.flatnonzero(finished).tolist():
                     success[i] = _flag(infos[i], "is_success")
                     collision[i] = _flag(infos[i], "collision")
                     if infos[i].get("TimeLimit.truncated", False) and "terminal_observation" in infos[i]:
@@ -285,7 +296,7 @@ class TaskSampler:
             t += 1
             if on_step is not None and on_step(n_real, locals()) is False:
                 return None
-            obs = new_obs
+            obs = cast(np.ndarray, new_obs)  # as from reset
         self._capacity = max(self._capacity, t)  # the next rounds' buffers need not grow
         return Round(start, *buffers.view(t), lengths, success, collision, truncated, final_obs)
 
@@ -296,7 +307,8 @@ class TaskSampler:
         observation, reward 0, not done. Infos come by slot for the episodes that ended (the only ones
         read), so no per-slot Python work is done on steps where nothing ends."""
         live = np.flatnonzero(active)
-        live_obs, live_rewards, live_dones, live_infos = self.env.step_subset(live, actions[live])
+        env = cast(_SubsetStepping, self.env)  # its class offers step_subset (checked in __init__)
+        live_obs, live_rewards, live_dones, live_infos = env.step_subset(live, actions[live])
         new_obs = np.array(obs, copy=True)
         new_obs[live] = live_obs
         rewards = np.zeros(len(active), dtype=np.float32)

@@ -177,6 +177,12 @@ class SavingMixin(SeedingMixin):
         return cls.load(path, env=vec_env, device=device, custom_objects=custom, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
-        excluded = ("_sampler", "_seed_reset_pending", "value_baseline", "derivatives", "_ranks")
+        excluded: tuple[str, ...] = (
+            "_sampler",
+            "_seed_reset_pending",
+            "value_baseline",
+            "derivatives",
+            "_ranks",
+        )
         excluded += ("_warned_task_generator",)
         return [*super()._excluded_save_params(), *excluded]

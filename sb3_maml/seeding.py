@@ -72,7 +72,7 @@ class SeedingMixin(BaseAlgorithm):
     def _apply_pending_seed(self) -> None:
         """Reset the env once if it was seeded and not reset since, so its sub-envs' generators are
         seeded before tasks are drawn or episodes sampled outside ``learn``."""
-        env = getattr(self, "_seed_reset_pending", None)
+        env: VecEnv | None = getattr(self, "_seed_reset_pending", None)
         self._seed_reset_pending = None
         if env is not None and env is self.env:
             env.reset()

@@ -15,7 +15,7 @@ episode's own (``is_success`` of the last one is what SB3's Monitor reports for 
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -34,6 +34,21 @@ def _task_api(env: gym.Env, name: str) -> Any:
         ) from None
 
 
+def check_episodes_per_trial(episodes_per_trial: Any) -> None:
+    """TypeError/ValueError unless K is an integer in [1, 20]."""
+    if isinstance(episodes_per_trial, bool) or not isinstance(episodes_per_trial, int | np.integer):
+        raise TypeError(f"episodes_per_trial must be an integer, got {episodes_per_trial!r}")
+    if not 1 <= episodes_per_trial <= 20:
+        raise ValueError(f"episodes_per_trial must be in [1, 20], got {episodes_per_trial}")
+
+
+def trial_observation_space(obs_space: spaces.Box, act_space: spaces.Box) -> spaces.Box:
+    """The env's observation, then the previous action, the previous reward, the inner-episode-done flag."""
+    low = np.concatenate([obs_space.low.ravel(), act_space.low.ravel(), [-np.inf, 0.0]]).astype(np.float32)
+    high = np.concatenate([obs_space.high.ravel(), act_space.high.ravel(), [np.inf, 1.0]]).astype(np.float32)
+    return spaces.Box(low, high, dtype=np.float32)
+
+
 class TrialWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """RL² trials of ``episodes_per_trial`` episodes of one task, for ``RecurrentPPO("MlpLstmPolicy", ...)``.
 
@@ -48,10 +63,7 @@ class TrialWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(self, episodes_per_trial=episodes_per_trial, split=split)
         gym.Wrapper.__init__(self, env)
-        if isinstance(episodes_per_trial, bool) or not isinstance(episodes_per_trial, int | np.integer):
-            raise TypeError(f"episodes_per_trial must be an integer, got {episodes_per_trial!r}")
-        if not 1 <= episodes_per_trial <= 20:
-            raise ValueError(f"episodes_per_trial must be in [1, 20], got {episodes_per_trial}")
+        check_episodes_per_trial(episodes_per_trial)
         obs_space, act_space = env.observation_space, env.action_space
         if not isinstance(obs_space, spaces.Box) or not isinstance(act_space, spaces.Box):
             raise TypeError("TrialWrapper needs Box observation and action spaces")
@@ -60,18 +72,13 @@ class TrialWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.episodes_per_trial = int(episodes_per_trial)
         self.split = split
         self._act_dim = int(np.prod(act_space.shape))
-        low = np.concatenate([obs_space.low.ravel(), act_space.low.ravel(), [-np.inf, 0.0]]).astype(
-            np.float32
-        )
-        high = np.concatenate([obs_space.high.ravel(), act_space.high.ravel(), [np.inf, 1.0]]).astype(
-            np.float32
-        )
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.observation_space = trial_observation_space(obs_space, act_space)
         self.task: Any = None
         self._episode = 0
 
     def _features(self, obs: np.ndarray, action: np.ndarray, reward: float, done: bool) -> np.ndarray:
-        low, high = self.env.action_space.low.ravel(), self.env.action_space.high.ravel()
+        space = cast(spaces.Box, self.env.action_space)  # checked in __init__
+        low, high = space.low.ravel(), space.high.ravel()
         previous = np.clip(np.asarray(action, dtype=np.float64).ravel(), low, high)
         return np.concatenate([np.asarray(obs).ravel(), previous, [reward, float(done)]]).astype(np.float32)
 

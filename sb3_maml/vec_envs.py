@@ -80,5 +80,7 @@ def make_meta_vec_env(
     batched = declared_vec_env_cls(env_id) if vec_env_cls is None else None
     n_envs = meta_batch_size * fast_batch_size if batched is not None else fast_batch_size
     # The spec, not the id: a subprocess (SubprocVecEnv) imports its entry point without the plugins.
-    env_fns = [partial(gym.make, find_spec(env_id), **(env_kwargs or {}))] * n_envs
+    env_fns: list[Callable[[], gym.Env]] = [
+        partial(gym.make, find_spec(env_id), **(env_kwargs or {}))
+    ] * n_envs
     return (batched or vec_env_cls or DummyVecEnv)(env_fns)

@@ -182,11 +182,12 @@ def recipe_block(exp: str) -> dict:
 def test_a_recipe_declares_its_starting_agent_and_make_passes_it_or_the_override():
     assert recipe_block("maml_warm")["init"] == "trained_agents/pretrained/CarmlNav-v0_1/CarmlNav-v0.zip"
     assert (ROOT / recipe_block("maml_warm")["init"]).is_file()
-    dry = lambda *args: (
-        subprocess.run(  # noqa: E731
+
+    def dry(*args: str) -> str:
+        return subprocess.run(
             ["make", "-n", "reproduce", *args], cwd=ROOT, capture_output=True, text=True, check=True
         ).stdout
-    )
+
     assert "-i trained_agents/pretrained/CarmlNav-v0_1/CarmlNav-v0.zip" in dry("EXP=maml_warm")
     assert "-i other.zip" in dry("EXP=maml_warm", "INIT=other.zip")
     assert " -i " not in dry("EXP=maml")  # no init declared: a fresh start
@@ -205,5 +206,6 @@ def test_a_declared_ship_folder_is_the_recipes_algo_and_env_and_make_ship_uses_i
         return
     (env_id,) = [key for key in data if key != "recipe"]
     algo, _, run = ship.partition("/")
-    assert algo == recipe_block(exp).get("algo", exp.split("_")[0]) and run.rpartition("_")[0] == env_id and run.rpartition("_")[2].isdigit()
+    assert algo == recipe_block(exp).get("algo", exp.split("_")[0])
+    assert run.rpartition("_")[0] == env_id and run.rpartition("_")[2].isdigit()
     assert f"trained_agents/{ship}.new" in out.stdout and f"logs/{exp}/{algo}/{env_id}_" in out.stdout

@@ -19,8 +19,9 @@ reset draws one. Needs the ``mujoco`` extra (``pip install "carml[mujoco]"``).
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import gymnasium as gym
 import numpy as np
 
 try:
@@ -35,14 +36,29 @@ _TEST_STREAM = 0x7E57  # the test split's generator: another stream of the same 
 
 Task = dict[str, float]
 
+# For mypy, the mixin below is the gymnasium env it is mixed into (np_random, reset, step); at run time it
+# is a plain class ahead of the MuJoCo env in the MRO.
+if TYPE_CHECKING:
+    _MixinBase = gym.Env
+else:
+    _MixinBase = object
 
-class _TaskFamily:
+
+class _TaskFamily(_MixinBase):
     """The task API over one scalar task parameter, drawn by ``_draw(rng, n)``, and the episode loop
     around the MuJoCo env later in the MRO: its step, then the task's reward from ``_forward_reward``
     (the family's, ``_VelocityTask`` / ``_DirectionTask``) and ``_reward`` (the robot's,
     ``_HalfCheetahTask`` / ``_AntTask``, after this class in the MRO, so no stub here)."""
 
     task_key: str
+
+    if TYPE_CHECKING:  # the family's and the robot's parts (see above), declared for mypy only
+
+        def _draw(self, rng: np.random.Generator, n: int) -> np.ndarray: ...
+
+        def _forward_reward(self, x_velocity: float) -> float: ...
+
+        def _reward(self, forward: float, action: np.ndarray, info: dict) -> tuple[float, dict]: ...
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
@@ -91,6 +107,7 @@ class _VelocityTask(_TaskFamily):
         return rng.uniform(0.0, self.max_velocity, size=n)
 
     def _forward_reward(self, x_velocity: float) -> float:
+        assert self._current is not None  # reset draws the episode's task before any step
         return -abs(x_velocity - self._current["velocity"])
 
 
@@ -101,6 +118,7 @@ class _DirectionTask(_TaskFamily):
         return 2.0 * rng.integers(0, 2, size=n) - 1.0
 
     def _forward_reward(self, x_velocity: float) -> float:
+        assert self._current is not None  # reset draws the episode's task before any step
         return self._current["direction"] * x_velocity
 
 

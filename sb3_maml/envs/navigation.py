@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from functools import partial
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -42,6 +42,9 @@ def _sample_goals(rng: np.random.Generator, n: int, split: str = "train") -> lis
 
 class Navigation2DEnv(gym.Env):
     """2-D point navigation: observation = position, action = unit-box velocity, reward = -distance."""
+
+    # Set below, once ``batched_vec_env`` is defined.
+    sb3_vec_env_cls: ClassVar[Callable[..., VecEnv]]
 
     def __init__(self) -> None:
         self.observation_space = spaces.Box(-np.inf, np.inf, (2,), np.float32)
@@ -94,7 +97,9 @@ class Navigation2DVecEnv(VecEnv):
         self._actions = np.zeros((n_envs, 2))
 
     def _reset_one(self, i: int) -> None:
-        task = self._tasks[i] if self._tasks[i] is not None else _sample_goals(self._rngs[i], 1)[0]
+        task = self._tasks[i]
+        if task is None:
+            task = _sample_goals(self._rngs[i], 1)[0]
         self._goals[i] = task["goal"]
         self._states[i] = 0.0
         self._t[i] = 0
