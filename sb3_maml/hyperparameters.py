@@ -36,59 +36,70 @@ def as_dtype(name: str | None) -> th.dtype | None:
     return None if name is None else getattr(th, name)
 
 
-# What check_hyperparameters reads: the constructor's arguments, which are also the model's attributes.
-HYPERPARAMETERS = (
-    "fast_lr", "learn_fast_lr", "fast_lr_learning_rate", "num_inner_steps", "meta_batch_size",
-    "fast_batch_size", "gamma", "gae_lambda", "max_kl",
-    "cg_iters", "cg_damping", "ls_max_steps", "ls_backtrack_ratio", "inner_loss", "baseline",
-    "valid_baseline", "vf_learning_rate", "vf_epochs", "vf_batch_size", "cg_subsample", "torch_threads",
-)  # fmt: skip
+def _positive(value: Any) -> bool:
+    return is_real(value) and 0 < value < np.inf
+
+
+def _count(value: Any, low: int) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and bool(value >= low)
+
+
+# Ranges of the real-valued arguments (a meta-learner's constructor has some of them).
+_RANGES: dict[str, Any] = {
+    "gamma": lambda v: 0 < v <= 1,
+    "gae_lambda": lambda v: 0 <= v <= 1,
+    "max_kl": lambda v: 0 < v < np.inf,
+    "cg_damping": lambda v: 0 <= v < np.inf,
+    "cg_subsample": lambda v: 0 < v <= 1,
+    "ls_backtrack_ratio": lambda v: 0 < v < 1,
+    "clip_range": lambda v: 0 < v < 1,
+    "target_inner_kl": lambda v: 0 < v < np.inf,
+    "init_inner_kl_penalty": lambda v: 0 <= v < np.inf,
+}
+_COUNTS = (
+    "meta_batch_size",
+    "fast_batch_size",
+    "cg_iters",
+    "ls_max_steps",
+    "vf_epochs",
+    "vf_batch_size",
+    "n_epochs",
+)
+_POSITIVE = ("fast_lr_learning_rate", "vf_learning_rate", "learning_rate")
+_BOOLS = ("learn_fast_lr", "adaptive_inner_kl_penalty")
 
 
 def check_hyperparameters(args: dict[str, Any]) -> None:
-    """ValueError/TypeError naming the first invalid constructor argument."""
-    fast_lr = args["fast_lr"]
-    if not callable(fast_lr) and not (is_real(fast_lr) and 0 < fast_lr < np.inf):
-        raise ValueError(f"fast_lr must be a positive finite float or a schedule, got {fast_lr!r}")
-    if not isinstance(args["learn_fast_lr"], (bool, np.bool_)):
-        raise TypeError(f"learn_fast_lr must be a bool, got {args['learn_fast_lr']!r}")
-    if args["learn_fast_lr"] and callable(fast_lr):
-        raise ValueError("learn_fast_lr needs a float fast_lr (the step sizes' start), not a schedule")
-    if args["learn_fast_lr"] and args["num_inner_steps"] == 0:
+    """ValueError/TypeError naming the first invalid constructor argument among those in ``args`` (MAML's
+    and ProMP's share their names: each checks the ones it takes)."""
+    for name in _BOOLS:
+        if name in args and not isinstance(args[name], (bool, np.bool_)):
+            raise TypeError(f"{name} must be a bool, got {args[name]!r}")
+    if "fast_lr" in args:
+        fast_lr = args["fast_lr"]
+        if not callable(fast_lr) and not _positive(fast_lr):
+            raise ValueError(f"fast_lr must be a positive finite float or a schedule, got {fast_lr!r}")
+        if args.get("learn_fast_lr") and callable(fast_lr):
+            raise ValueError("learn_fast_lr needs a float fast_lr (the step sizes' start), not a schedule")
+    if args.get("learn_fast_lr") and args.get("num_inner_steps") == 0:
         raise ValueError("learn_fast_lr needs num_inner_steps >= 1: with no inner step there is no step size")
-    meta_lr = args["fast_lr_learning_rate"]
-    if not (is_real(meta_lr) and 0 < meta_lr < np.inf):
-        raise ValueError(f"fast_lr_learning_rate must be a positive finite float, got {meta_lr!r}")
-    counts = ("meta_batch_size", "fast_batch_size", "cg_iters", "ls_max_steps", "vf_epochs", "vf_batch_size")
-    for name in ("num_inner_steps", *counts):
-        value, low = args[name], 0 if name == "num_inner_steps" else 1
-        if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < low:
-            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    checks = {
-        "gamma": lambda v: 0 < v <= 1,
-        "gae_lambda": lambda v: 0 <= v <= 1,
-        "max_kl": lambda v: 0 < v < np.inf,
-        "cg_damping": lambda v: 0 <= v < np.inf,
-        "cg_subsample": lambda v: 0 < v <= 1,
-        "ls_backtrack_ratio": lambda v: 0 < v < 1,
-    }
-    for name, ok in checks.items():
-        value = args[name]
-        if not is_real(value) or not ok(value):
-            raise ValueError(f"{name} has an invalid value {value!r}")
-    threads = args["torch_threads"]
-    if threads is not None and (
-        not isinstance(threads, (int, np.integer)) or isinstance(threads, bool) or threads < 1
-    ):
+    for name in _POSITIVE:
+        if name in args and not _positive(args[name]):
+            raise ValueError(f"{name} must be a positive finite float, got {args[name]!r}")
+    for name, low in (("num_inner_steps", 0), *((count, 1) for count in _COUNTS)):
+        if name in args and not _count(args[name], low):
+            raise ValueError(f"{name} must be an integer >= {low}, got {args[name]!r}")
+    for name, ok in _RANGES.items():
+        if name in args and (not is_real(args[name]) or not ok(args[name])):
+            raise ValueError(f"{name} has an invalid value {args[name]!r}")
+    threads = args.get("torch_threads")
+    if threads is not None and not _count(threads, 1):
         raise ValueError(f"torch_threads must be None or an integer >= 1, got {threads!r}")
-    if args["baseline"] not in BASELINES:
+    if "baseline" in args and args["baseline"] not in BASELINES:
         raise ValueError(f"baseline must be one of {BASELINES}, got {args['baseline']!r}")
-    if args["valid_baseline"] is not None and args["valid_baseline"] not in BASELINES:
+    if args.get("valid_baseline") is not None and args["valid_baseline"] not in BASELINES:
         raise ValueError(f"valid_baseline must be None or one of {BASELINES}, got {args['valid_baseline']!r}")
-    vf_lr = args["vf_learning_rate"]
-    if not (is_real(vf_lr) and 0 < vf_lr < np.inf):
-        raise ValueError(f"vf_learning_rate must be a positive finite float, got {vf_lr!r}")
-    if args["inner_loss"] not in INNER_LOSSES:
+    if "inner_loss" in args and args["inner_loss"] not in INNER_LOSSES:
         raise ValueError(f"inner_loss must be one of {INNER_LOSSES}, got {args['inner_loss']!r}")
 
 

@@ -417,7 +417,7 @@ def test_curvature_dtype_is_validated_saved_and_trains(tmp_path):
 
 
 def test_freed_memory_is_released_after_every_meta_iteration(monkeypatch):
-    import sb3_maml.maml as maml_module
+    import sb3_maml.meta_algorithm as maml_module
     from sb3_maml.malloc import release_freed_memory
 
     assert isinstance(release_freed_memory(), bool)
@@ -739,7 +739,7 @@ def test_subprocess_sampling_through_vec_env_cls_gives_the_same_run():
 
 
 def test_learn_takes_a_budget_in_meta_iterations_and_runs_the_papers_200_with_none(monkeypatch):
-    import sb3_maml.maml as maml_module
+    import sb3_maml.meta_algorithm as maml_module
 
     model = tiny_model(fast_lr=lambda progress: 0.1 * progress)
     rows = capture_logs(model)  # one row per meta-iteration
