@@ -6,19 +6,19 @@ of rl_zoo3's guide for external SBX algorithms, docs/guide/sbx). Everything afte
 rl_zoo3's: same flags, same ``logs/<algo>/<env>_<n>/`` folders, same ``<env>.zip`` checkpoints, same
 TensorBoard layout.
 
-Two algorithm names are added: ``maml`` and ``pretrained``, the same ``MAML`` class under a second name
+Three algorithm names are added: ``maml`` and ``pretrained``, the same ``MAML`` class under a second name
 so that the MAML paper's pretrained baseline (``num_inner_steps: 0``, ``zoo_hparams/pretrained.yml``)
-gets its own ``logs/pretrained/`` and ``trained_agents/pretrained/`` folders.
+gets its own ``logs/pretrained/`` and ``trained_agents/pretrained/`` folders, and ``promp`` (``ProMP``).
 
-Also added: MAML's optuna sampler in rl_zoo3's sampler table (``-optimize``); the YAML's ``env_kwargs`` for
-rl_zoo3's evaluation env, which rl_zoo3 2.9 drops; ``strip_for_acting``, the small copies that ``make ship``
-puts in ``trained_agents/``. And for training on CarmlNav (any algorithm, e.g. ``--algo ppo``): rl_zoo3
-builds a ``DummyVecEnv`` of Monitor-wrapped single envs, a Python loop per step. Through rl_zoo3's own hook
-for special vector envs (``ExperimentManager.default_vec_env_cls``) the same envs become the env's own
-batched VecEnv where its class declares one (``sb3_maml.vec_envs.auto_vec_env``; for CarmlNav one
-``CarmlNavVecEnv``: same transitions, same env kwargs and seed, episodes still written to rl_zoo3's monitor
-file), which is what MAML's sampler is built for and what makes an on-policy baseline with hundreds of envs
-affordable. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's default.
+Also added: MAML's and ProMP's optuna samplers in rl_zoo3's sampler table (``-optimize``); the YAML's
+``env_kwargs`` for rl_zoo3's evaluation env, which rl_zoo3 2.9 drops; ``strip_for_acting``, the small copies
+that ``make ship`` puts in ``trained_agents/``. And for training on CarmlNav (any algorithm, e.g. ``--algo
+ppo``): rl_zoo3 builds a ``DummyVecEnv`` of Monitor-wrapped single envs, a Python loop per step. Through
+rl_zoo3's own hook for special vector envs (``ExperimentManager.default_vec_env_cls``) the same envs become
+the env's own batched VecEnv where its class declares one (``sb3_maml.vec_envs.auto_vec_env``; for CarmlNav
+one ``CarmlNavVecEnv``: same transitions, same env kwargs and seed, episodes still written to rl_zoo3's
+monitor file), which is what MAML's sampler is built for and what makes an on-policy baseline with hundreds
+of envs affordable. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's default.
 """
 
 from __future__ import annotations
@@ -43,13 +43,16 @@ def register_maml() -> None:
     from rl_zoo3.utils import ALGOS
 
     import carml_envs  # noqa: F401  (registers CarmlNav-v0, so --gym-packages is optional)
-    from sb3_maml import MAML
+    from sb3_maml import MAML, ProMP
 
     for name in ALGO_NAMES:
         ALGOS[name] = MAML
         HYPERPARAMS_SAMPLER[name] = sample_maml_params
         # rl_zoo3 types its table by its converters' parameter name (sampled_params); it calls by position.
         HYPERPARAMS_CONVERTER[name] = convert_maml_params  # type: ignore[assignment]
+    ALGOS["promp"] = ProMP
+    HYPERPARAMS_SAMPLER["promp"] = sample_promp_params
+    HYPERPARAMS_CONVERTER["promp"] = convert_promp_params  # type: ignore[assignment]
 
 
 def sample_maml_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
@@ -83,6 +86,42 @@ def convert_maml_params(sampled: dict[str, Any]) -> dict[str, Any]:
         "max_kl": sampled["max_kl"],
         "gae_lambda": 1 - sampled["one_minus_gae_lambda"],
         "gamma": 1 - sampled["one_minus_gamma"],
+        "policy_kwargs": {
+            "net_arch": {"pi": [100, 100], "vf": []},
+            "activation_fn": nn.ReLU,
+            "log_std_init": sampled["log_std_init"],
+        },
+    }
+
+
+def sample_promp_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """rl_zoo3's optuna sampler for ProMP (``-optimize``): the inner step, Adam's step size and epochs, the
+    clip range, the inner KL penalty, the action noise and the advantages' bias-variance trade-off."""
+    del n_actions, n_envs, additional_args
+    return convert_promp_params(
+        {
+            "fast_lr": trial.suggest_float("fast_lr", 0.005, 0.3, log=True),
+            "learning_rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
+            "n_epochs": trial.suggest_categorical("n_epochs", [3, 5, 10]),
+            "clip_range": trial.suggest_categorical("clip_range", [0.1, 0.2, 0.3]),
+            "init_inner_kl_penalty": trial.suggest_float("init_inner_kl_penalty", 1e-4, 1e-1, log=True),
+            "log_std_init": trial.suggest_float("log_std_init", -1.5, 0.0),
+            "one_minus_gae_lambda": trial.suggest_float("one_minus_gae_lambda", 0.01, 0.2, log=True),
+        }
+    )
+
+
+def convert_promp_params(sampled: dict[str, Any]) -> dict[str, Any]:
+    """A trial's sampled values as ProMP keyword arguments (rl_zoo3's converter table)."""
+    from torch import nn
+
+    return {
+        "fast_lr": sampled["fast_lr"],
+        "learning_rate": sampled["learning_rate"],
+        "n_epochs": int(sampled["n_epochs"]),
+        "clip_range": sampled["clip_range"],
+        "init_inner_kl_penalty": sampled["init_inner_kl_penalty"],
+        "gae_lambda": 1 - sampled["one_minus_gae_lambda"],
         "policy_kwargs": {
             "net_arch": {"pi": [100, 100], "vf": []},
             "activation_fn": nn.ReLU,

@@ -65,8 +65,10 @@ _COUNTS = (
     "vf_batch_size",
     "n_epochs",
 )
-_POSITIVE = ("fast_lr_learning_rate", "vf_learning_rate", "learning_rate")
+_POSITIVE = ("fast_lr_learning_rate", "vf_learning_rate", "learning_rate", "outer_learning_rate")
 _BOOLS = ("learn_fast_lr", "adaptive_inner_kl_penalty")
+# Arguments that may be a schedule of the remaining progress, as SB3's PPO takes them (rl_zoo3 passes so).
+_SCHEDULES = ("learning_rate", "outer_learning_rate", "clip_range")
 
 
 def check_hyperparameters(args: dict[str, Any]) -> None:
@@ -84,12 +86,14 @@ def check_hyperparameters(args: dict[str, Any]) -> None:
     if args.get("learn_fast_lr") and args.get("num_inner_steps") == 0:
         raise ValueError("learn_fast_lr needs num_inner_steps >= 1: with no inner step there is no step size")
     for name in _POSITIVE:
-        if name in args and not _positive(args[name]):
+        if name in args and not (name in _SCHEDULES and callable(args[name])) and not _positive(args[name]):
             raise ValueError(f"{name} must be a positive finite float, got {args[name]!r}")
     for name, low in (("num_inner_steps", 0), *((count, 1) for count in _COUNTS)):
         if name in args and not _count(args[name], low):
             raise ValueError(f"{name} must be an integer >= {low}, got {args[name]!r}")
     for name, ok in _RANGES.items():
+        if name in _SCHEDULES and callable(args.get(name)):
+            continue
         if name in args and (not is_real(args[name]) or not ok(args[name])):
             raise ValueError(f"{name} has an invalid value {args[name]!r}")
     threads = args.get("torch_threads")

@@ -15,7 +15,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_maml import MAML
+from sb3_maml import MAML, ProMP
 from sb3_maml.envs.navigation import Navigation2DVecEnv
 
 
@@ -49,24 +49,31 @@ def main() -> None:
     parser.add_argument("out", type=Path)
     parser.add_argument("n_envs", type=int)
     parser.add_argument("--die-at-step", type=int, default=None)
+    parser.add_argument("--algo", choices=("maml", "promp"), default="maml")
     args = parser.parse_args()
     rank = int(os.environ.get("RANK", "0"))
     env = Navigation2DVecEnv(args.n_envs)
     if args.die_at_step is not None and rank == 1:
         env = DyingVecEnv(args.n_envs, args.die_at_step)
-    model = MAML(
-        "MlpPolicy",
-        env,
+    shared = dict(
         meta_batch_size=4,
         fast_batch_size=3,
         baseline="value_net",  # the fit on every rank's steps, gathered
         vf_batch_size=64,  # several minibatches per epoch: their shuffle must be the same on every rank
-        cg_subsample=0.5,  # per-task curvature subsets
-        learn_fast_lr=True,  # Meta-SGD's step-size gradient, summed over ranks
         policy_kwargs=dict(net_arch=dict(pi=[16, 16], vf=[16])),
         tensorboard_log=str(args.out / "tb"),
-        seed=7,  # and MAML's default cg_damping (1e-5), where the conjugate gradient amplifies any rounding
+        seed=7,
     )
+    if args.algo == "promp":  # the objective's task sums, Adam on every rank, the penalty's adaptation
+        model: MAML | ProMP = ProMP("MlpPolicy", env, n_epochs=2, adaptive_inner_kl_penalty=True, **shared)
+    else:
+        model = MAML(
+            "MlpPolicy",
+            env,
+            cg_subsample=0.5,  # per-task curvature subsets
+            learn_fast_lr=True,  # Meta-SGD's step-size gradient, summed over ranks
+            **shared,  # at the default cg_damping (1e-5), where the conjugate gradient amplifies rounding
+        )
     model.learn(n_meta_iterations=3 if args.die_at_step else 2, callback=DrawsFromTheGlobalRNG())
     model.save(args.out / "model.zip")
     params = th.cat([t.flatten() for t in model.policy.state_dict().values()]).numpy()

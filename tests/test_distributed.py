@@ -41,14 +41,17 @@ def test_ranks_split_tasks_into_balanced_contiguous_blocks():
         Ranks(0, 3).task_slice(2)
 
 
-def test_two_ranks_under_torchrun_give_one_ranks_run(tmp_path):
+@pytest.mark.parametrize("algo", ["maml", "promp"])
+def test_two_ranks_under_torchrun_give_one_ranks_run(tmp_path, algo):
     one, two = tmp_path / "one", tmp_path / "two"
     one.mkdir(), two.mkdir()
     # One rank: 4 tasks x 3 episodes in 12 slots. Two ranks: 2 tasks each in 6 slots, launched as a user
-    # would, by torchrun; MAML makes the process group itself.
-    subprocess.run([sys.executable, SCRIPT, str(one), "12"], check=True, env=_env(), timeout=300)
+    # would, by torchrun; the algorithm makes the process group itself.
+    flags = ["--algo", algo]
+    subprocess.run([sys.executable, SCRIPT, str(one), "12", *flags], check=True, env=_env(), timeout=300)
     torchrun = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port"]
-    subprocess.run([*torchrun, str(_free_port()), SCRIPT, str(two), "6"], check=True, env=_env(), timeout=300)
+    port = str(_free_port())
+    subprocess.run([*torchrun, port, SCRIPT, str(two), "6", *flags], check=True, env=_env(), timeout=300)
     ref = np.load(one / "rank0.npz")
     rank0, rank1 = np.load(two / "rank0.npz"), np.load(two / "rank1.npz")
     np.testing.assert_array_equal(rank0["params"], rank1["params"])  # the same step on every rank

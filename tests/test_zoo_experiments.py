@@ -217,6 +217,8 @@ BENCHMARK_RECIPES = {
     "maml_ant_dir": "mujoco",
     "maml_ml1_reach": "metaworld",
     "maml_ml10": "metaworld",
+    "promp_navigation2d": None,
+    "promp_halfcheetah_vel": "mujoco",
 }
 
 
@@ -232,9 +234,10 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
     dry = subprocess.run(
         ["make", "-n", "reproduce", f"EXP={exp}"], cwd=ROOT, capture_output=True, text=True, check=True
     ).stdout
-    assert f"--env {env_id} --gym-packages sb3_maml.envs" in dry
+    algo = exp.split("_")[0]
+    assert f"--algo {algo} --env {env_id} --gym-packages sb3_maml.envs" in dry
     command = [
-        sys.executable, "-m", "carml_tools.zoo", "train", "--algo", "maml", "--env", env_id,
+        sys.executable, "-m", "carml_tools.zoo", "train", "--algo", algo, "--env", env_id,
         "--gym-packages", "sb3_maml.envs", "--conf-file", str(ROOT / "zoo_hparams" / f"{exp}.yml"),
         "-f", "logs", "--seed", "0", "--eval-freq", "-1", "--num-threads", "1", "-n", "100000",
         "--hyperparams", "meta_batch_size:2", "fast_batch_size:1", "n_envs:2",
@@ -242,10 +245,19 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
     ]  # fmt: skip
     out = subprocess.run(command, cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    from sb3_maml import MAML
+    from sb3_maml import MAML, ProMP
 
-    model = MAML.load(tmp_path / "logs" / "maml" / f"{env_id}_1" / f"{env_id}.zip", device="cpu")
-    assert (model.fast_lr, model.max_kl) == (settings["fast_lr"], settings["max_kl"])
+    model = {"maml": MAML, "promp": ProMP}[algo].load(
+        tmp_path / "logs" / algo / f"{env_id}_1" / f"{env_id}.zip", device="cpu"
+    )
+    if algo == "maml":
+        assert (model.fast_lr, model.max_kl) == (settings["fast_lr"], settings["max_kl"])
+    else:
+        # rl_zoo3 passes learning_rate as a constant schedule (as to SB3's PPO)
+        assert (model.fast_lr, model.outer_learning_rate(1.0)) == (
+            settings["fast_lr"],
+            settings["learning_rate"],
+        )
     import gymnasium as gym
 
     import sb3_maml.envs  # noqa: F401
