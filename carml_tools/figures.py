@@ -246,6 +246,72 @@ def plot_trajectories(
     return out_png
 
 
+def adaptation_episodes(
+    model_path: str | Path, n_layouts: int, seed: int = 0, env_kwargs: dict[str, Any] | None = None
+) -> tuple[list[Any], list[list[np.ndarray]], list[evaluate.Episode]]:
+    """Held-out tasks, for each the paths (world metres, [steps + 1, 2]) of the MAML meta-policy's
+    ``fast_batch_size`` sampled episodes that one inner step learns from, and the deterministic episode of
+    the policy adapted by that step."""
+    import torch as th
+
+    import carml_envs
+    from sb3_maml import MAML
+    from sb3_maml.adaptation import adaptation_path
+
+    if evaluate.detect_algo(model_path) != "maml":
+        raise ValueError(f"{model_path}: the adaptation picture needs a MAML zip")
+    env_kwargs = model_env_kwargs(model_path, env_kwargs)
+    config = carml_envs.NavConfig.from_kwargs(**env_kwargs)
+    tasks = evaluate.held_out_tasks(n_layouts, env_kwargs, seed)
+    model = cast(MAML, evaluate.load_model(model_path, "maml"))
+    n_episodes = model.fast_batch_size
+    venv = evaluate.make_eval_env(len(tasks) * n_episodes, env_kwargs, seed)
+    th.manual_seed(seed)
+    (_, _, searched), (_, adapted, _) = adaptation_path(model, venv, tasks, 1, n_episodes, sample_last=False)
+    venv.close()
+    predictor = evaluate.per_task_predictor(model.policy, adapted)
+    after = evaluate.episodes_on_tasks(predictor, tasks, env_kwargs, seed)
+    assert searched is not None  # sampled before the step
+    xy = searched.obs[..., 129:131].astype(np.float64)  # [M, T, B, 2]: the robot's observed position
+    if config.normalize_obs:
+        xy = (xy + 1.0) * config.arena_size / 2
+    paths = [[xy[m, searched.mask[m, :, b] > 0, b] for b in range(n_episodes)] for m in range(len(tasks))]
+    return tasks, paths, after
+
+
+def plot_adaptation(
+    model_path: str | Path,
+    out_png: Path,
+    n_layouts: int = 4,
+    seed: int = 0,
+    env_kwargs: dict[str, Any] | None = None,
+) -> Path:
+    """Where a MAML model searched and where it went, on ``n_layouts`` held-out tasks: the meta-policy's
+    sampled episodes that the inner step learns from (thin grey), then the deterministic episode of the
+    policy adapted by one step on them (blue, as ``plot_trajectories``)."""
+    import carml_envs
+
+    tasks, searched, after = adaptation_episodes(model_path, n_layouts, seed, env_kwargs)
+    config = carml_envs.NavConfig.from_kwargs(**model_env_kwargs(model_path, env_kwargs))
+    cols = min(n_layouts, 4)
+    rows = -(-n_layouts // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.8 * rows), dpi=100, squeeze=False)
+    for ax, task, paths, episode in zip(axes.flat, tasks, searched, after, strict=False):
+        draw_episode(ax, task, episode, config.arena_size, config.goal_radius, config.normalize_obs)
+        for path in paths:
+            ax.plot(path[:, 0], path[:, 1], color="0.35", lw=0.5, alpha=0.5, zorder=1)
+    for ax in list(axes.flat)[len(tasks) :]:
+        ax.axis("off")
+    n_episodes = len(searched[0]) if searched else 0
+    fig.suptitle(
+        f"{model_stem(model_path)}: {n_episodes} episodes before adaptation (grey), after one step (blue)",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    _save(fig, out_png)
+    return out_png
+
+
 def save_episode_gif(
     model_path: str | Path,
     out_gif: Path,
@@ -317,8 +383,9 @@ def build_parser() -> argparse.ArgumentParser:
         nargs="+",
         default=[],
         metavar="LABEL=RUN_DIR",
-        help="TensorBoard run folders drawn together in OUT/comparison.png (success vs transitions and time)",
+        help="TensorBoard run folders drawn together in OUT/NAME.png (success vs transitions and time)",
     )
+    parser.add_argument("--compare-name", default="comparison", help="NAME of the --compare figure")
     return parser
 
 
@@ -333,13 +400,16 @@ def main(argv: Sequence[str] | None = None) -> list[Path]:
         raise ValueError(f"--compare takes LABEL=RUN_DIR items with distinct labels, got {args.compare}")
     written = []
     if compare:
-        written.append(compare_runs(compare, out / "comparison.png"))
+        written.append(compare_runs(compare, out / f"{args.compare_name}.png"))
     if (Path(args.runs).is_dir() or not args.model) and not compare:
         written += learning_curves(args.runs, out)
     for model_path in args.model:
         stem = model_stem(model_path)
         png = out / f"{stem}-trajectories.png"
         written.append(plot_trajectories(model_path, png, args.n_layouts, args.seed, env_kwargs))
+        if evaluate.detect_algo(model_path) == "maml":  # where it searched, where it went
+            png = out / f"{stem}-adaptation.png"
+            written.append(plot_adaptation(model_path, png, args.n_layouts, args.seed, env_kwargs))
         if not args.no_gif:
             written.append(save_episode_gif(model_path, out / f"{stem}-episode.gif", args.seed, env_kwargs))
     for path in written:

@@ -10,6 +10,7 @@ from stable_baselines3 import TD3
 
 from carml_tools.figures import (
     GIF_PX,
+    adaptation_episodes,
     main,
     model_episodes,
     model_stem,
@@ -75,6 +76,7 @@ def test_figures_cli_writes_the_learning_curves_and_pictures(runs, tmp_path):
             "td3-trajectories.png",
             "td3-episode.gif",
             "maml-trajectories.png",
+            "maml-adaptation.png",
             "maml-episode.gif",
         ]
     )
@@ -101,6 +103,20 @@ def test_trajectories_start_at_the_task_start(runs):
         for task, episode in zip(tasks, episodes, strict=True):
             np.testing.assert_allclose(episode.path[0], task.start[:2], atol=1e-5)
             assert len(episode.path) == episode.length + 1 <= ENV_KWARGS["horizon"] + 1
+
+
+def test_the_adaptation_picture_draws_the_searched_episodes_from_the_start_and_the_adapted_one(runs):
+    root = runs[0]
+    tasks, searched, after = adaptation_episodes(root / "maml.zip", 2, seed=1, env_kwargs=ENV_KWARGS)
+    assert len(tasks) == len(searched) == len(after) == 2
+    for task, paths, episode in zip(tasks, searched, after, strict=True):
+        assert len(paths) == 2  # the model's fast_batch_size episodes, each from the task's start
+        for path in paths:
+            assert 1 <= len(path) <= ENV_KWARGS["horizon"]
+            np.testing.assert_allclose(path[0], task.start[:2], atol=1e-4)
+        np.testing.assert_allclose(episode.path[0], task.start[:2], atol=1e-5)
+    with pytest.raises(ValueError, match="MAML zip"):
+        adaptation_episodes(root / "td3.zip", 1, env_kwargs=ENV_KWARGS)
 
 
 def test_running_mean_matches_a_plain_loop():
