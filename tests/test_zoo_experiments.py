@@ -267,35 +267,55 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
     assert 0 < model.num_timesteps <= 2 * 2 * gym.spec(env_id).max_episode_steps + 2
 
 
-# The hidden-task families' baseline recipes (issue 18): blind and oracle PPO on each family.
+# The hidden-task families' recipes (issue 18): blind and oracle PPO on each family, MAML and RL² on the
+# hidden goal: (env id, the observation the agent sees, rl_zoo3's algo, a tiny budget's flags).
+STOP_AFTER_ONE = "callback:[{'sb3_maml.callbacks.StopAfterMetaIterations':{'max_meta_iterations':1}}]"
+PPO_TINY = ["-n", "1200", "--hyperparams", "n_envs:8", "n_steps:150", "batch_size:300"]
 FAMILY_RECIPES = {
-    "ppo_hidden_goal": ("CarmlNavHiddenGoal-v0", 135),
-    "ppo_hidden_goal_oracle": ("CarmlNavHiddenGoal-v0", 138),
-    "ppo_dynamics": ("CarmlNavDynamics-v0", 135),
-    "ppo_dynamics_oracle": ("CarmlNavDynamics-v0", 138),
-}
+    "ppo_hidden_goal": ("CarmlNavHiddenGoal-v0", 135, "ppo", PPO_TINY),
+    "ppo_hidden_goal_oracle": ("CarmlNavHiddenGoal-v0", 138, "ppo", PPO_TINY),
+    "ppo_dynamics": ("CarmlNavDynamics-v0", 135, "ppo", PPO_TINY),
+    "ppo_dynamics_oracle": ("CarmlNavDynamics-v0", 138, "ppo", PPO_TINY),
+    "maml_hidden_goal": (
+        "CarmlNavHiddenGoal-v0", 135, "maml",
+        ["-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2",
+         STOP_AFTER_ONE],
+    ),
+    "ppo_lstm_hidden_goal": (
+        "CarmlNavHiddenGoal-v0", 135 + 2 + 2, "ppo_lstm",
+        ["-n", "256", "--hyperparams", "n_envs:4", "n_steps:32", "batch_size:64", "n_epochs:1"],
+    ),
+}  # fmt: skip
 
 
 @pytest.mark.parametrize("exp", sorted(FAMILY_RECIPES))
 def test_family_recipe_reproduces_through_make_and_trains_on_its_family(tmp_path, exp):
-    """``make reproduce EXP=...`` launches the family's id from carml_envs; the launcher's command trains a
-    tiny budget, and the zip is evaluated on the family's held-out tasks with the run's own settings."""
-    env_id, obs_dim = FAMILY_RECIPES[exp]
+    """``make reproduce EXP=...`` launches the family's id from carml_envs with the recipe's algorithm; the
+    launcher's command trains a tiny budget, and the zip is evaluated on the family's held-out tasks with the
+    run's own settings (RL²: its trials' K from the run's config)."""
+    env_id, obs_dim, algo, tiny = FAMILY_RECIPES[exp]
     dry = subprocess.run(
         ["make", "-n", "reproduce", f"EXP={exp}"], cwd=ROOT, capture_output=True, text=True, check=True
     ).stdout
-    assert f"--env {env_id} --gym-packages carml_envs" in dry and "-m carml_tools.zoo train" in dry
+    assert (
+        f"--algo {algo} --env {env_id} --gym-packages carml_envs" in dry and "-m carml_tools.zoo train" in dry
+    )
     command = [
-        sys.executable, "-m", "carml_tools.zoo", "train", "--algo", "ppo", "--env", env_id,
+        sys.executable, "-m", "carml_tools.zoo", "train", "--algo", algo, "--env", env_id,
         "--gym-packages", "carml_envs", "--conf-file", str(ROOT / "zoo_hparams" / f"{exp}.yml"),
-        "-f", "logs", "--seed", "0", "--eval-freq", "-1", "--num-threads", "1", "-n", "1200",
-        "--hyperparams", "n_envs:8", "n_steps:150", "batch_size:300",
+        "-f", "logs", "--seed", "0", "--eval-freq", "-1", "--num-threads", "1", *tiny,
     ]  # fmt: skip
     out = subprocess.run(command, cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    zip_path = tmp_path / "logs" / "ppo" / f"{env_id}_1" / f"{env_id}.zip"
+    zip_path = tmp_path / "logs" / algo / f"{env_id}_1" / f"{env_id}.zip"
+    from sb3_contrib import RecurrentPPO
     from stable_baselines3 import PPO
 
-    assert PPO.load(zip_path, device="cpu").observation_space.shape == (obs_dim,)
-    rows = main_evaluate([str(zip_path), "--n-tasks", "2", "--out", str(tmp_path / "eval")])
-    assert [(r.algo, r.n_tasks) for r in rows] == [("ppo", 2)]
+    from sb3_maml import MAML
+
+    cls = {"ppo": PPO, "maml": MAML, "ppo_lstm": RecurrentPPO}[algo]
+    assert cls.load(zip_path, device="cpu").observation_space.shape == (obs_dim,)
+    rows = main_evaluate(
+        [str(zip_path), "--n-tasks", "2", "--adaptation-draws", "1", "--out", str(tmp_path / "eval")]
+    )
+    assert {(r.algo, r.n_tasks) for r in rows} == {(algo, 2)}
