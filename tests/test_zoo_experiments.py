@@ -281,6 +281,11 @@ FAMILY_RECIPES = {
         ["-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2",
          STOP_AFTER_ONE],
     ),
+    "pretrained_hidden_goal": (
+        "CarmlNavHiddenGoal-v0", 135, "pretrained",
+        ["-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2",
+         STOP_AFTER_ONE],
+    ),
     "ppo_lstm_hidden_goal": (
         "CarmlNavHiddenGoal-v0", 135 + 2 + 2, "ppo_lstm",
         ["-n", "256", "--hyperparams", "n_envs:4", "n_steps:32", "batch_size:64", "n_epochs:1"],
@@ -313,9 +318,9 @@ def test_family_recipe_reproduces_through_make_and_trains_on_its_family(tmp_path
 
     from sb3_maml import MAML
 
-    cls = {"ppo": PPO, "maml": MAML, "ppo_lstm": RecurrentPPO}[algo]
+    cls = {"ppo": PPO, "maml": MAML, "pretrained": MAML, "ppo_lstm": RecurrentPPO}[algo]
     assert cls.load(zip_path, device="cpu").observation_space.shape == (obs_dim,)
     rows = main_evaluate(
         [str(zip_path), "--n-tasks", "2", "--adaptation-draws", "1", "--out", str(tmp_path / "eval")]
     )
-    assert {(r.algo, r.n_tasks) for r in rows} == {(algo, 2)}
+    assert {(r.algo, r.n_tasks) for r in rows} == {({"pretrained": "maml"}.get(algo, algo), 2)}
