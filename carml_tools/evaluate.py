@@ -40,7 +40,7 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
 from carml_tools.run_files import load_run_yaml, run_config
-from sb3_maml.checkpoint import check_checkpoint
+from sb3_maml.checkpoint import check_checkpoint, read_checkpoint_data
 from sb3_maml.evaluation import OUTCOMES, Episode, classify, episode_records
 
 if TYPE_CHECKING:
@@ -331,7 +331,8 @@ def evaluate_maml(
                 )
             pooled[k] += records
     venv.close()
-    return [summarize(pooled[k], name, "maml", str(k), draws[k]) for k in steps]
+    label = type(model).__name__.lower()  # "maml" or "promp": the meta-learners adapt alike
+    return [summarize(pooled[k], name, label, str(k), draws[k]) for k in steps]
 
 
 def per_task_predictor(policy: Any, params: Any) -> Predictor:
@@ -388,9 +389,9 @@ SB3_ALGOS = ("td3", "ppo", "trpo", "ppo_lstm")
 
 
 def detect_algo(model_path: str | Path) -> str:
-    """The zip's algorithm from its policy class: ``"maml"`` for sb3_maml's policies, ``"td3"`` for
-    SB3's TD3 policy, ``"ppo"`` for SB3's ActorCriticPolicy (PPO, A2C or sb3-contrib's TRPO, which act
-    alike: pass ``--algo trpo`` for TRPO zips)."""
+    """The zip's algorithm from its policy class: ``"maml"`` for sb3_maml's policies (MAML or ProMP, which
+    adapt alike), ``"td3"`` for SB3's TD3 policy, ``"ppo"`` for SB3's ActorCriticPolicy (PPO, A2C or
+    sb3-contrib's TRPO, which act alike: pass ``--algo trpo`` for TRPO zips)."""
     from sb3_contrib.common.recurrent.policies import RecurrentActorCriticPolicy
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.td3.policies import TD3Policy
@@ -430,10 +431,11 @@ def load_model(model_path: str | Path, algo: str) -> BaseAlgorithm:
         from sb3_contrib import RecurrentPPO
 
         return RecurrentPPO.load(model_path, device="cpu")
-    if algo == "maml":
-        from sb3_maml import MAML
+    if algo == "maml":  # sb3_maml's meta-learners, told apart by ProMP's own hyperparameters in the data
+        from sb3_maml import MAML, ProMP
 
-        return MAML.load(model_path, device="cpu")
+        promp = "outer_learning_rate" in read_checkpoint_data(model_path)
+        return (ProMP if promp else MAML).load(model_path, device="cpu")
     raise ValueError(f"unknown algo {algo!r}; valid: {', '.join((*SB3_ALGOS, 'maml'))}")
 
 

@@ -281,6 +281,11 @@ FAMILY_RECIPES = {
         ["-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2",
          STOP_AFTER_ONE],
     ),
+    "promp_hidden_goal": (
+        "CarmlNavHiddenGoal-v0", 135, "promp",
+        ["-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2",
+         STOP_AFTER_ONE],
+    ),
     "pretrained_hidden_goal": (
         "CarmlNavHiddenGoal-v0", 135, "pretrained",
         ["-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2",
@@ -316,9 +321,9 @@ def test_family_recipe_reproduces_through_make_and_trains_on_its_family(tmp_path
     from sb3_contrib import RecurrentPPO
     from stable_baselines3 import PPO
 
-    from sb3_maml import MAML
+    from sb3_maml import MAML, ProMP
 
-    cls = {"ppo": PPO, "maml": MAML, "pretrained": MAML, "ppo_lstm": RecurrentPPO}[algo]
+    cls = {"ppo": PPO, "maml": MAML, "pretrained": MAML, "promp": ProMP, "ppo_lstm": RecurrentPPO}[algo]
     assert cls.load(zip_path, device="cpu").observation_space.shape == (obs_dim,)
     rows = main_evaluate(
         [str(zip_path), "--n-tasks", "2", "--adaptation-draws", "1", "--out", str(tmp_path / "eval")]
