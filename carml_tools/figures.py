@@ -221,6 +221,35 @@ def model_episodes(
     return tasks, evaluate.episodes_on_tasks(predictor, tasks, env_kwargs, seed)
 
 
+def draw_layouts(
+    model_path: str | Path,
+    out_png: Path,
+    tasks: Sequence[Any],
+    episodes: Sequence[evaluate.Episode],
+    title: str,
+    env_kwargs: dict[str, Any] | None = None,
+    searched: Sequence[Sequence[np.ndarray]] | None = None,
+) -> Path:
+    """One panel per task: its episode (``draw_episode``) and, if given, the paths it was adapted from
+    (thin grey), in the model's env settings."""
+    import carml_envs
+
+    config = carml_envs.NavConfig.from_kwargs(**model_env_kwargs(model_path, env_kwargs))
+    cols = min(len(tasks), 4)
+    rows = -(-len(tasks) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.8 * rows), dpi=100, squeeze=False)
+    for m, (ax, task, episode) in enumerate(zip(axes.flat, tasks, episodes, strict=False)):
+        draw_episode(ax, task, episode, config.arena_size, config.goal_radius, config.normalize_obs)
+        for path in searched[m] if searched is not None else []:
+            ax.plot(path[:, 0], path[:, 1], color="0.35", lw=0.5, alpha=0.5, zorder=1)
+    for ax in list(axes.flat)[len(tasks) :]:
+        ax.axis("off")
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    _save(fig, out_png)
+    return out_png
+
+
 def plot_trajectories(
     model_path: str | Path,
     out_png: Path,
@@ -229,21 +258,9 @@ def plot_trajectories(
     env_kwargs: dict[str, Any] | None = None,
 ) -> Path:
     """Paths of a trained model on ``n_layouts`` held-out test layouts, one panel each."""
-    import carml_envs
-
     tasks, episodes = model_episodes(model_path, n_layouts, seed, env_kwargs)
-    config = carml_envs.NavConfig.from_kwargs(**model_env_kwargs(model_path, env_kwargs))
-    cols = min(n_layouts, 4)
-    rows = -(-n_layouts // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.8 * rows), dpi=100, squeeze=False)
-    for ax, task, episode in zip(axes.flat, tasks, episodes, strict=False):
-        draw_episode(ax, task, episode, config.arena_size, config.goal_radius, config.normalize_obs)
-    for ax in list(axes.flat)[len(tasks) :]:
-        ax.axis("off")
-    fig.suptitle(f"{model_stem(model_path)}: held-out test layouts", fontsize=9)
-    fig.tight_layout()
-    _save(fig, out_png)
-    return out_png
+    title = f"{model_stem(model_path)}: held-out test layouts"
+    return draw_layouts(model_path, out_png, tasks, episodes, title, env_kwargs)
 
 
 def adaptation_episodes(
@@ -289,27 +306,10 @@ def plot_adaptation(
     """Where a MAML model searched and where it went, on ``n_layouts`` held-out tasks: the meta-policy's
     sampled episodes that the inner step learns from (thin grey), then the deterministic episode of the
     policy adapted by one step on them (blue, as ``plot_trajectories``)."""
-    import carml_envs
-
     tasks, searched, after = adaptation_episodes(model_path, n_layouts, seed, env_kwargs)
-    config = carml_envs.NavConfig.from_kwargs(**model_env_kwargs(model_path, env_kwargs))
-    cols = min(n_layouts, 4)
-    rows = -(-n_layouts // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.8 * rows), dpi=100, squeeze=False)
-    for ax, task, paths, episode in zip(axes.flat, tasks, searched, after, strict=False):
-        draw_episode(ax, task, episode, config.arena_size, config.goal_radius, config.normalize_obs)
-        for path in paths:
-            ax.plot(path[:, 0], path[:, 1], color="0.35", lw=0.5, alpha=0.5, zorder=1)
-    for ax in list(axes.flat)[len(tasks) :]:
-        ax.axis("off")
     n_episodes = len(searched[0]) if searched else 0
-    fig.suptitle(
-        f"{model_stem(model_path)}: {n_episodes} episodes before adaptation (grey), after one step (blue)",
-        fontsize=9,
-    )
-    fig.tight_layout()
-    _save(fig, out_png)
-    return out_png
+    title = f"{model_stem(model_path)}: {n_episodes} episodes before adaptation (grey), after one step (blue)"
+    return draw_layouts(model_path, out_png, tasks, after, title, env_kwargs, searched)
 
 
 def save_episode_gif(
