@@ -116,14 +116,20 @@ class ProMPObjective:
         """The objective at ``theta`` [P] (the adaptation redone on the same inner batches), its gradient."""
         n_steps = len(self.steps)
         params = theta.detach().expand(self.valid_batch.obs.shape[0], -1)
+        # At theta_old the adaptation is the one the iteration took: its steps (with their curvature, when
+        # kept) are reused rather than redone.
+        reuse = th.equal(theta.detach(), self.theta_old) and all(s.curvature is not None for s in self.steps)
         redone, kls, kl_grads = [], [], []
         for k, step in enumerate(self.steps):
             kl, grad = self._inner_kl(k, params, need_gradient)
             kls.append(kl)
             kl_grads.append(grad)
-            redone.append(
-                self.inner_loop.step(params, step.batch, step.old_log_prob, keep_curvature=need_gradient)
-            )
+            if reuse:
+                redone.append(step)
+            else:
+                redone.append(
+                    self.inner_loop.step(params, step.batch, step.old_log_prob, keep_curvature=need_gradient)
+                )
             params = redone[-1].adapted
         v = self.valid_batch
         loss = StepLoss(

@@ -20,14 +20,21 @@ CLIP = 0.2
 
 
 def promp_objective(
-    policy: MAMLPolicy, n_steps: int, closed_form: bool | None = None, coef: float = 0.7, seed: int = 0
+    policy: MAMLPolicy,
+    n_steps: int,
+    closed_form: bool | None = None,
+    coef: float = 0.7,
+    seed: int = 0,
+    keep_curvature: bool = False,
 ) -> ProMPObjective:
+    """ProMP's objective on random batches; ``keep_curvature``: the steps keep theirs, as in training, so
+    the objective reuses them at theta_old."""
     loop = InnerLoop(derivatives_for(policy, closed_form), ALPHA, "lvc")
     theta = policy.get_flat_actor_params()
     steps: list[InnerStep] = []
     params = theta
     for k in range(n_steps):
-        steps.append(loop.step(params, random_batch(seed + 10 + k)))
+        steps.append(loop.step(params, random_batch(seed + 10 + k), keep_curvature=keep_curvature))
         params = steps[-1].adapted
     return ProMPObjective(
         loop, policy, theta, steps, random_batch(seed + 99), CLIP, [coef * (k + 1) for k in range(n_steps)]
@@ -105,10 +112,11 @@ def test_the_clipped_surrogate_is_the_lvc_surrogate_inside_the_clip_range_and_fl
 
 
 @pytest.mark.parametrize("n_steps", [1, 2])
-def test_the_first_gradient_is_mamls_meta_gradient_on_the_same_batches(n_steps):
+@pytest.mark.parametrize("keep_curvature", [False, True])
+def test_the_first_gradient_is_mamls_meta_gradient_on_the_same_batches(n_steps, keep_curvature):
     policy = small_policy(seed=1)
-    objective = promp_objective(policy, n_steps, coef=5.0, seed=1)
-    first = objective.evaluate(objective.theta_old)
+    objective = promp_objective(policy, n_steps, coef=5.0, seed=1, keep_curvature=keep_curvature)
+    first = objective.evaluate(objective.theta_old)  # kept curvature: the iteration's steps reused
     assert first.clip_fraction == 0 and first.inner_kls == pytest.approx([0.0] * n_steps, abs=1e-12)
     loop = objective.inner_loop
     maml = objective_from_batches(
