@@ -2,12 +2,12 @@
 # one task (sb3_maml.TrialVecEnv on the batched CarmlNavVecEnv: the observation gains the previous action,
 # the previous reward and an inner-episode-done flag; the LSTM state spans one task's 5 episodes and
 # restarts with the next). Scored on the 5th episode of a trial on each held-out task, so it has 4
-# episodes of experience where MAML has 20. ppo.yml's network and PPO settings, an LSTM of 128 between the
+# episodes of experience where MAML has 20. ppo.yml's network and PPO settings, an LSTM of 64 between the
 # features and both heads, for 6e6 transitions (RecurrentPPO trains at about a third of PPO's speed). make reproduce EXP=ppo_lstm_hidden_goal
 CarmlNavHiddenGoal-v0:
   n_timesteps: !!float 6e6
   policy: "MlpLstmPolicy"
-  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[100, 100]), activation_fn=nn.ReLU, log_std_init=-0.5, lstm_hidden_size=128)"
+  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[100, 100]), activation_fn=nn.ReLU, log_std_init=-0.5, lstm_hidden_size=64)"
   n_envs: 400
   n_steps: 150
   batch_size: 6000
