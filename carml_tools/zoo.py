@@ -33,6 +33,8 @@ if TYPE_CHECKING:
     from rl_zoo3.exp_manager import ExperimentManager
 
 SCRIPTS = ("train", "enjoy")
+# rl_zoo3's on-policy algorithms, whose policy carries one Adam (``strip_for_acting`` drops its moments).
+ON_POLICY = ("ppo", "a2c", "trpo", "ppo_lstm")
 ALGO_NAMES = ("maml", "pretrained")
 
 
@@ -136,8 +138,9 @@ def strip_for_acting(algo: str, src: str, dst: str) -> None:
     moments dropped, so they compress to almost nothing (TD3's 2x256 actor and critics: 4.9 MB to under
     0.5 MB). The actor is untouched, so ``predict`` and ``enjoy`` are unchanged, but the copy is for acting
     only: zeroed layers get zero gradients, so training cannot go on from it (``make reproduce`` keeps the
-    full checkpoint under logs/). Checkpoints without a critic network (PPO, MAML) keep all their weights. SB3
-    writes zips uncompressed; the copy is deflated (SB3 reads both)."""
+    full checkpoint under logs/). Checkpoints without a critic network (PPO, MAML) keep all their weights;
+    the on-policy ones lose their optimizer's moments, which only training reads. SB3 writes zips
+    uncompressed; the copy is deflated (SB3 reads both)."""
     import tempfile
     import zipfile
     from pathlib import Path
@@ -150,7 +153,9 @@ def strip_for_acting(algo: str, src: str, dst: str) -> None:
     if algo not in ALGOS:
         raise ValueError(f"unknown algo {algo!r}; rl_zoo3 knows {sorted(ALGOS)}")
     model = ALGOS[algo].load(src, device="cpu")
-    if hasattr(model.policy, "critic"):
+    if algo in ON_POLICY:  # Adam's moments are twice the weights (RecurrentPPO's LSTMs: past 1 MB)
+        model.policy.optimizer.state.clear()
+    elif hasattr(model.policy, "critic"):
         with th.no_grad():
             for name in ("critic", "critic_target", "actor_target"):
                 module = getattr(model.policy, name, None)

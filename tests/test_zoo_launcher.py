@@ -172,6 +172,28 @@ def test_stripped_td3_copy_acts_identically_and_is_small(tmp_path):
         strip_for_acting("nope", str(tmp_path / "full.zip"), str(tmp_path / "x.zip"))
 
 
+def test_stripped_recurrent_ppo_copy_acts_identically_without_adams_moments(tmp_path):
+    from sb3_contrib import RecurrentPPO
+
+    from carml_envs import CarmlNavVecEnv
+    from carml_tools.zoo import strip_for_acting
+    from sb3_maml import TrialVecEnv
+
+    env = TrialVecEnv(CarmlNavVecEnv(2, horizon=10), episodes_per_trial=2)
+    model = RecurrentPPO("MlpLstmPolicy", env, n_steps=16, batch_size=32, n_epochs=1, seed=0)
+    model.learn(32)
+    assert model.policy.optimizer.state  # trained: Adam holds moments
+    model.save(tmp_path / "full.zip")
+    strip_for_acting("ppo_lstm", str(tmp_path / "full.zip"), str(tmp_path / "small.zip"))
+    small = RecurrentPPO.load(tmp_path / "small.zip")
+    assert not small.policy.optimizer.state
+    obs = np.random.default_rng(0).uniform(0, 1, size=(3, 139)).astype(np.float32)
+    starts = np.ones(3, dtype=bool)
+    (a, _), (b, _) = (m.predict(obs, episode_start=starts, deterministic=True) for m in (small, model))
+    np.testing.assert_array_equal(a, b)
+    assert (tmp_path / "small.zip").stat().st_size < 0.6 * (tmp_path / "full.zip").stat().st_size
+
+
 def recipe_block(exp: str) -> dict:
     import yaml
 
