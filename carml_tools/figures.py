@@ -359,7 +359,7 @@ def model_stem(model_path: str | Path) -> str:
     ``<exp>-<env>_<n>``, a shipped ``trained_agents/<algo>/<env>_<n>/<env>.zip`` ``<algo>-<env>_<n>``;
     any other zip its own stem."""
     path = Path(model_path)
-    if path.stem == evaluate.ENV_ID and len(path.parents) >= 3:
+    if path.parent.name.startswith(f"{path.stem}_") and len(path.parents) >= 3:  # any env id
         group = path.parents[1] if path.parents[2].name == "trained_agents" else path.parents[2]
         return f"{group.name}-{path.parent.name}"
     return path.stem

@@ -177,3 +177,5 @@ def test_model_stems_name_the_experiment_or_the_shipped_algorithm():
     assert model_stem("logs/maml_exp1/maml/CarmlNav-v0_2/CarmlNav-v0.zip") == "maml_exp1-CarmlNav-v0_2"
     assert model_stem("trained_agents/ppo/CarmlNav-v0_1/CarmlNav-v0.zip") == "ppo-CarmlNav-v0_1"
     assert model_stem("somewhere/agent.zip") == "agent"
+    family = "trained_agents/maml/CarmlNavHiddenGoal-v0_1/CarmlNavHiddenGoal-v0.zip"
+    assert model_stem(family) == "maml-CarmlNavHiddenGoal-v0_1"
