@@ -15,9 +15,17 @@ from carml_tools.evaluate import cluster_interval, main
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
-SHIPPED = sorted(
-    str(p.relative_to(ROOT)) for p in (ROOT / "trained_agents").glob("*/CarmlNav-v0_*/CarmlNav-v0.zip")
-)
+# Each env's shipped agents and the documented table their rows are in (docs/<table>.csv, <table>_tasks.csv).
+TABLES = {"CarmlNav-v0": "evaluation", "CarmlNavHiddenGoal-v0": "evaluation_hidden_goal"}
+
+
+def shipped(env_id: str) -> list[str]:
+    return sorted(
+        str(p.relative_to(ROOT)) for p in (ROOT / "trained_agents").glob(f"*/{env_id}_*/{env_id}.zip")
+    )
+
+
+SHIPPED = [(model, table) for env_id, table in TABLES.items() for model in shipped(env_id)]
 N_TASKS = 3  # the first layouts of the documented 100 (sample_tasks draws them first)
 # Returns are sums of up to 300 rewards along a closed-loop path whose actions round differently on other
 # CPUs and other batch sizes (float_tolerance.py), and the loop amplifies that: on the machine that wrote the
@@ -35,12 +43,14 @@ def _overlap(a: tuple[float, float], b: tuple[float, float]) -> bool:
     return a[0] <= b[1] and b[0] <= a[1]
 
 
-def test_every_shipped_agent_has_documented_rows():
-    assert len(SHIPPED) == 5
-    documented = {r["model"] for r in _read(DOCS / "evaluation.csv")}
-    assert documented == set(SHIPPED)
-    tasks = _read(DOCS / "evaluation_tasks.csv")
-    for row in _read(DOCS / "evaluation.csv"):  # the per-layout file holds every row's layouts
+@pytest.mark.parametrize("env_id", sorted(TABLES))
+def test_every_shipped_agent_has_documented_rows(env_id):
+    table = TABLES[env_id]
+    assert len(shipped("CarmlNav-v0")) == 5 and shipped(env_id)
+    documented = {r["model"] for r in _read(DOCS / f"{table}.csv")}
+    assert documented == set(shipped(env_id))
+    tasks = _read(DOCS / f"{table}_tasks.csv")
+    for row in _read(DOCS / f"{table}.csv"):  # the per-layout file holds every row's layouts
         mine = [
             t for t in tasks if (t["model"], t["adaptation_steps"]) == (row["model"], row["adaptation_steps"])
         ]
@@ -53,18 +63,20 @@ def test_every_shipped_agent_has_documented_rows():
 
 
 @pytest.mark.stored_data
-@pytest.mark.parametrize("model", SHIPPED)
-def test_a_shipped_agents_documented_rows_regenerate(model, tmp_path, monkeypatch):
+@pytest.mark.parametrize(("model", "table"), SHIPPED)
+def test_a_shipped_agents_documented_rows_regenerate(model, table, tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
+    documented = {r["adaptation_steps"]: r for r in _read(DOCS / f"{table}.csv") if r["model"] == model}
+    per_task = [t for t in _read(DOCS / f"{table}_tasks.csv") if t["model"] == model]
+    steps = sorted(k for k in documented if k.isdigit())  # MAML's documented adaptation steps
     threads = th.get_num_threads()
     try:
         rows = main(
             [model, "--n-tasks", str(N_TASKS), "--adaptation-draws", "2", "--out", str(tmp_path / "e")]
+            + (["--num-steps", *steps] if steps else [])
         )
     finally:
         th.set_num_threads(threads)
-    documented = {r["adaptation_steps"]: r for r in _read(DOCS / "evaluation.csv") if r["model"] == model}
-    per_task = [t for t in _read(DOCS / "evaluation_tasks.csv") if t["model"] == model]
     assert sorted(r.adaptation_steps for r in rows) == sorted(documented)
     for row in rows:
         if row.n_draws == 1:  # no sampled data: the documented layouts' outcomes, exactly

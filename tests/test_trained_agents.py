@@ -67,3 +67,29 @@ print("adapted")
     out = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().endswith("adapted")
+
+
+# The hidden-task families' shipped agents (issue 18): trained_agents/<algo>/<family id>_<n>/.
+FAMILY_RUNS = sorted(
+    (p.parents[1].name, p.stem, int(p.parent.name.rpartition("_")[2]))
+    for p in AGENTS.glob("*/CarmlNav?*-v0_*/CarmlNav*-v0.zip")
+)
+ENJOY = {**SHIPPED, "ppo_lstm": ["-m", "rl_zoo3.enjoy"], "promp": ["-m", "carml_tools.zoo", "enjoy"]}
+
+
+def test_the_families_ship_their_agents():
+    assert ("maml", "CarmlNavHiddenGoal-v0", 1) in FAMILY_RUNS
+
+
+@pytest.mark.parametrize(("algo", "env_id", "exp_id"), FAMILY_RUNS)
+def test_a_family_agent_has_rl_zoo3s_layout_and_enjoys_in_a_fresh_process(algo, env_id, exp_id):
+    run = AGENTS / algo / f"{env_id}_{exp_id}"
+    assert (run / f"{env_id}.zip").stat().st_size < 1_000_000
+    for name in ("config.yml", "args.yml"):
+        assert (run / env_id / name).is_file()
+    command = [sys.executable, *ENJOY[algo], "--algo", algo, "--env", env_id]
+    command += ["--gym-packages", "carml_envs", "-f", str(AGENTS), "--exp-id", str(exp_id)]
+    command += ["--no-render", "-n", "40", "--deterministic", "--num-threads", "1"]
+    out = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert f"Loading {run / f'{env_id}.zip'}" in out.stdout
