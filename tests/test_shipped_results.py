@@ -1,7 +1,9 @@
 """The shipped agents' documented results regenerate: ``carml_tools.evaluate`` on the first held-out layouts
 gives ``docs/evaluation_tasks.csv``'s per-layout outcomes for every row that involves no sampling (TD3, PPO,
-the MAML meta-policies), and after adaptation a rate consistent with the row that ``docs/evaluation.csv``
-states (the adapted policies depend on sampled episodes, so only an interval can be checked)."""
+RL², the MAML meta-policies), and after adaptation per-layout rates consistent with the documented ones (the
+adapted policies depend on sampled episodes, so only intervals can be checked: the first layouts' Wilson
+interval over this run's draws against the same layouts' documented draws, since their rate need not be the
+whole row's)."""
 
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch as th
 
-from carml_tools.evaluate import cluster_interval, main
+from carml_tools.evaluate import cluster_interval, main, wilson_interval
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
@@ -85,8 +87,11 @@ def test_a_shipped_agents_documented_rows_regenerate(model, table, tmp_path, mon
                 assert record.task == int(saved["task"])
                 assert record.counts == {o: int(saved[o]) for o in record.counts}, (model, record.task)
                 assert record.mean_return == pytest.approx(float(saved["mean_return"]), rel=RETURN_RTOL)
-        else:  # adapted on sampled episodes: consistent with the documented interval
-            doc = documented[row.adaptation_steps]
+        else:  # adapted on sampled episodes: the same layouts' rate consistent with their documented one
+            stored = [t for t in per_task if t["adaptation_steps"] == row.adaptation_steps][:N_TASKS]
+            assert [r.task for r in row.per_task] == [int(t["task"]) for t in stored]
             for outcome in ("success", "collision"):
-                stated = (float(doc[f"{outcome}_ci_low"]), float(doc[f"{outcome}_ci_high"]))
-                assert _overlap(row.rates[outcome][1:], stated), (model, outcome, row.rates[outcome], stated)
+                now = wilson_interval(sum(r.counts[outcome] for r in row.per_task), row.n_episodes)
+                then_n = sum(int(t["n_episodes"]) for t in stored)
+                then = wilson_interval(sum(int(t[outcome]) for t in stored), then_n)
+                assert _overlap(now, then), (model, row.adaptation_steps, outcome, now, then)
