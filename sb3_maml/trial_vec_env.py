@@ -102,7 +102,7 @@ class TrialVecEnv(VecEnvWrapper):
         obs = np.asarray(obs)
         features = self._features(obs, self._actions, rewards, inner_dones)
         dones = np.zeros(self.num_envs, dtype=bool)
-        infos = [dict(info) for info in infos]
+        infos = list(infos)  # the VecEnv's own per-step dicts, annotated in place (SB3's wrappers do so)
         for i in np.flatnonzero(inner_dones).tolist():
             self._episode[i] += 1
             infos[i].update(inner_episode_end=True, trial_episode=int(self._episode[i]))
