@@ -295,6 +295,15 @@ FAMILY_RECIPES = {
         "CarmlNavHiddenGoal-v0", 135 + 2 + 2, "ppo_lstm",
         ["-n", "256", "--hyperparams", "n_envs:4", "n_steps:32", "batch_size:64", "n_epochs:1"],
     ),
+    "maml_dynamics": (
+        "CarmlNavDynamics-v0", 135, "maml",
+        ["-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2",
+         STOP_AFTER_ONE],
+    ),
+    "ppo_lstm_dynamics": (
+        "CarmlNavDynamics-v0", 135 + 2 + 2, "ppo_lstm",
+        ["-n", "256", "--hyperparams", "n_envs:4", "n_steps:32", "batch_size:64", "n_epochs:1"],
+    ),
 }  # fmt: skip
 
 
@@ -329,3 +338,9 @@ def test_family_recipe_reproduces_through_make_and_trains_on_its_family(tmp_path
         [str(zip_path), "--n-tasks", "2", "--adaptation-draws", "1", "--out", str(tmp_path / "eval")]
     )
     assert {(r.algo, r.n_tasks) for r in rows} == {({"pretrained": "maml"}.get(algo, algo), 2)}
+
+
+def test_every_recipe_is_trained_by_one_of_these_tests():
+    """A recipe added to zoo_hparams/ without a tiny-budget training test here would ship untested."""
+    tested = {*EXPERIMENTS, *RECIPES, *BENCHMARK_RECIPES, *FAMILY_RECIPES}
+    assert tested == {p.stem for p in (ROOT / "zoo_hparams").glob("*.yml")}

@@ -1,0 +1,35 @@
+# MAML on CarmlNavDynamics-v0 (each task's car has a hidden steering offset, a steering gain whose sign may
+# flip and a speed gain), so the 20 episodes of the inner step are the only way to learn how this car
+# drives: the MAML row of the family's comparison (issue 18). maml.yml's settings (the paper's 20 tasks x 20
+# trajectories, 2x100 ReLU, second order, policy-gradient inner step, TRPO outer step) for 150
+# meta-iterations, with the exact outer step (float32 curvature on every episode): on the AMD EPYC (AVX2)
+# that is faster than maml.yml's bfloat16 and cg_subsample levers (15.1 against 25.4 s per meta-iteration,
+# benchmarks/promp_iteration.py --case carml), about 40 min. make reproduce EXP=maml_dynamics
+CarmlNavDynamics-v0:
+  n_timesteps: !!float 3.6e7
+  policy: "MlpPolicy"
+  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU, log_std_init=-0.5)"
+  n_envs: 400
+  meta_batch_size: 20
+  fast_batch_size: 20
+  num_inner_steps: 1
+  fast_lr: 0.05
+  gamma: 0.99
+  gae_lambda: 0.95
+  baseline: "linear"
+  max_kl: 0.05
+  cg_iters: 10
+  cg_damping: !!float 1e-5
+  ls_max_steps: 15
+  ls_backtrack_ratio: 0.8
+  first_order: false
+  callback:
+    - sb3_maml.callbacks.StopAfterMetaIterations:
+        max_meta_iterations: 150
+  env_kwargs:
+    normalize_obs: true
+    relative_goal: true
+    collision_penalty: 100.0
+# What make reads of this recipe (rl_zoo3 reads only the env's key): where make ship puts the run.
+recipe:
+  ship: maml/CarmlNavDynamics-v0_1
