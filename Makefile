@@ -69,7 +69,10 @@ ZOO_FLAGS ?=
 recipe_key = $(shell sed -n '/^recipe:/,/^[^ #]/s/^  $(1): *//p' zoo_hparams/$(EXP).yml 2>/dev/null)
 INIT ?=
 RECIPE_INIT = $(call recipe_key,init)
-ZOO_INIT = $(if $(RECIPE_INIT),-i $(or $(INIT),$(RECIPE_INIT)))
+# RESUME=logs/<EXP>/<algo>/<env>_<n>/rl_model_N_steps.zip continues that run to the recipe's budget (a
+# checkpoint of ZOO_FLAGS="--save-freq N"; MAML and ProMP continue exactly), in place of the recipe's init.
+RESUME ?=
+ZOO_INIT = $(if $(RESUME),--resume $(RESUME),$(if $(RECIPE_INIT),-i $(or $(INIT),$(RECIPE_INIT))))
 # The algorithm is the recipe name's first word (td3_exp1: td3) unless the recipe declares it (`algo:`).
 EXP_ALGO = $(or $(call recipe_key,algo),$(firstword $(subst _, ,$(EXP))))
 # The env is the YAML's top-level key (rl_zoo3's format): CarmlNav from carml_envs, the standard meta-RL

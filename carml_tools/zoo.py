@@ -23,6 +23,7 @@ of envs affordable. Any other env, or one with an extra ``env_wrapper``, keeps r
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, cast
@@ -194,8 +195,61 @@ def _eval_env_gets_yaml_env_kwargs(manager_cls: type[ExperimentManager]) -> None
     manager_cls._preprocess_hyperparams = preprocess  # type: ignore[method-assign]  # the patch itself
 
 
+def _continue_exactly(manager_cls: type[ExperimentManager]) -> None:
+    """Make rl_zoo3's ``-i`` continue the checkpoint's run instead of starting a new one from its weights.
+
+    rl_zoo3 loads a trained agent with the command line's seed and the YAML's hyperparameters, then trains
+    ``n_timesteps`` more with ``num_timesteps`` reset: a new run that starts from the agent's weights
+    (``maml_warm``'s warm start). To continue a run, the zip's own hyperparameters and generators are kept
+    (no seed: MAML and ProMP zips carry Python's, numpy's, torch's and the env's) and it trains to the
+    recipe's budget with ``reset_num_timesteps=False``, so the YAML's ``StopAfterMetaIterations`` and
+    ``n_timesteps`` end it where the straight run ends. With a ``MetaCheckpointCallback`` zip (``--save-freq``
+    here) the continued run equals the straight one (``tests/test_zoo_resume.py``).
+    """
+    from rl_zoo3.utils import ALGOS
+
+    def load(self: Any, hyperparams: dict[str, Any], env: Any) -> Any:
+        del hyperparams  # the run's own, saved in its zip
+        print(f"Continuing the run of {self.trained_agent}")
+        return ALGOS[self.algo].load(
+            self.trained_agent, env=env, tensorboard_log=self.tensorboard_log, verbose=self.verbose,
+            device=self.device,
+        )  # fmt: skip
+
+    def learn(self: Any, model: Any) -> None:
+        remaining = self.n_timesteps - model.num_timesteps
+        if remaining <= 0:
+            raise ValueError(
+                f"{self.trained_agent} has stepped {model.num_timesteps} transitions, the recipe's whole "
+                f"budget of {self.n_timesteps}: nothing left to continue"
+            )
+        kwargs: dict[str, Any] = {"callback": self.callbacks} if self.callbacks else {}
+        if self.log_interval != -1:  # rl_zoo3's convention: -1 the default, below -1 no logging
+            kwargs["log_interval"] = self.log_interval if self.log_interval > -1 else None
+        with contextlib.suppress(KeyboardInterrupt):  # as rl_zoo3: the model is saved on an interrupt
+            model.learn(remaining, reset_num_timesteps=False, **kwargs)
+
+    manager_cls._load_pretrained_agent = load  # type: ignore[method-assign]
+    manager_cls.learn = learn  # type: ignore[assignment,method-assign]
+
+
+def _resume_argument(zoo_args: list[str]) -> list[str]:
+    """``--resume CKPT`` as rl_zoo3's ``-i CKPT``, checked; the arguments without it otherwise unchanged."""
+    i = zoo_args.index("--resume")
+    if i + 1 >= len(zoo_args) or not zoo_args[i + 1].endswith(".zip"):
+        raise ValueError(
+            "--resume needs a checkpoint zip: --resume logs/<exp>/<algo>/<env>_<n>/rl_model_N_steps.zip"
+        )
+    if {"-i", "--trained-agent"} & set(zoo_args):
+        raise ValueError(
+            "--resume continues a run; -i/--trained-agent starts a new one from an agent: give one"
+        )
+    return [*zoo_args[:i], *zoo_args[i + 2 :], "-i", zoo_args[i + 1]]
+
+
 def main(argv: Sequence[str] | None = None) -> None:
-    """Register MAML, then run rl_zoo3's ``train`` or ``enjoy`` on the remaining arguments."""
+    """Register MAML, then run rl_zoo3's ``train`` or ``enjoy`` on the remaining arguments (``train`` also
+    takes ``--resume CKPT``: continue that checkpoint's run to the recipe's budget)."""
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] not in SCRIPTS:
         got = args[0] if args else "nothing"
@@ -204,13 +258,20 @@ def main(argv: Sequence[str] | None = None) -> None:
         )
     script, zoo_args = args[0], args[1:]
     register_maml()
+    import rl_zoo3.exp_manager
     from rl_zoo3.enjoy import enjoy
     from rl_zoo3.exp_manager import ExperimentManager
     from rl_zoo3.train import train
 
+    from sb3_maml.callbacks import MetaCheckpointCallback
+
     if script == "train":
         ExperimentManager.default_vec_env_cls = staticmethod(auto_vec_env)  # type: ignore[assignment]
         _eval_env_gets_yaml_env_kwargs(ExperimentManager)
+        rl_zoo3.exp_manager.CheckpointCallback = MetaCheckpointCallback  # type: ignore[misc]  # --save-freq
+        if "--resume" in zoo_args:
+            zoo_args = _resume_argument(zoo_args)
+            _continue_exactly(ExperimentManager)
     sys.argv = [f"carml_tools.zoo {script}", *zoo_args]
     {"train": train, "enjoy": enjoy}[script]()
 

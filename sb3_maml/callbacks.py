@@ -1,4 +1,5 @@
-"""Callbacks for MAML runs (and any SB3 algorithm): a budget in meta-iterations, and per-episode returns.
+"""Callbacks for MAML runs (and any SB3 algorithm): a budget in meta-iterations, checkpoints between
+meta-iterations, and per-episode returns.
 
 The zoo YAMLs name them (``callback: sb3_maml.callbacks.StopAfterMetaIterations``), so stock rl_zoo3 and
 ``carml_tools.zoo`` both load them.
@@ -6,8 +7,12 @@ The zoo YAMLs name them (``callback: sb3_maml.callbacks.StopAfterMetaIterations`
 
 from __future__ import annotations
 
-from stable_baselines3.common.callbacks import BaseCallback
+from typing import Any
+
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.logger import TensorBoardOutputFormat
+
+from sb3_maml.meta_algorithm import MetaAlgorithm
 
 
 class EpisodeReturnLogger(BaseCallback):
@@ -47,7 +52,9 @@ class StopAfterMetaIterations(BaseCallback):
     rl_zoo3 budgets in ``n_timesteps``; a meta-iteration steps a varying number of transitions (episodes
     end early on collisions), so the MAML YAMLs give the timestep bound of 200 full-length iterations and
     this callback ends the run at the 200th. MAML calls ``on_rollout_start`` once per meta-iteration and
-    abandons an iteration whose ``on_step`` returns False, so only one vectorized step is wasted.
+    abandons an iteration whose ``on_step`` returns False, so only one vectorized step is wasted. On MAML
+    and ProMP the count is the model's ``meta_iterations_this_run`` (saved in its zip), so a run continued
+    from a checkpoint (``learn(..., reset_num_timesteps=False)``) stops where the straight one stops.
     """
 
     def __init__(self, max_meta_iterations: int, verbose: int = 0) -> None:
@@ -60,7 +67,40 @@ class StopAfterMetaIterations(BaseCallback):
         self.meta_iterations_started = 0
 
     def _on_rollout_start(self) -> None:
-        self.meta_iterations_started += 1
+        if isinstance(self.model, MetaAlgorithm):  # counted on the model, which a checkpoint carries
+            self.meta_iterations_started = self.model.meta_iterations_this_run + 1
+        else:
+            self.meta_iterations_started += 1
 
     def _on_step(self) -> bool:
         return self.meta_iterations_started <= self.max_meta_iterations
+
+
+class MetaCheckpointCallback(CheckpointCallback):
+    """SB3's ``CheckpointCallback`` that saves MAML and ProMP only between meta-iterations.
+
+    A checkpoint written during a meta-iteration's sampling counts that iteration's transitions without its
+    step, so a run continued from it would not equal the straight run. Here a save that falls due during a
+    meta-iteration is written at the start of the next one (``on_rollout_start``: the previous outer step
+    and its logs are done), named by the transitions counted then; any other algorithm saves as SB3's does.
+    ``carml_tools.zoo train`` gives it to rl_zoo3 for ``--save-freq``, and ``--resume`` continues from one
+    of its zips exactly (docs/guide/rl_zoo.md).
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._save_due = False
+
+    def _on_step(self) -> bool:
+        if not isinstance(self.model, MetaAlgorithm):
+            return super()._on_step()
+        self._save_due = self._save_due or self.n_calls % self.save_freq == 0
+        return True
+
+    def _on_rollout_start(self) -> None:
+        if self._save_due:
+            self._save_due = False
+            path = self._checkpoint_path(extension="zip")
+            self.model.save(path)
+            if self.verbose >= 2:
+                print(f"Saving model checkpoint to {path}")

@@ -315,6 +315,8 @@ class MetaAlgorithm(SavingMixin, MetaSamplingMixin):
             )
             if resets:
                 self._seed_reset_pending = None
+            if reset_num_timesteps:  # a new run; continuing one keeps counting (its zip saves the start)
+                self._run_start_iteration = self._n_updates
             self._restore_rng_state()  # after _setup_learn's reset, which draws from the env's generators
             callback.on_training_start(locals(), globals())
             while self.num_timesteps < total_timesteps and (
@@ -331,6 +333,12 @@ class MetaAlgorithm(SavingMixin, MetaSamplingMixin):
                     self.logger.dump(step=self.num_timesteps)
             callback.on_training_end()
         return self
+
+    @property
+    def meta_iterations_this_run(self) -> int:
+        """Meta-iterations since ``learn`` last reset ``num_timesteps`` (a run continued from a checkpoint
+        with ``reset_num_timesteps=False`` counts on): what ``StopAfterMetaIterations`` budgets."""
+        return self._n_updates - getattr(self, "_run_start_iteration", 0)
 
     def adapt(
         self,
