@@ -109,14 +109,25 @@ def test_other_envs_keep_rl_zoo3s_default():
     assert isinstance(venv, DummyVecEnv) and venv.num_envs == 2
 
 
-def test_stop_after_meta_iterations_counts_rollouts():
+def test_stop_after_meta_iterations_counts_the_runs_iterations_on_the_model():
+    model = MAML("MlpPolicy", Navigation2DVecEnv(2), meta_batch_size=1, fast_batch_size=2)
+    model._run_start_iteration = model._n_updates = 5  # as learn() sets it when a run starts
+
+    def verdicts(callback: StopAfterMetaIterations, n: int) -> list[bool]:
+        out = []
+        for _ in range(n):
+            callback.on_rollout_start()
+            out.append(callback.on_step())
+            model._n_updates += 1  # the meta-iteration's step
+        return out
+
     callback = StopAfterMetaIterations(max_meta_iterations=2)
-    callback.init_callback(MAML("MlpPolicy", Navigation2DVecEnv(2), meta_batch_size=1, fast_batch_size=2))
-    verdicts = []
-    for _ in range(3):
-        callback.on_rollout_start()
-        verdicts.append(callback.on_step())
-    assert verdicts == [True, True, False]
+    callback.init_callback(model)
+    assert verdicts(callback, 3) == [True, True, False]
+    model._n_updates = 6  # a run continued from its checkpoint after 1 iteration: a fresh callback
+    callback = StopAfterMetaIterations(max_meta_iterations=2)
+    callback.init_callback(model)
+    assert verdicts(callback, 2) == [True, False]
     with pytest.raises(ValueError, match=">= 1"):
         StopAfterMetaIterations(0)
     with pytest.raises(TypeError, match="int"):
