@@ -18,7 +18,11 @@ from carml_tools.evaluate import cluster_interval, main, wilson_interval
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 # Each env's shipped agents and the documented table their rows are in (docs/<table>.csv, <table>_tasks.csv).
-TABLES = {"CarmlNav-v0": "evaluation", "CarmlNavHiddenGoal-v0": "evaluation_hidden_goal"}
+TABLES = {
+    "CarmlNav-v0": "evaluation",
+    "CarmlNavHiddenGoal-v0": "evaluation_hidden_goal",
+    "CarmlNavDynamics-v0": "evaluation_dynamics",
+}
 
 
 def shipped(env_id: str) -> list[str]:
