@@ -267,43 +267,25 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
     assert 0 < model.num_timesteps <= 2 * 2 * gym.spec(env_id).max_episode_steps + 2
 
 
-# The hidden-task families' recipes (issue 18): blind and oracle PPO on each family, MAML and RL² on the
-# hidden goal: (env id, the observation the agent sees, rl_zoo3's algo, a tiny budget's flags).
+# The hidden-task families' recipes (issue 18): blind and oracle PPO, MAML and RL² on each family, ProMP and
+# pretrained on the hidden goal: (env id, the observation the agent sees, rl_zoo3's algo, tiny flags).
 STOP_AFTER_ONE = "callback:[{'sb3_maml.callbacks.StopAfterMetaIterations':{'max_meta_iterations':1}}]"
 PPO_TINY = ["-n", "1200", "--hyperparams", "n_envs:8", "n_steps:150", "batch_size:300"]
+META_TINY = [
+    "-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2", STOP_AFTER_ONE,
+]  # fmt: skip
+RL2_TINY = ["-n", "256", "--hyperparams", "n_envs:4", "n_steps:32", "batch_size:64", "n_epochs:1"]
 FAMILY_RECIPES = {
     "ppo_hidden_goal": ("CarmlNavHiddenGoal-v0", 135, "ppo", PPO_TINY),
     "ppo_hidden_goal_oracle": ("CarmlNavHiddenGoal-v0", 138, "ppo", PPO_TINY),
     "ppo_dynamics": ("CarmlNavDynamics-v0", 135, "ppo", PPO_TINY),
     "ppo_dynamics_oracle": ("CarmlNavDynamics-v0", 138, "ppo", PPO_TINY),
-    "maml_hidden_goal": (
-        "CarmlNavHiddenGoal-v0", 135, "maml",
-        ["-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2",
-         STOP_AFTER_ONE],
-    ),
-    "promp_hidden_goal": (
-        "CarmlNavHiddenGoal-v0", 135, "promp",
-        ["-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2",
-         STOP_AFTER_ONE],
-    ),
-    "pretrained_hidden_goal": (
-        "CarmlNavHiddenGoal-v0", 135, "pretrained",
-        ["-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2",
-         STOP_AFTER_ONE],
-    ),
-    "ppo_lstm_hidden_goal": (
-        "CarmlNavHiddenGoal-v0", 135 + 2 + 2, "ppo_lstm",
-        ["-n", "256", "--hyperparams", "n_envs:4", "n_steps:32", "batch_size:64", "n_epochs:1"],
-    ),
-    "maml_dynamics": (
-        "CarmlNavDynamics-v0", 135, "maml",
-        ["-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2",
-         STOP_AFTER_ONE],
-    ),
-    "ppo_lstm_dynamics": (
-        "CarmlNavDynamics-v0", 135 + 2 + 2, "ppo_lstm",
-        ["-n", "256", "--hyperparams", "n_envs:4", "n_steps:32", "batch_size:64", "n_epochs:1"],
-    ),
+    "maml_hidden_goal": ("CarmlNavHiddenGoal-v0", 135, "maml", META_TINY),
+    "promp_hidden_goal": ("CarmlNavHiddenGoal-v0", 135, "promp", META_TINY),
+    "pretrained_hidden_goal": ("CarmlNavHiddenGoal-v0", 135, "pretrained", META_TINY),
+    "ppo_lstm_hidden_goal": ("CarmlNavHiddenGoal-v0", 135 + 2 + 2, "ppo_lstm", RL2_TINY),
+    "maml_dynamics": ("CarmlNavDynamics-v0", 135, "maml", META_TINY),
+    "ppo_lstm_dynamics": ("CarmlNavDynamics-v0", 135 + 2 + 2, "ppo_lstm", RL2_TINY),
 }  # fmt: skip
 
 
