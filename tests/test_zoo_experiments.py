@@ -267,8 +267,8 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
     assert 0 < model.num_timesteps <= 2 * 2 * gym.spec(env_id).max_episode_steps + 2
 
 
-# The hidden-task families' recipes (issue 18): blind and oracle PPO, MAML and RL² on each family, ProMP and
-# pretrained on the hidden goal: (env id, the observation the agent sees, rl_zoo3's algo, tiny flags).
+# The hidden-task families' recipes (issue 18): blind and oracle PPO, MAML, pretrained and RL² on each
+# family, Meta-SGD on the dynamics, ProMP on the hidden goal: (env id, the observation the agent sees, rl_zoo3's algo, tiny flags).
 STOP_AFTER_ONE = "callback:[{'sb3_maml.callbacks.StopAfterMetaIterations':{'max_meta_iterations':1}}]"
 PPO_TINY = ["-n", "1200", "--hyperparams", "n_envs:8", "n_steps:150", "batch_size:300"]
 META_TINY = [
@@ -285,6 +285,8 @@ FAMILY_RECIPES = {
     "pretrained_hidden_goal": ("CarmlNavHiddenGoal-v0", 135, "pretrained", META_TINY),
     "ppo_lstm_hidden_goal": ("CarmlNavHiddenGoal-v0", 135 + 2 + 2, "ppo_lstm", RL2_TINY),
     "maml_dynamics": ("CarmlNavDynamics-v0", 135, "maml", META_TINY),
+    "maml_dynamics_metasgd": ("CarmlNavDynamics-v0", 135, "maml", META_TINY),
+    "pretrained_dynamics": ("CarmlNavDynamics-v0", 135, "pretrained", META_TINY),
     "ppo_lstm_dynamics": ("CarmlNavDynamics-v0", 135 + 2 + 2, "ppo_lstm", RL2_TINY),
 }  # fmt: skip
 
