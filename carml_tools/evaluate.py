@@ -656,13 +656,14 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
         rows += evaluate_model(model, algo, str(model_path), tasks, env_kwargs, args)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    # Appended, not with_suffix: a dotted stem such as results/lr0.05 must not lose its ".05".
+    md, csv, tasks_csv = (out.with_name(out.name + end) for end in (".md", ".csv", "_tasks.csv"))
     table = markdown_table(rows)
-    out.with_suffix(".md").write_text(table)
-    write_csv(rows, out.with_suffix(".csv"))
-    tasks_csv = out.with_name(out.name + "_tasks.csv")
+    md.write_text(table)
+    write_csv(rows, csv)
     write_task_csv(rows, tasks_csv)
     sys.stdout.write(table)
-    print(f"wrote {out.with_suffix('.md')}, {out.with_suffix('.csv')} and {tasks_csv}")
+    print(f"wrote {md}, {csv} and {tasks_csv}")
     return rows
 
 

@@ -186,6 +186,7 @@ def test_cli_td3_table_is_reproducible(models, tmp_path):
         "goal_bonus:0.0",
     ]
     first = main([*argv, "--out", str(tmp_path / "a")])
-    second = main([*argv, "--out", str(tmp_path / "b")])
-    assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()
+    second = main([*argv, "--out", str(tmp_path / "b.05")])  # a dotted name keeps its dot
+    assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.05.csv").read_text()
+    assert (tmp_path / "a.md").read_text() == (tmp_path / "b.05.md").read_text()
     assert first[0].n_tasks == 5 and np.isfinite(second[0].mean_return).all()
