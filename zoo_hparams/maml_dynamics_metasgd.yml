@@ -1,8 +1,9 @@
 # Meta-SGD (Li et al. 2017) on CarmlNavDynamics-v0: maml_dynamics.yml's settings with one learned inner step
 # size per actor parameter (starting at fast_lr 0.05, one Adam step of 0.01 on their logarithms after each
 # TRPO step, the setting that halved the meta-iterations to the plateau on CarmlNav-v0: docs/misc/results.md).
-# The lever for issue 18's targets on this family: the fixed step of maml_dynamics.yml buys 5-6 points of
-# success per inner step. make reproduce EXP=maml_dynamics_metasgd
+# The lever tried for issue 18's targets on this family (the fixed step of maml_dynamics.yml buys 5-6 points
+# of success per inner step). Measured, it did worse: 1.0 -> 2.8 % after one step against maml_dynamics.yml's
+# 1.0 -> 7.0 % (docs/misc/hidden_tasks.md), so it is not shipped. make reproduce EXP=maml_dynamics_metasgd
 CarmlNavDynamics-v0:
   n_timesteps: !!float 3.6e7
   policy: "MlpPolicy"
@@ -30,6 +31,3 @@ CarmlNavDynamics-v0:
     normalize_obs: true
     relative_goal: true
     collision_penalty: 100.0
-# What make reads of this recipe (rl_zoo3 reads only the env's key): where make ship puts the run.
-recipe:
-  ship: maml/CarmlNavDynamics-v0_2
