@@ -210,15 +210,19 @@ def make_eval_env(n_envs: int, env_kwargs: dict[str, Any], seed: int) -> CarmlNa
     return venv
 
 
-def held_out_tasks(n_tasks: int, env_kwargs: dict[str, Any], seed: int) -> list[Any]:
-    """The held-out test tasks: ``sample_tasks(n, split="test")`` after ``reset(seed=seed)``."""
+def held_out_tasks(n_tasks: int, env_kwargs: dict[str, Any], seed: int, split: str = "test") -> list[Any]:
+    """The held-out test tasks: ``sample_tasks(n, split="test")`` after ``reset(seed=seed)``.
+
+    ``split="train"`` draws training tasks instead, for probing a setting (a test-time step size, say)
+    without looking at the test split.
+    """
     import carml_envs  # noqa: F401  (registers CarmlNav-v0)
 
     if n_tasks < 1:
         raise ValueError(f"n_tasks must be >= 1, got {n_tasks}")
     env = gym.make(ENV_ID, **env_kwargs)
     env.reset(seed=seed)
-    tasks = cast("CarmlNavEnv", env.unwrapped).sample_tasks(n_tasks, split="test")
+    tasks = cast("CarmlNavEnv", env.unwrapped).sample_tasks(n_tasks, split=split)
     env.close()
     return list(tasks)
 
@@ -605,6 +609,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE")
     parser.add_argument("--seed", type=int, default=0, help="seed of the test tasks and the rollouts")
     parser.add_argument(
+        "--split",
+        choices=["test", "train"],
+        default="test",
+        help="the task split scored: test (held out, default) or train, to probe a setting such as "
+        "--fast-lr without tuning on the test tasks",
+    )
+    parser.add_argument(
         "--threads", type=int, default=1, help="torch threads (1, as MAML trains: same figures everywhere)"
     )
     parser.add_argument(
@@ -651,7 +662,7 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
         tqdm.write(f"evaluating {model_path} on {args.n_tasks} held-out tasks", file=sys.stderr)
         algo = detect_algo(model_path) if args.algo == "auto" else args.algo
         env_kwargs = {**saved_env_kwargs(model_path), **parse_kwargs(args.env_kwargs)}
-        tasks = held_out_tasks(args.n_tasks, env_kwargs, args.seed)
+        tasks = held_out_tasks(args.n_tasks, env_kwargs, args.seed, args.split)
         model = load_model(model_path, algo)
         rows += evaluate_model(model, algo, str(model_path), tasks, env_kwargs, args)
     out = Path(args.out)

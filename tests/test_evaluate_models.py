@@ -76,6 +76,7 @@ def test_held_out_tasks_are_the_test_split_and_reproducible():
     env.reset(seed=5)
     train = env.unwrapped.sample_tasks(4, split="train")
     assert [t.goal for t in a] != [t.goal for t in train]
+    assert [t.goal for t in held_out_tasks(4, ENV_KWARGS, seed=5, split="train")] == [t.goal for t in train]
     with pytest.raises(ValueError, match="n_tasks"):
         held_out_tasks(0, ENV_KWARGS, seed=0)
 
