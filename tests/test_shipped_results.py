@@ -3,7 +3,9 @@ gives ``docs/evaluation_tasks.csv``'s per-layout outcomes for every row that inv
 RL², the MAML meta-policies), and after adaptation per-layout rates consistent with the documented ones (the
 adapted policies depend on sampled episodes, so only intervals can be checked: the first layouts' Wilson
 interval over this run's draws against the same layouts' documented draws, since their rate need not be the
-whole row's)."""
+whole row's). An agent whose deterministic closed loop is chaotic in the float rounding
+(``ROUNDING_CHAOTIC``, measured) is compared by intervals in every row, since on another CPU its layouts'
+outcomes are another draw."""
 
 from __future__ import annotations
 
@@ -38,6 +40,14 @@ N_TASKS = 3  # the first layouts of the documented 100 (sample_tasks draws them 
 # docs, TD3 on a batch of 3 layouts instead of 100 moved layout 0's return by 0.17 % (264.29 for 264.73;
 # every other layout and agent by < 1e-7 relative), with the same outcome. 1 % bounds that.
 RETURN_RTOL = 1e-2
+# Agents whose deterministic closed loop is chaotic in the float rounding, so that even their unadapted row
+# is one draw over rounding paths, compared like an adapted row (intervals) and not layout by layout.
+# Measured on the 100 documented layouts between MKL's default path and MKL_CBWR=COMPATIBLE (AMD EPYC):
+ROUNDING_CHAOTIC = {
+    # 2 of 100 outcomes changed (success 9.0 -> 8.0 %) and 59 returns moved by more than 1 %, where the
+    # MAML meta-policy of the same family moved none (every return within 3e-5 relative).
+    "trained_agents/pretrained/CarmlNavHiddenGoal-v0_1/CarmlNavHiddenGoal-v0.zip",
+}
 
 
 def _read(path: Path) -> list[dict[str, str]]:
@@ -68,6 +78,10 @@ def test_every_shipped_agent_has_documented_rows(env_id):
         )
 
 
+def test_rounding_chaotic_agents_are_shipped():
+    assert {model for model, _ in SHIPPED} >= ROUNDING_CHAOTIC
+
+
 @pytest.mark.stored_data
 @pytest.mark.parametrize(("model", "table"), SHIPPED)
 def test_a_shipped_agents_documented_rows_regenerate(model, table, tmp_path, monkeypatch):
@@ -85,13 +99,13 @@ def test_a_shipped_agents_documented_rows_regenerate(model, table, tmp_path, mon
         th.set_num_threads(threads)
     assert sorted(r.adaptation_steps for r in rows) == sorted(documented)
     for row in rows:
-        if row.n_draws == 1:  # no sampled data: the documented layouts' outcomes, exactly
+        if row.n_draws == 1 and model not in ROUNDING_CHAOTIC:  # the documented layouts' outcomes, exactly
             stored = [t for t in per_task if t["adaptation_steps"] == row.adaptation_steps][:N_TASKS]
             for record, saved in zip(row.per_task, stored, strict=True):
                 assert record.task == int(saved["task"])
                 assert record.counts == {o: int(saved[o]) for o in record.counts}, (model, record.task)
                 assert record.mean_return == pytest.approx(float(saved["mean_return"]), rel=RETURN_RTOL)
-        else:  # adapted on sampled episodes: the same layouts' rate consistent with their documented one
+        else:  # adapted on sampled episodes, or chaotic: the layouts' rate consistent with the documented one
             stored = [t for t in per_task if t["adaptation_steps"] == row.adaptation_steps][:N_TASKS]
             assert [r.task for r in row.per_task] == [int(t["task"]) for t in stored]
             for outcome in ("success", "collision"):
