@@ -19,6 +19,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from sb3_maml.evaluation import OUTCOMES
+
 ROOT = Path(__file__).resolve().parents[1]
 PATHS = {"default": {}, "compatible": {"MKL_CBWR": "COMPATIBLE"}}
 RETURN_RTOL = 1e-2  # tests/test_shipped_results.py's tolerance
@@ -45,18 +47,12 @@ def main() -> None:
     print("model | success % default / compatible | layouts with another outcome | returns moved > 1 %")
     with tempfile.TemporaryDirectory() as tmp:
         for model in args.models:
-            rows = {
-                name: per_layout(model, args.n_tasks, Path(tmp) / name, env) for name, env in PATHS.items()
-            }
-            a, b = rows["default"], rows["compatible"]
-            outcomes = ("success", "collision", "timeout")
-            flips = sum(any(x[o] != y[o] for o in outcomes) for x, y in zip(a, b, strict=True))
-            moved = sum(
-                abs(float(x["mean_return"]) - float(y["mean_return"]))
-                > RETURN_RTOL * abs(float(x["mean_return"]))
-                for x, y in zip(a, b, strict=True)
-            )
-            rates = [100 * sum(int(r["success"]) for r in r_) / len(r_) for r_ in (a, b)]
+            a, b = (per_layout(model, args.n_tasks, Path(tmp) / name, env) for name, env in PATHS.items())
+            pairs = list(zip(a, b, strict=True))
+            flips = sum(any(x[o] != y[o] for o in OUTCOMES) for x, y in pairs)
+            returns = [(float(x["mean_return"]), float(y["mean_return"])) for x, y in pairs]
+            moved = sum(abs(x - y) > RETURN_RTOL * abs(x) for x, y in returns)
+            rates = [100 * sum(int(r["success"]) for r in rows) / len(rows) for rows in (a, b)]
             print(f"{model} | {rates[0]:.1f} / {rates[1]:.1f} | {flips} of {len(a)} | {moved} of {len(a)}")
 
 

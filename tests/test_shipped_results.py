@@ -44,8 +44,9 @@ RETURN_RTOL = 1e-2
 # is one draw over rounding paths, compared like an adapted row (intervals) and not layout by layout.
 # Measured on the 100 documented layouts between MKL's default path and MKL_CBWR=COMPATIBLE (AMD EPYC):
 ROUNDING_CHAOTIC = {
-    # 2 of 100 outcomes changed (success 9.0 -> 8.0 %) and 59 returns moved by more than 1 %, where the
-    # MAML meta-policy of the same family moved none (every return within 3e-5 relative).
+    # 2 of 100 outcomes changed (success 9.0 -> 8.0 %) and 59 returns moved by more than 1 %, where every
+    # other shipped agent changed at most 2 outcomes and moved at most 7 returns
+    # (python benchmarks/rounding_stability.py trained_agents/*/*/*.zip).
     "trained_agents/pretrained/CarmlNavHiddenGoal-v0_1/CarmlNavHiddenGoal-v0.zip",
 }
 
