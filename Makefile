@@ -106,7 +106,8 @@ figures: $(STAMP)
 	$(PY) -m carml_tools.figures --runs runs --out docs/figures $(if $(MODELS),--model $(MODELS))
 
 # Copy the latest run of EXP (its final zip, for off-policy algorithms without the critics' weights, see
-# carml_tools.zoo.strip_for_acting; rl_zoo3's config.yml / args.yml; no logs) to the recipe's
+# carml_tools.zoo.strip_for_acting; rl_zoo3's config.yml / args.yml; its latest TensorBoard run's training
+# success as curve.csv, which carml_tools.figures --compare draws; no logs) to the recipe's
 # `ship:` folder under trained_agents/, the layout `enjoy -f trained_agents --exp-id N` reads. Only recipes
 # that declare one ship; the copy is built beside the folder and moved in, so a failure keeps the old one.
 SHIP_DIR = trained_agents/$(call recipe_key,ship)
@@ -117,6 +118,9 @@ ship: check-exp
 	tmp=$(SHIP_DIR).new && rm -rf $$tmp && mkdir -p $$tmp/$(EXP_ENV) && \
 	$(PY) -c "from carml_tools.zoo import strip_for_acting; strip_for_acting('$(EXP_ALGO)', '$$run/$(EXP_ENV).zip', '$$tmp/$(EXP_ENV).zip')" && \
 	cp $$run/$(EXP_ENV)/config.yml $$run/$(EXP_ENV)/args.yml $$tmp/$(EXP_ENV)/ && \
+	tb=$$(ls -d runs/$(EXP)/$(EXP_ENV)/*_* 2>/dev/null | sort -V | tail -n 1) && \
+	if test -n "$$tb"; then $(PY) -m carml_tools.figures --export-curve $$tb $$tmp/$(EXP_ENV)/curve.csv; \
+	else echo "no TensorBoard run under runs/$(EXP)/$(EXP_ENV)/: shipped without curve.csv"; fi && \
 	rm -rf $(SHIP_DIR) && mv $$tmp $(SHIP_DIR) && echo "shipped $$run -> $(SHIP_DIR)"
 
 # The documentation site (Sphinx + MyST, docs/), offline, warnings as errors: a broken page or reference fails.

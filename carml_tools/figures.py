@@ -7,6 +7,10 @@ gives every episode's return (``episode/return``, written by ``sb3_maml.callback
 which the TD3 YAMLs enable) with its running mean over the last 100 episodes, the paper's Figures for
 TD3-1..3; a run without it falls back to SB3's ``rollout/ep_rew_mean`` against timesteps.
 
+``--compare`` draws several runs' training success against transitions and wall time; a run is a
+TensorBoard folder or the ``curve.csv`` that ``--export-curve`` (called by ``make ship``) writes beside a
+shipped agent, so a shipped row can be redrawn after its TensorBoard logs are gone.
+
 For each ``--model`` zip: the robot's paths on a few held-out test layouts (obstacles, start, goal, path;
 MAML after one adaptation step) and, unless ``--no-gif``, one episode as a GIF through carml_envs' renderer.
 """
@@ -14,6 +18,7 @@ MAML after one adaptation step) and, unless ``--no-gif``, one episode as a GIF t
 from __future__ import annotations
 
 import argparse
+import csv
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, cast
@@ -145,22 +150,65 @@ def run_summary(label: str, steps: np.ndarray, success: np.ndarray, seconds: np.
     )
 
 
+CURVE_FILE = "curve.csv"  # what make ship writes beside a shipped zip: its run's training success
+CURVE_COLUMNS = ("transitions", "seconds")
+
+
+def success_curve(run: str | Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
+    """(tag, transitions, seconds since the run's first event, training success rate) of a TensorBoard run
+    folder, or of a curve CSV ``export_curve`` wrote from one: so a shipped agent's curve can be drawn
+    without the TensorBoard logs, which stay on the machine that trained it."""
+    path = Path(run)
+    if path.is_file():
+        return read_curve(path)
+    wall: Scalars = {}
+    scalars = read_scalars(path, wall)
+    tag = next((t for t in SUCCESS_TAGS if t in scalars), None)
+    if tag is None:
+        raise ValueError(f"{run}: no success scalars; need one of {SUCCESS_TAGS}")
+    steps, values = scalars[tag]
+    return tag, steps, wall[tag][1], values
+
+
+def export_curve(run_dir: str | Path, out_csv: str | Path) -> Path:
+    """Write a TensorBoard run's ``success_curve`` as CSV: transitions, seconds, then the success tag."""
+    tag, steps, seconds, values = success_curve(run_dir)
+    out = Path(out_csv)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with out.open("w", newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow([*CURVE_COLUMNS, tag])
+        for step, second, value in zip(steps.tolist(), seconds.tolist(), values.tolist(), strict=True):
+            writer.writerow([int(step), f"{second:.3f}", f"{value:.6g}"])  # TensorBoard stores float32
+    return out
+
+
+def read_curve(path: str | Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
+    """The ``success_curve`` stored by ``export_curve``."""
+    with Path(path).open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows or len(rows[0]) != 3 or tuple(rows[0][:2]) != CURVE_COLUMNS or rows[0][2] not in SUCCESS_TAGS:
+        expected = f"{', '.join(CURVE_COLUMNS)}, one of {SUCCESS_TAGS}"
+        raise ValueError(f"{path}: not a curve CSV (its header must be {expected})")
+    data = np.array(rows[1:], dtype=np.float64).reshape(-1, 3)
+    return rows[0][2], data[:, 0], data[:, 1], data[:, 2]
+
+
 def compare_runs(runs: dict[str, str | Path], out_png: Path) -> Path:
     """One figure, two panels: each run's training success rate against env transitions and against
     wall-clock hours (MAML: its post-adaptation episodes, ``meta/success_after``; SB3 algorithms: the
-    rate over the last 100 episodes, ``rollout/success_rate``), and print each run's ``run_summary``."""
+    rate over the last 100 episodes, ``rollout/success_rate``), and print each run's ``run_summary``.
+    A run is a TensorBoard folder or a shipped agent's curve CSV (``success_curve``)."""
     fig, (by_steps, by_time) = plt.subplots(1, 2, figsize=(11, 3.8), dpi=100, sharey=True)
-    for label, run in runs.items():
-        wall: Scalars = {}
-        scalars = read_scalars(run, wall)
-        tag = next((t for t in SUCCESS_TAGS if t in scalars), None)
-        if tag is None:
-            plt.close(fig)
-            raise ValueError(f"{run}: no success scalars; need one of {SUCCESS_TAGS}")
-        steps, values = scalars[tag]
+    try:
+        curves = {label: success_curve(run) for label, run in runs.items()}
+    except ValueError:
+        plt.close(fig)
+        raise
+    for label, (_, steps, seconds, values) in curves.items():
         by_steps.plot(steps, values, lw=1.2, label=label)
-        by_time.plot(wall[tag][1] / 3600, values, lw=1.2, label=label)
-        print(run_summary(label, steps, values, wall[tag][1]))
+        by_time.plot(seconds / 3600, values, lw=1.2, label=label)
+        print(run_summary(label, steps, values, seconds))
     by_steps.set_xscale("log")  # off-policy TD3 uses ~100x fewer transitions than the on-policy methods
     by_steps.set_xlabel("env transitions (as each algorithm counts them; log scale)")
     by_time.set_xlabel("wall-clock hours")
@@ -382,8 +430,15 @@ def build_parser() -> argparse.ArgumentParser:
         "--compare",
         nargs="+",
         default=[],
-        metavar="LABEL=RUN_DIR",
-        help="TensorBoard run folders drawn together in OUT/NAME.png (success vs transitions and time)",
+        metavar="LABEL=RUN",
+        help="runs drawn together in OUT/NAME.png (success vs transitions and time): TensorBoard run "
+        f"folders or shipped agents' {CURVE_FILE}",
+    )
+    parser.add_argument(
+        "--export-curve",
+        nargs=2,
+        metavar=("RUN_DIR", "CSV"),
+        help="write a TensorBoard run's training success curve to CSV (make ship does, beside the zip)",
     )
     parser.add_argument("--compare-name", default="comparison", help="NAME of the --compare figure")
     return parser
@@ -397,11 +452,13 @@ def main(argv: Sequence[str] | None = None) -> list[Path]:
     pairs = [item.partition("=") for item in args.compare]
     compare = {label: run for label, eq, run in pairs if eq and label and run}
     if len(compare) != len(args.compare):
-        raise ValueError(f"--compare takes LABEL=RUN_DIR items with distinct labels, got {args.compare}")
+        raise ValueError(f"--compare takes LABEL=RUN items with distinct labels, got {args.compare}")
     written = []
+    if args.export_curve:
+        written.append(export_curve(*args.export_curve))
     if compare:
         written.append(compare_runs(compare, out / f"{args.compare_name}.png"))
-    if (Path(args.runs).is_dir() or not args.model) and not compare:
+    if (Path(args.runs).is_dir() or not args.model) and not compare and not args.export_curve:
         written += learning_curves(args.runs, out)
     for model_path in args.model:
         stem = model_stem(model_path)

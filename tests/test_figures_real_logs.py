@@ -11,10 +11,12 @@ from stable_baselines3 import TD3
 from carml_tools.figures import (
     GIF_PX,
     adaptation_episodes,
+    export_curve,
     main,
     model_episodes,
     model_stem,
     plot_learning_curve,
+    read_curve,
     read_scalars,
     run_name,
     running_mean,
@@ -169,8 +171,37 @@ def test_comparison_figure_plots_success_against_transitions_and_wall_time(runs,
     printed = capsys.readouterr().out
     end = running_mean(scalars["meta/success_after"][1], 1)[-1]  # 2 points: a window of 1
     assert f"MAML: {steps[-1]:.3g} transitions" in printed and f"end {end:.2f}" in printed
-    with pytest.raises(ValueError, match="LABEL=RUN_DIR"):
+    with pytest.raises(ValueError, match="LABEL=RUN"):
         main(["--out", str(tmp_path), "--compare", str(td3_run)])
+
+
+def test_an_exported_curve_draws_as_its_tensorboard_run(runs, tmp_path, capsys):
+    """make ship's curve.csv holds the run's success per iteration with its transitions and seconds, and
+    --compare draws and summarises it as it does the TensorBoard folder it came from."""
+    (maml_run,) = (runs[0] / "runs" / "maml_exp3" / "CarmlNav-v0").iterdir()
+    wall: dict = {}
+    steps, values = read_scalars(maml_run, wall)["meta/success_after"]
+    (written,) = main(["--out", str(tmp_path), "--export-curve", str(maml_run), str(tmp_path / "c.csv")])
+    tag, csv_steps, csv_seconds, csv_values = read_curve(written)
+    assert tag == "meta/success_after" and csv_steps.size == 2
+    np.testing.assert_array_equal(csv_steps, steps)
+    np.testing.assert_allclose(csv_seconds, wall["meta/success_after"][1], atol=5e-4)
+    np.testing.assert_allclose(csv_values, values, rtol=1e-5)
+    capsys.readouterr()
+    main(["--out", str(tmp_path), "--compare", f"MAML={maml_run}", f"shipped={written}"])
+    from_tb, from_csv = capsys.readouterr().out.splitlines()[:2]
+    assert from_tb.removeprefix("MAML") == from_csv.removeprefix("shipped")
+
+
+def test_a_curve_csv_of_another_shape_is_refused(tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("step,value\n1,0.5\n")
+    with pytest.raises(ValueError, match="not a curve CSV"):
+        read_curve(bad)
+    (tmp_path / "no_events").mkdir()
+    with pytest.raises(ValueError, match="no success scalars"):
+        export_curve(tmp_path / "no_events", tmp_path / "none.csv")
+    assert not (tmp_path / "none.csv").exists()
 
 
 def test_model_stems_name_the_experiment_or_the_shipped_algorithm():

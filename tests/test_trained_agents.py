@@ -7,7 +7,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from carml_tools.figures import CURVE_FILE, read_curve
 
 ROOT = Path(__file__).resolve().parents[1]
 AGENTS = ROOT / "trained_agents"
@@ -93,3 +96,20 @@ def test_a_family_agent_has_rl_zoo3s_layout_and_enjoys_in_a_fresh_process(algo, 
     out = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     assert f"Loading {run / f'{env_id}.zip'}" in out.stdout
+
+
+CURVES = sorted(AGENTS.glob(f"*/CarmlNav*-v0_*/CarmlNav*-v0/{CURVE_FILE}"))
+
+
+def test_some_family_agents_ship_their_training_curve():
+    """make ship exports it; the agents shipped before it did have none (their TensorBoard logs are gone)."""
+    assert {p.parents[2].name for p in CURVES} >= {"pretrained", "promp"}
+
+
+@pytest.mark.parametrize("curve", CURVES, ids=lambda p: "/".join(p.parts[-4:-2]))
+def test_a_shipped_curve_is_a_training_run_of_its_algorithm(curve):
+    tag, steps, seconds, success = read_curve(curve)
+    on_policy_meta = curve.parents[2].name in {"maml", "pretrained", "promp"}
+    assert tag == ("meta/success_after" if on_policy_meta else "rollout/success_rate")
+    assert steps.size > 1 and np.all(np.diff(steps) > 0) and np.all(np.diff(seconds) >= 0)
+    assert np.all((success >= 0) & (success <= 1))

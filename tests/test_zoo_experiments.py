@@ -268,7 +268,7 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
 
 
 # The hidden-task families' recipes (issue 18): blind and oracle PPO, MAML, pretrained and RL² on each
-# family, Meta-SGD on the dynamics, ProMP on both: (env id, the observation the agent sees,
+# family, Meta-SGD and two inner steps on the dynamics, ProMP on both: (env id, the observation the agent sees,
 # rl_zoo3's algo, tiny flags).
 STOP_AFTER_ONE = "callback:[{'sb3_maml.callbacks.StopAfterMetaIterations':{'max_meta_iterations':1}}]"
 PPO_TINY = ["-n", "1200", "--hyperparams", "n_envs:8", "n_steps:150", "batch_size:300"]
@@ -287,6 +287,7 @@ FAMILY_RECIPES = {
     "ppo_lstm_hidden_goal": ("CarmlNavHiddenGoal-v0", 135 + 2 + 2, "ppo_lstm", RL2_TINY),
     "maml_dynamics": ("CarmlNavDynamics-v0", 135, "maml", META_TINY),
     "maml_dynamics_metasgd": ("CarmlNavDynamics-v0", 135, "maml", META_TINY),
+    "maml_dynamics_2step": ("CarmlNavDynamics-v0", 135, "maml", META_TINY),
     "pretrained_dynamics": ("CarmlNavDynamics-v0", 135, "pretrained", META_TINY),
     "promp_dynamics": ("CarmlNavDynamics-v0", 135, "promp", META_TINY),
     "ppo_lstm_dynamics": ("CarmlNavDynamics-v0", 135 + 2 + 2, "ppo_lstm", RL2_TINY),
