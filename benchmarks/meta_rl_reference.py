@@ -1,13 +1,17 @@
-"""MAML on a standard meta-RL benchmark of ``sb3_maml.envs`` at a zoo recipe's settings, for a budget that
-fits, then adaptation on held-out tasks: the figures docs/guide/meta_rl_benchmarks.md sets beside the papers'.
+"""MAML or ProMP on a standard meta-RL benchmark of ``sb3_maml.envs`` at a zoo recipe's settings, for a
+budget that fits, then adaptation on held-out tasks: the figures docs/guide/meta_rl_benchmarks.md sets beside
+the papers', and ProMP against MAML at equal wall time (docs/modules/promp.md).
 
-Trains ``MAML`` with the settings of ``zoo_hparams/<recipe>.yml`` for ``--iterations`` meta-iterations
-(data-parallel on ``--ranks`` ranks under torchrun, one thread each), prints the training curve
-(``meta/return_before`` and ``meta/return_after`` every ``--every`` iterations, rank 0's log) and then
-``evaluate_adaptation`` on ``--test-tasks`` tasks of the test split (``fast_batch_size`` episodes each,
-before and after one inner step).
+Trains the recipe's algorithm (its name's first word: ``maml_...`` or ``promp_...``) with the settings of
+``zoo_hparams/<recipe>.yml`` for ``--iterations`` meta-iterations, or until ``--minutes`` of wall time have
+passed (the iteration under way is finished), data-parallel on ``--ranks``
+ranks under torchrun, one thread each. It prints the training curve (``meta/return_before`` and
+``meta/return_after`` with the transitions and seconds so far, every ``--every`` iterations, rank 0's log)
+and then ``evaluate_adaptation`` on ``--test-tasks`` tasks of the test split (``fast_batch_size`` episodes
+each, before and after one inner step).
 
-Usage: ``python benchmarks/meta_rl_reference.py --recipe maml_halfcheetah_vel --iterations 100 --ranks 2``.
+Usage: ``python benchmarks/meta_rl_reference.py --recipe maml_halfcheetah_vel --iterations 100 --ranks 2``;
+``--recipe promp_halfcheetah_vel --minutes 20 --ranks 2``.
 """
 
 from __future__ import annotations
@@ -38,25 +42,41 @@ def recipe(name: str) -> tuple[str, dict, dict, dict]:
 
 
 def worker(args: argparse.Namespace) -> None:
+    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.logger import KVWriter, Logger
 
-    from sb3_maml import MAML, evaluate_adaptation
+    from sb3_maml import MAML, ProMP, evaluate_adaptation
 
     class Rows(KVWriter):
         def __init__(self) -> None:
             self.rows: list[dict] = []
 
         def write(self, key_values, key_excluded, step=0) -> None:
-            self.rows.append({k: v for k, v in key_values.items() if isinstance(v, (int, float))})
+            row = {k: v for k, v in key_values.items() if isinstance(v, (int, float))}
+            self.rows.append({**row, "seconds": time.perf_counter() - start})
+
+    class StopAfterMinutes(BaseCallback):
+        """Stop once the wall time is spent, decided at an iteration's start (rank 0 alone runs callbacks
+        and tells the others when to stop)."""
+
+        spent = False
+
+        def _on_rollout_start(self) -> None:
+            self.spent = time.perf_counter() - start > 60 * args.minutes
+
+        def _on_step(self) -> bool:
+            return not self.spent
 
     env_id, kwargs, policy_kwargs, env_kwargs = recipe(args.recipe)
-    model = MAML(
+    cls = {"maml": MAML, "promp": ProMP}[args.recipe.split("_")[0]]
+    model = cls(
         "MlpPolicy", env_id, policy_kwargs=policy_kwargs, env_kwargs=env_kwargs, seed=args.seed, **kwargs
     )
     rows = Rows()
     model.set_logger(Logger(folder=None, output_formats=[rows]))
     start = time.perf_counter()
-    model.learn(n_meta_iterations=args.iterations)
+    callback = StopAfterMinutes() if args.minutes else None
+    model.learn(n_meta_iterations=args.iterations or (10**6 if args.minutes else 100), callback=callback)
     minutes = (time.perf_counter() - start) / 60
     if int(os.environ.get("RANK", "0")) != 0:
         return
@@ -64,7 +84,14 @@ def worker(args: argparse.Namespace) -> None:
     tasks = env.env_method("sample_tasks", args.test_tasks, "test", indices=[0])[0]
     result = evaluate_adaptation(model, tasks, num_steps=(0, 1))
     curve = [
-        (i + 1, r.get("meta/return_before"), r.get("meta/return_after")) for i, r in enumerate(rows.rows)
+        (
+            i + 1,
+            r.get("time/total_timesteps"),
+            r["seconds"],
+            r.get("meta/return_before"),
+            r.get("meta/return_after"),
+        )
+        for i, r in enumerate(rows.rows)
     ]
     print("RESULT " + json.dumps({"minutes": minutes, "curve": curve, "test": result}), flush=True)
 
@@ -73,7 +100,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--recipe", default="maml_halfcheetah_vel")
-    parser.add_argument("--iterations", type=int, default=100)
+    parser.add_argument(
+        "--iterations", type=int, default=None, help="meta-iterations (100 without --minutes)"
+    )
+    parser.add_argument("--minutes", type=float, default=None, help="or a wall-time budget (minutes)")
     parser.add_argument("--ranks", type=int, default=1)
     parser.add_argument("--test-tasks", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
@@ -83,11 +113,14 @@ def main() -> None:
         worker(args)
         return
     result = run_ranks(args.ranks, [__file__, "--worker", *sys.argv[1:]])
-    budget = f"{args.iterations} meta-iterations on {args.ranks} rank(s)"
+    budget = f"{len(result['curve'])} meta-iterations on {args.ranks} rank(s)"
     print(f"{args.recipe}: {budget}, {result['minutes']:.1f} min")
-    for i, before, after in result["curve"]:
+    for i, steps, seconds, before, after in result["curve"]:
         if i % args.every == 0 or i == len(result["curve"]):
-            print(f"  iteration {i:4d}: return before {before:9.2f}, after {after:9.2f}")
+            print(
+                f"  iteration {i:4d}: return before {before:9.2f}, after {after:9.2f}"
+                f"  ({steps:.3g} transitions, {seconds / 60:.1f} min)"
+            )
     test = {int(k): v for k, v in result["test"].items()}
     print(
         f"test split, {args.test_tasks} tasks: mean return before {test[0]['mean_return']:.2f}, "
