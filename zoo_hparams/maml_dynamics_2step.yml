@@ -6,6 +6,8 @@
 # of 2: 1.8x the time per meta-iteration). The control, the same 60 meta-iterations with one step:
 # make reproduce EXP=maml_dynamics_2step ZOO_FLAGS="--hyperparams num_inner_steps:1 -f logs/maml_dynamics_1step
 #   -tb runs/maml_dynamics_1step"
+# Measured, it did no better than the control: 1.0 -> 8.8 / 11.0 / 13.0 % after 1 / 2 / 3 steps against
+# 1.0 -> 9.0 / 12.4 / 11.8 % (42.1 against 25.1 min; docs/misc/hidden_tasks.md), so it is not shipped.
 # make reproduce EXP=maml_dynamics_2step   (adds -i with the recipe's init below; INIT=... overrides it)
 CarmlNavDynamics-v0:
   n_timesteps: !!float 3.6e7
