@@ -190,7 +190,12 @@ def read_curve(path: str | Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarra
     if not rows or len(rows[0]) != 3 or tuple(rows[0][:2]) != CURVE_COLUMNS or rows[0][2] not in SUCCESS_TAGS:
         expected = f"{', '.join(CURVE_COLUMNS)}, one of {SUCCESS_TAGS}"
         raise ValueError(f"{path}: not a curve CSV (its header must be {expected})")
-    data = np.array(rows[1:], dtype=np.float64).reshape(-1, 3)
+    if len(rows) < 2 or any(len(row) != 3 for row in rows[1:]):
+        raise ValueError(f"{path}: a curve CSV needs at least one row of three numbers")
+    try:
+        data = np.array(rows[1:], dtype=np.float64)
+    except ValueError as err:
+        raise ValueError(f"{path}: a curve CSV's rows must be numbers ({err})") from err
     return rows[0][2], data[:, 0], data[:, 1], data[:, 2]
 
 

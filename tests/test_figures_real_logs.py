@@ -198,6 +198,15 @@ def test_a_curve_csv_of_another_shape_is_refused(tmp_path):
     bad.write_text("step,value\n1,0.5\n")
     with pytest.raises(ValueError, match="not a curve CSV"):
         read_curve(bad)
+    header = "transitions,seconds,meta/success_after\n"
+    for body, match in (
+        ("", "at least one row"),
+        ("10,0.5\n", "at least one row"),
+        ("10,x,0.5\n", "numbers"),
+    ):
+        bad.write_text(header + body)
+        with pytest.raises(ValueError, match=match):
+            read_curve(bad)
     (tmp_path / "no_events").mkdir()
     with pytest.raises(ValueError, match="no success scalars"):
         export_curve(tmp_path / "no_events", tmp_path / "none.csv")

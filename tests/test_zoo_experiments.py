@@ -268,8 +268,8 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
 
 
 # The hidden-task families' recipes (issue 18): blind and oracle PPO, MAML, pretrained and RL² on each
-# family, Meta-SGD and two inner steps on the dynamics, ProMP on both: (env id, the observation the agent sees,
-# rl_zoo3's algo, tiny flags).
+# family, Meta-SGD and two inner steps on the dynamics, ProMP on both: (env id, the observation the agent
+# sees, rl_zoo3's algo, tiny flags).
 STOP_AFTER_ONE = "callback:[{'sb3_maml.callbacks.StopAfterMetaIterations':{'max_meta_iterations':1}}]"
 PPO_TINY = ["-n", "1200", "--hyperparams", "n_envs:8", "n_steps:150", "batch_size:300"]
 META_TINY = [
