@@ -204,12 +204,9 @@ def compare_runs(runs: dict[str, str | Path], out_png: Path) -> Path:
     wall-clock hours (MAML: its post-adaptation episodes, ``meta/success_after``; SB3 algorithms: the
     rate over the last 100 episodes, ``rollout/success_rate``), and print each run's ``run_summary``.
     A run is a TensorBoard folder or a shipped agent's curve CSV (``success_curve``)."""
+    # Read every run first, so that a bad one raises before a figure is opened.
+    curves = {label: success_curve(run) for label, run in runs.items()}
     fig, (by_steps, by_time) = plt.subplots(1, 2, figsize=(11, 3.8), dpi=100, sharey=True)
-    try:
-        curves = {label: success_curve(run) for label, run in runs.items()}
-    except ValueError:
-        plt.close(fig)
-        raise
     for label, (_, steps, seconds, values) in curves.items():
         by_steps.plot(steps, values, lw=1.2, label=label)
         by_time.plot(seconds / 3600, values, lw=1.2, label=label)

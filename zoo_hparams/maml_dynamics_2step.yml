@@ -3,7 +3,8 @@
 # family the evaluation's fine-tuning steps add up (7.0 / 9.0 / 11.6 % after 1 / 2 / 3 steps) and a
 # meta-policy trained through two steps is optimised for what the second step finds. maml_dynamics.yml's
 # settings otherwise, for 60 more meta-iterations (each samples 3 rounds of 20 tasks x 20 episodes instead
-# of 2: 1.8x the time per meta-iteration). The control, the same 60 meta-iterations with one step:
+# of 2: 1.7x the time per meta-iteration, measured over the run). The control, the same 60
+# meta-iterations with one step:
 # make reproduce EXP=maml_dynamics_2step ZOO_FLAGS="--hyperparams num_inner_steps:1 -f logs/maml_dynamics_1step
 #   -tb runs/maml_dynamics_1step"
 # Measured, it did no better than the control: 1.0 -> 8.8 / 11.0 / 13.0 % after 1 / 2 / 3 steps against
