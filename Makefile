@@ -73,6 +73,12 @@ RECIPE_INIT = $(call recipe_key,init)
 # checkpoint of ZOO_FLAGS="--save-freq N"; MAML and ProMP continue exactly), in place of the recipe's init.
 RESUME ?=
 ZOO_INIT = $(if $(RESUME),--resume $(RESUME),$(if $(RECIPE_INIT),-i $(or $(INIT),$(RECIPE_INIT))))
+# RANKS=2 trains MAML, ProMP or the pretrained baseline data-parallel under torchrun, one thread per rank:
+# the same run as one rank, bit for bit (docs/guide/data_parallel.md), faster where sampling dominates
+# (HalfCheetahVel: 1.47x on 2 ranks); rank 0 alone writes logs/, runs/ and checkpoints. RESUME= works at
+# any RANKS, whatever the checkpoint's.
+RANKS ?= 1
+ZOO_RANKS = $(if $(filter-out 1,$(RANKS)),-m torch.distributed.run --standalone --nproc_per_node=$(RANKS))
 # The algorithm is the recipe name's first word (td3_exp1: td3) unless the recipe declares it (`algo:`).
 EXP_ALGO = $(or $(call recipe_key,algo),$(firstword $(subst _, ,$(EXP))))
 # The env is the YAML's top-level key (rl_zoo3's format): CarmlNav from carml_envs, the standard meta-RL
@@ -93,9 +99,11 @@ MODELS ?= $(wildcard logs/*/*/CarmlNav*-v0_*/CarmlNav*-v0.zip)
 # Checked before $(STAMP) so that a wrong EXP fails at once, before any install.
 check-exp:
 	@test -f zoo_hparams/$(EXP).yml || { echo "no zoo_hparams/$(EXP).yml; EXP is one of: $(basename $(notdir $(wildcard zoo_hparams/*.yml)))"; exit 2; }
+	@case "$(RANKS)" in 1) ;; [2-9]|[1-9][0-9]) test -n "$(filter maml promp pretrained,$(EXP_ALGO))" || { echo "RANKS=$(RANKS): only maml, promp and pretrained recipes train data-parallel; $(EXP) is $(EXP_ALGO)"; exit 2; } ;; \
+		*) echo "RANKS must be a number of processes (1 to 99); got '$(RANKS)'"; exit 2 ;; esac
 
 reproduce: check-exp $(STAMP)
-	$(PY) $(ZOO_TRAIN) --algo $(EXP_ALGO) --env $(EXP_ENV) --gym-packages $(EXP_PACKAGES) \
+	$(PY) $(ZOO_RANKS) $(ZOO_TRAIN) --algo $(EXP_ALGO) --env $(EXP_ENV) --gym-packages $(EXP_PACKAGES) \
 		--conf-file zoo_hparams/$(EXP).yml -f logs/$(EXP) -tb runs/$(EXP) --seed $(SEED) --num-threads 1 $(ZOO_EVAL) $(ZOO_INIT) $(ZOO_FLAGS)
 
 evaluate: $(STAMP)

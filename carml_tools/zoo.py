@@ -23,8 +23,12 @@ of envs affordable. Any other env, or one with an extra ``env_wrapper``, keeps r
 
 from __future__ import annotations
 
+import atexit
 import contextlib
+import os
+import shutil
 import sys
+import tempfile
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, cast
 
@@ -247,9 +251,31 @@ def _resume_argument(zoo_args: list[str]) -> list[str]:
     return [*zoo_args[:i], *zoo_args[i + 2 :], "-i", zoo_args[i + 1]]
 
 
+def _rank_zero_writes_the_run(zoo_args: list[str]) -> list[str]:
+    """Under torchrun (``make reproduce RANKS=2``), the arguments of this rank: rank 0's unchanged; every
+    other rank gets a private log folder, removed at exit, and no TensorBoard.
+
+    Each rank runs rl_zoo3's whole script, which numbers the run's folder (``<env>_<n>``) from what it finds
+    on disk and writes ``config.yml``, ``args.yml`` and the monitor files there. Sharing the folder, a
+    second rank would overwrite rank 0's monitor files or, started a moment later, number a stray empty
+    ``<env>_<n+1>`` that ``make ship`` takes as the latest run. MAML and ProMP already save, log and run
+    callbacks on rank 0 alone (docs/guide/data_parallel.md), so nothing of the run is lost.
+    """
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world > 1 and {"-optimize", "--optimize", "--optimize-hyperparameters"} & set(zoo_args):
+        raise ValueError("-optimize runs one process per trial: launch it without torchrun (RANKS=1)")
+    rank = int(os.environ.get("RANK", "0"))
+    if rank == 0:
+        return zoo_args
+    folder = tempfile.mkdtemp(prefix=f"carml_zoo_rank{rank}_")
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return [*zoo_args, "--log-folder", folder, "--tensorboard-log", ""]  # argparse: the last one wins
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Register MAML, then run rl_zoo3's ``train`` or ``enjoy`` on the remaining arguments (``train`` also
-    takes ``--resume CKPT``: continue that checkpoint's run to the recipe's budget)."""
+    takes ``--resume CKPT``: continue that checkpoint's run to the recipe's budget; under torchrun, MAML
+    and ProMP train data-parallel and rank 0 alone writes the run)."""
     args = list(sys.argv[1:] if argv is None else argv)
     if not args or args[0] not in SCRIPTS:
         got = args[0] if args else "nothing"
@@ -272,6 +298,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         if "--resume" in zoo_args:
             zoo_args = _resume_argument(zoo_args)
             _continue_exactly(ExperimentManager)
+        zoo_args = _rank_zero_writes_the_run(zoo_args)
     sys.argv = [f"carml_tools.zoo {script}", *zoo_args]
     {"train": train, "enjoy": enjoy}[script]()
 

@@ -10,6 +10,11 @@ The normal equations come from one Gram matrix per task of [features, target] ov
 rows: X^T X and X^T y in one matrix product, accumulated as accurately as X^T X (a separate
 matrix-vector product X^T y accumulates with ~7x the rounding error, which the ill-conditioned ridge
 system amplifies into the fitted values).
+
+Every task's rows, Gram matrix, weights and values start on a 64-byte boundary (``_task_buffers``), as they would
+alone: MKL's matrix kernels round differently on an address of another alignment, so a task's fit would
+otherwise depend on its place in the batch, and a data-parallel rank (which fits its block of tasks) would
+not give one rank's run.
 """
 
 from __future__ import annotations
@@ -29,7 +34,8 @@ def baseline_features(obs: th.Tensor, t: th.Tensor) -> th.Tensor:
 
 def fit_linear_baseline(features: th.Tensor, targets: th.Tensor, mask: th.Tensor) -> th.Tensor:
     """Ridge weights [M, F] per task from features [M, N, F], targets [M, N] and a 0/1 mask [M, N]."""
-    system = th.cat([features, targets.unsqueeze(-1)], dim=-1)
+    system = _task_buffers(*features.shape[:2], features.shape[-1] + 1, features.dtype, features.device)
+    th.cat([features, targets.unsqueeze(-1)], dim=-1, out=system)
     counts = _packed_counts(mask)
     if counts is None:
         system.mul_(mask.unsqueeze(-1))
@@ -47,15 +53,26 @@ def linear_baseline_values(obs: th.Tensor, t: th.Tensor, targets: th.Tensor, mas
         raise ValueError("linear_baseline_values needs a packed mask: each task's valid rows first")
     n_tasks, n_rows, d = obs.shape
     # Rows past a task's count stay uninitialized: nothing reads them.
-    system = th.empty(n_tasks, n_rows, 2 * d + 5, dtype=_dtype(obs, t), device=obs.device)
+    system = _task_buffers(n_tasks, n_rows, 2 * d + 5, _dtype(obs, t), obs.device)
     for m, n in enumerate(counts):
         _write_features(obs[m, :n], t[m, :n], system[m, :n, :-1])
         system[m, :n, -1] = targets[m, :n]
-    weights = _fit_system(system, counts).to(system.dtype)
-    values = th.zeros(n_tasks, n_rows, dtype=system.dtype, device=system.device)
+    fitted = _fit_system(system, counts)
+    weights = _task_buffers(n_tasks, 1, fitted.shape[1], system.dtype, system.device)[:, 0].copy_(fitted)
+    values = _task_buffers(n_tasks, n_rows, 1, system.dtype, system.device)[..., 0].zero_()
     for m, n in enumerate(counts):
         th.mv(system[m, :n, :-1], weights[m], out=values[m, :n])
     return values
+
+
+def _task_buffers(n_tasks: int, n_rows: int, width: int, dtype: th.dtype, device: th.device) -> th.Tensor:
+    """An uninitialized [n_tasks, n_rows, width] tensor whose tasks each start 64 bytes after a multiple
+    of 64 from its base (torch's CPU allocator aligns the base to 64 bytes): the alignment a task's own
+    buffer would have."""
+    per_block = max(64 // th.empty((), dtype=dtype).element_size(), 1)
+    stride = -(-n_rows * width // per_block) * per_block
+    buffer = th.empty(n_tasks, stride, dtype=dtype, device=device)
+    return buffer[:, : n_rows * width].unflatten(1, (n_rows, width))
 
 
 def _dtype(obs: th.Tensor, t: th.Tensor) -> th.dtype:
@@ -90,7 +107,7 @@ def _fit_system(system: th.Tensor, counts: list[int]) -> th.Tensor:
     n_tasks, _, width = system.shape
     # The Gram matrices are accumulated in the features' precision (float32 is 4x faster on the
     # paper's 274 features x 6000 steps per task); the ridge solve runs in float64.
-    gram = system.new_empty(n_tasks, width, width)
+    gram = _task_buffers(n_tasks, width, width, system.dtype, system.device)
     for m, n in enumerate(counts):
         th.matmul(system[m, :n].mT, system[m, :n], out=gram[m])
     gram = gram.to(th.float64)

@@ -80,26 +80,38 @@ class MetaCheckpointCallback(CheckpointCallback):
     """SB3's ``CheckpointCallback`` that saves MAML and ProMP only between meta-iterations.
 
     A checkpoint written during a meta-iteration's sampling counts that iteration's transitions without its
-    step, so a run continued from it would not equal the straight run. Here a save that falls due during a
-    meta-iteration is written at the start of the next one (``on_rollout_start``: the previous outer step
-    and its logs are done), named by the transitions counted then; any other algorithm saves as SB3's does.
-    ``carml_tools.zoo train`` gives it to rl_zoo3 for ``--save-freq``, and ``--resume`` continues from one
-    of its zips exactly (docs/guide/rl_zoo.md).
+    step, so a run continued from it would not equal the straight run. Here a save is due each time the
+    transitions counted cross a multiple of ``save_freq`` x ``n_envs`` (SB3's ``save_freq`` is in vector
+    steps; rl_zoo3's ``--save-freq`` in transitions, which it divides by ``n_envs``), and is written at the
+    start of the next meta-iteration (``on_rollout_start``: the previous outer step and its logs are done),
+    named by the transitions counted then. Counting transitions, not rank 0's vector steps, keeps the
+    checkpoints where they are at any world size (under torchrun rank 0 steps its tasks only). Any other
+    algorithm saves as SB3's does. ``carml_tools.zoo train`` gives it to rl_zoo3 for ``--save-freq``, and
+    ``--resume`` continues from one of its zips exactly (docs/guide/rl_zoo.md).
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
-        self._save_due = False
+        self._saved_through = 0
+
+    def _every(self) -> int:
+        return self.save_freq * self.model.n_envs
+
+    def _on_training_start(self) -> None:
+        if isinstance(self.model, MetaAlgorithm):  # a continued run: the multiples it has passed are done
+            self._saved_through = self.model.num_timesteps // self._every()
 
     def _on_step(self) -> bool:
-        if not isinstance(self.model, MetaAlgorithm):
-            return super()._on_step()
-        self._save_due = self._save_due or self.n_calls % self.save_freq == 0
-        return True
+        return True if isinstance(self.model, MetaAlgorithm) else super()._on_step()
 
     def _on_rollout_start(self) -> None:
-        if self._save_due:
-            self._save_due = False
+        if not isinstance(self.model, MetaAlgorithm):
+            return
+        # The callback's count was last set at an on_step, before a data-parallel phase adds the other ranks'.
+        self.num_timesteps = self.model.num_timesteps
+        crossed = self.num_timesteps // self._every()
+        if crossed > self._saved_through:
+            self._saved_through = crossed
             path = self._checkpoint_path(extension="zip")
             self.model.save(path)
             if self.verbose >= 2:

@@ -123,6 +123,31 @@ def test_linear_baseline_values_match_the_reference_fit_on_valid_rows():
         linear_baseline_values(th.as_tensor(obs), th.as_tensor(t), th.as_tensor(targets), th.as_tensor(holes))
 
 
+@pytest.mark.parametrize("shape", [(2, 200, 2), (3, 301, 7), (4, 4000, 20)])
+def test_a_tasks_linear_baseline_does_not_depend_on_its_place_in_the_batch(shape):
+    # Float32, as training fits it. MKL rounds a matrix product on a misaligned address differently, so a
+    # task fitted at index m > 0 of a batch gave other bits than fitted alone (what a data-parallel rank
+    # does with its block): 1e-6 in the values, 1e-2 in the parameters after a few meta-iterations.
+    n_tasks, n_rows, d = shape
+    gen = th.Generator().manual_seed(5)
+    obs = th.randn(n_tasks, n_rows, d, generator=gen)
+    t = (th.arange(n_rows) % 100).float().expand(n_tasks, n_rows).contiguous()
+    targets = th.randn(n_tasks, n_rows, generator=gen)
+    counts = th.tensor([n_rows - 3 * m for m in range(n_tasks)])
+    mask = (th.arange(n_rows) < counts[:, None]).float()
+    values = linear_baseline_values(obs, t, targets, mask)
+    weights = fit_linear_baseline(baseline_features(obs, t), targets, mask)
+    for m in range(n_tasks):
+        alone = slice(m, m + 1)
+        assert th.equal(
+            linear_baseline_values(obs[alone], t[alone], targets[alone], mask[alone])[0], values[m]
+        )
+        assert th.equal(
+            fit_linear_baseline(baseline_features(obs[alone], t[alone]), targets[alone], mask[alone])[0],
+            weights[m],
+        )
+
+
 def test_ridge_solve_takes_the_smallest_ridge_that_works_in_turn():
     """Bisection over the ridges gives what trying them in turn gives, down to no ridge at all."""
     rng = np.random.default_rng(4)
