@@ -11,10 +11,10 @@ rows: X^T X and X^T y in one matrix product, accumulated as accurately as X^T X 
 matrix-vector product X^T y accumulates with ~7x the rounding error, which the ill-conditioned ridge
 system amplifies into the fitted values).
 
-Every task's rows, Gram matrix, weights and values start on a 64-byte boundary (``_task_buffers``), as they would
-alone: MKL's matrix kernels round differently on an address of another alignment, so a task's fit would
-otherwise depend on its place in the batch, and a data-parallel rank (which fits its block of tasks) would
-not give one rank's run.
+Every task's rows, Gram matrix, weights and values start on a 64-byte boundary (``_task_buffers``), as
+they would alone: MKL's matrix kernels round differently on an address of another alignment, so a task's
+fit would otherwise depend on its place in the batch, and a data-parallel rank (which fits its block of
+tasks) would not give one rank's run.
 """
 
 from __future__ import annotations

@@ -34,8 +34,9 @@ def train(
 ) -> subprocess.CompletedProcess:
     algo = exp.split("_")[0]
     command = [
-        sys.executable, *launcher, "-m", "carml_tools.zoo", "train", "--algo", algo, "--env", "Navigation2D-v0",
-        "--gym-packages", "sb3_maml.envs", "--conf-file", str(ROOT / "zoo_hparams" / f"{exp}.yml"),
+        sys.executable, *launcher, "-m", "carml_tools.zoo", "train", "--algo", algo,
+        "--env", "Navigation2D-v0", "--gym-packages", "sb3_maml.envs",
+        "--conf-file", str(ROOT / "zoo_hparams" / f"{exp}.yml"),
         "-f", "logs", "-tb", "runs", "--seed", "3", "--eval-freq", "-1", "--num-threads", "1", *tiny, *extra,
     ]  # fmt: skip
     return subprocess.run(command, cwd=cwd, env=ENV, capture_output=True, text=True, timeout=300)
