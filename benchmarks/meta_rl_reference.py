@@ -8,10 +8,13 @@ passed (the iteration under way is finished), data-parallel on ``--ranks``
 ranks under torchrun, one thread each. It prints the training curve (``meta/return_before`` and
 ``meta/return_after`` with the transitions and seconds so far, every ``--every`` iterations, rank 0's log)
 and then ``evaluate_adaptation`` on ``--test-tasks`` tasks of the test split (``fast_batch_size`` episodes
-each, before and after one inner step).
+each, after each of ``--num-steps`` inner steps; default 0 and 1), each mean return with its 95 % interval
+over the test tasks. ``--model ZIP`` evaluates a trained zip (``make reproduce``'s run or a checkpoint of
+it) the same way instead of training.
 
 Usage: ``python benchmarks/meta_rl_reference.py --recipe maml_halfcheetah_vel --iterations 100 --ranks 2``;
-``--recipe promp_halfcheetah_vel --minutes 20 --ranks 2``.
+``--recipe promp_halfcheetah_vel --minutes 20 --ranks 2``; ``--recipe maml_halfcheetah_vel --model
+logs/maml_halfcheetah_vel/maml/HalfCheetahVel-v0_1/HalfCheetahVel-v0.zip --num-steps 0 1 2 3``.
 """
 
 from __future__ import annotations
@@ -46,6 +49,7 @@ def worker(args: argparse.Namespace) -> None:
     from stable_baselines3.common.logger import KVWriter, Logger
 
     from sb3_maml import MAML, ProMP, evaluate_adaptation
+    from sb3_maml.vec_envs import make_meta_vec_env
 
     class Rows(KVWriter):
         def __init__(self) -> None:
@@ -69,20 +73,25 @@ def worker(args: argparse.Namespace) -> None:
 
     env_id, kwargs, policy_kwargs, env_kwargs = recipe(args.recipe)
     cls = {"maml": MAML, "promp": ProMP}[args.recipe.split("_")[0]]
-    model = cls(
-        "MlpPolicy", env_id, policy_kwargs=policy_kwargs, env_kwargs=env_kwargs, seed=args.seed, **kwargs
-    )
-    rows = Rows()
-    model.set_logger(Logger(folder=None, output_formats=[rows]))
-    start = time.perf_counter()
-    callback = StopAfterMinutes() if args.minutes else None
-    model.learn(n_meta_iterations=args.iterations or (10**6 if args.minutes else 100), callback=callback)
-    minutes = (time.perf_counter() - start) / 60
+    if args.model:  # the recipe's env, and the zip's policy and settings
+        env = make_meta_vec_env(env_id, 1, kwargs.get("fast_batch_size", 20), env_kwargs)
+        model = cls.load(args.model, env=env, device="cpu")
+        rows, minutes = Rows(), 0.0
+    else:
+        model = cls(
+            "MlpPolicy", env_id, policy_kwargs=policy_kwargs, env_kwargs=env_kwargs, seed=args.seed, **kwargs
+        )
+        rows = Rows()
+        model.set_logger(Logger(folder=None, output_formats=[rows]))
+        start = time.perf_counter()
+        callback = StopAfterMinutes() if args.minutes else None
+        model.learn(n_meta_iterations=args.iterations or (10**6 if args.minutes else 100), callback=callback)
+        minutes = (time.perf_counter() - start) / 60
     if int(os.environ.get("RANK", "0")) != 0:
         return
     env = model.get_env()
     tasks = env.env_method("sample_tasks", args.test_tasks, "test", indices=[0])[0]
-    result = evaluate_adaptation(model, tasks, num_steps=(0, 1))
+    result = evaluate_adaptation(model, tasks, num_steps=args.num_steps)
     curve = [
         (
             i + 1,
@@ -108,13 +117,20 @@ def main() -> None:
     parser.add_argument("--test-tasks", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--every", type=int, default=10)
+    parser.add_argument("--num-steps", type=int, nargs="+", default=[0, 1], help="inner steps to evaluate")
+    parser.add_argument("--model", default=None, help="evaluate this zip instead of training")
     args = parser.parse_args()
+    if args.model and (args.iterations or args.minutes or args.ranks != 1):
+        parser.error("--model evaluates a trained zip: it takes no --iterations, --minutes or --ranks")
     if args.worker:
         worker(args)
         return
     result = run_ranks(args.ranks, [__file__, "--worker", *sys.argv[1:]])
-    budget = f"{len(result['curve'])} meta-iterations on {args.ranks} rank(s)"
-    print(f"{args.recipe}: {budget}, {result['minutes']:.1f} min")
+    if args.model:
+        print(f"{args.recipe}: {args.model}")
+    else:
+        budget = f"{len(result['curve'])} meta-iterations on {args.ranks} rank(s)"
+        print(f"{args.recipe}: {budget}, {result['minutes']:.1f} min")
     for i, steps, seconds, before, after in result["curve"]:
         if i % args.every == 0 or i == len(result["curve"]):
             print(
@@ -122,13 +138,14 @@ def main() -> None:
                 f"  ({steps:.3g} transitions, {seconds / 60:.1f} min)"
             )
     test = {int(k): v for k, v in result["test"].items()}
-    print(
-        f"test split, {args.test_tasks} tasks: mean return before {test[0]['mean_return']:.2f}, "
-        f"after one step {test[1]['mean_return']:.2f}"
-    )
-    for k in (0, 1):
-        if test[k].get("success_rate") == test[k].get("success_rate"):  # not NaN: the env reports success
-            print(f"  success rate after {k} steps: {test[k]['success_rate']:.3f}")
+    episodes = test[min(test)]["n_episodes"]
+    print(f"test split, {args.test_tasks} tasks ({episodes} episodes a row), mean return [95 % over tasks]:")
+    for k, row in sorted(test.items()):
+        interval = f"[{row['return_low']:.2f}, {row['return_high']:.2f}]"
+        line = f"  after {k} step(s): {row['mean_return']:.2f} {interval}"
+        if row.get("success_rate") == row.get("success_rate"):  # not NaN: the env reports success
+            line += f", success rate {row['success_rate']:.3f}"
+        print(line)
 
 
 if __name__ == "__main__":

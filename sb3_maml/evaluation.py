@@ -14,6 +14,7 @@ from sb3_maml.adaptation import MetaLearner, adaptation_path
 from sb3_maml.sampler import Episodes
 
 OUTCOMES = ("success", "collision", "timeout")
+Z95 = 1.959963984540054  # two-sided 95 % standard normal quantile
 
 
 @dataclass(frozen=True)
@@ -76,8 +77,11 @@ def evaluate_adaptation(
     :param fast_lr: inner step size (default: the model's, its learned per-parameter sizes with
         ``learn_fast_lr``); a float replaces them
     :param env: env to evaluate in (default the model's env); it must offer the task API
-    :return: ``{k: {"mean_return", "std_return", "success_rate", "collision_rate", "n_episodes"}}``;
-        a rate is NaN where the env's info has no ``is_success`` / ``collision``
+    :return: ``{k: {"mean_return", "std_return", "return_low", "return_high", "success_rate",
+        "collision_rate", "n_episodes"}}``; ``return_low``/``return_high``: the mean return's 95 % normal
+        interval with the task as the unit (over per-task mean returns, as the meta-RL literature reports
+        "± over test tasks"; zero width for one task); a rate is NaN where the env's info has no
+        ``is_success`` / ``collision``
     """
     if len(tasks) == 0:
         raise ValueError("tasks is empty")
@@ -92,9 +96,13 @@ def evaluate_adaptation(
         if k in steps:
             assert episodes is not None  # adaptation_path samples at every step (sample_last)
             returns = episodes.returns
+            task_means = returns.mean(axis=1)
+            half = Z95 * task_means.std(ddof=1) / np.sqrt(task_means.size) if task_means.size > 1 else 0.0
             results[k] = {
                 "mean_return": float(returns.mean()),
                 "std_return": float(returns.std()),
+                "return_low": float(task_means.mean() - half),
+                "return_high": float(task_means.mean() + half),
                 "success_rate": _rate(episodes.success),
                 "collision_rate": _rate(episodes.collision),
                 "n_episodes": int(returns.size),

@@ -18,6 +18,7 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_maml import MAML, AdaptedPolicy, evaluate_adaptation
+from sb3_maml.adaptation import adaptation_path
 from sb3_maml.envs.navigation import HORIZON, Navigation2DEnv, Navigation2DVecEnv
 
 TINY = dict(meta_batch_size=2, fast_batch_size=2, policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[])))
@@ -352,6 +353,15 @@ def test_evaluate_adaptation_reports_per_step_count():
     for row in result.values():
         assert row["n_episodes"] == 6 and np.isfinite(row["mean_return"]) and 0 <= row["success_rate"] <= 1
         assert np.isnan(row["collision_rate"])  # the point env has no collisions
+    # The interval counts the task as the unit: the per-task means of the same episodes (same seed).
+    model = tiny_model()
+    path = adaptation_path(model, model.evaluation_env(None), tasks, 2, 2, None)
+    for k, _, episodes in (step for step in path if step[0] in result):
+        task_means = episodes.returns.mean(axis=1)
+        half = 1.959964 * np.std(task_means, ddof=1) / np.sqrt(3)
+        assert result[k]["return_low"] == pytest.approx(task_means.mean() - half, rel=1e-9)
+        assert result[k]["return_high"] == pytest.approx(task_means.mean() + half, rel=1e-9)
+        assert result[k]["mean_return"] == pytest.approx(task_means.mean(), rel=1e-9)
 
 
 class NaNValidationMAML(MAML):
