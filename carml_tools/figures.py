@@ -37,7 +37,7 @@ GIF_FRAME_SKIP, GIF_PX = 4, 200  # a full 300-step episode in under 1 MB
 RUNNING_MEAN_EPISODES = 100  # SB3's ep_info_buffer length, so the curve matches rollout/ep_rew_mean
 
 
-def _save(fig: Any, out_png: Path) -> None:
+def save_figure(fig: Any, out_png: Path) -> None:
     """Write a figure (its folder made if needed) and free it."""
     out_png.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out_png)
@@ -117,7 +117,7 @@ def plot_learning_curve(scalars: Scalars, title: str, out_png: Path) -> Path:
     ax.set_title(title)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    _save(fig, out_png)
+    save_figure(fig, out_png)
     return out_png
 
 
@@ -219,7 +219,7 @@ def compare_runs(runs: dict[str, str | Path], out_png: Path) -> Path:
         ax.grid(alpha=0.3)
     by_time.legend(loc="lower right")
     fig.tight_layout()
-    _save(fig, out_png)
+    save_figure(fig, out_png)
     return out_png
 
 
@@ -296,7 +296,7 @@ def draw_layouts(
         ax.axis("off")
     fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    _save(fig, out_png)
+    save_figure(fig, out_png)
     return out_png
 
 

@@ -1,0 +1,160 @@
+"""A standard meta-RL benchmark's training curve beside the published numbers:
+``python -m carml_tools.benchmark_curves {export,plot}``.
+
+A full-budget run (``maml_halfcheetah_vel``: 500 meta-iterations, about 3 hours on 2 ranks) is split across
+sittings, and each sitting's TensorBoard run stays on the machine that wrote it. ``export`` writes one
+part's curve as CSV, one row per meta-iteration: transitions, seconds since the part started, and the
+training batch's mean return before and after adaptation (``meta/return_before``/``meta/return_after``).
+``plot`` joins the parts (CSVs or TensorBoard folders) in transition order, each part's clock continuing
+where the previous part's stopped (the hours spent training, not the time between sittings), and draws
+both returns against meta-iterations and wall-clock hours with the published figures marked
+(``PUBLISHED``).
+
+A part's clock: TensorBoard stamps each iteration's scalars when the iteration ends, so a part's seconds
+are its stamps since the first one plus the first iteration's own time (``time/sample_s``, ``time/inner_s``
+and ``time/outer_s``, which the algorithm logs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+COLUMNS = ("transitions", "seconds", "return_before", "return_after")
+RETURN_TAGS = ("meta/return_before", "meta/return_after")
+FIRST_ITERATION_TAGS = ("time/sample_s", "time/inner_s", "time/outer_s")
+# env id -> (label, low, high, which return it marks): the published numbers a run is set beside.
+PUBLISHED: dict[str, list[tuple[str, float, float, str]]] = {
+    "HalfCheetahVel-v0": [
+        ("MAML paper Fig. 5, 0 steps (read from the figure)", -140.0, -130.0, "before"),
+        ("MAML paper Fig. 5, 1 step (read from the figure)", -80.0, -70.0, "after"),
+        ("ANIL Table 2: MAML after adaptation, ± 1 sd", -139.0 - 18.9, -139.0 + 18.9, "after"),
+    ],
+    "HalfCheetahDir-v0": [
+        ("ANIL Table 2: MAML after adaptation, ± 1 sd", 170.4 - 21.0, 170.4 + 21.0, "after"),
+    ],
+}
+
+
+def read_part(path: str | Path) -> np.ndarray:
+    """One part's curve [iterations, 4] (``COLUMNS``): a CSV ``export`` wrote, or a TensorBoard run folder."""
+    path = Path(path)
+    if path.is_file():
+        return _read_csv(path)
+    if not path.is_dir():
+        raise ValueError(f"{path}: neither a curve CSV nor a TensorBoard run folder")
+    from carml_tools.figures import read_scalars
+
+    wall: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    scalars = read_scalars(path, wall)
+    missing = [t for t in (*RETURN_TAGS, *FIRST_ITERATION_TAGS) if t not in scalars]
+    if missing:
+        raise ValueError(f"{path}: no {', '.join(missing)} scalars; is it a MAML or ProMP run?")
+    steps, before = scalars[RETURN_TAGS[0]]
+    after_steps, after = scalars[RETURN_TAGS[1]]
+    if not np.array_equal(steps, after_steps):
+        raise ValueError(f"{path}: the before- and after-adaptation returns are logged at different steps")
+    first = sum(float(scalars[t][1][0]) for t in FIRST_ITERATION_TAGS)
+    seconds = wall[RETURN_TAGS[1]][1]
+    return np.column_stack([steps, seconds - seconds[0] + first, before, after]).astype(np.float64)
+
+
+def _read_csv(path: Path) -> np.ndarray:
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows or tuple(rows[0]) != COLUMNS:
+        raise ValueError(f"{path}: not a benchmark curve CSV (its header must be {', '.join(COLUMNS)})")
+    if len(rows) < 2 or any(len(row) != len(COLUMNS) for row in rows[1:]):
+        raise ValueError(f"{path}: a benchmark curve CSV needs at least one row of {len(COLUMNS)} numbers")
+    try:
+        return np.array(rows[1:], dtype=np.float64)
+    except ValueError as err:
+        raise ValueError(f"{path}: a benchmark curve CSV's rows must be numbers ({err})") from err
+
+
+def export(run: str | Path, out_csv: str | Path) -> Path:
+    """Write one part's curve (``read_part``) as CSV."""
+    curve = read_part(run)
+    out = Path(out_csv)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with out.open("w", newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(COLUMNS)
+        for steps, seconds, before, after in curve.tolist():
+            writer.writerow([int(steps), f"{seconds:.3f}", f"{before:.6g}", f"{after:.6g}"])  # float32 in TB
+    return out
+
+
+def join_parts(parts: Sequence[str | Path]) -> np.ndarray:
+    """The parts' curves as one run: in order of their first transition count, each part's seconds offset
+    by the end of the previous part's. A part that does not begin after the previous one ends (an overlap,
+    or the same part twice) is refused: the parts of one run continue each other."""
+    if not parts:
+        raise ValueError("no parts to join")
+    curves = sorted((read_part(p) for p in parts), key=lambda c: c[0, 0])
+    joined = [curves[0]]
+    for curve in curves[1:]:
+        if curve[0, 0] <= joined[-1][-1, 0]:
+            raise ValueError(
+                f"a part starting at {int(curve[0, 0])} transitions overlaps one that ends at "
+                f"{int(joined[-1][-1, 0])}: the parts must continue each other"
+            )
+        joined.append(curve + np.array([0.0, joined[-1][-1, 1], 0.0, 0.0]))
+    return np.concatenate(joined)
+
+
+def plot(curve: np.ndarray, env_id: str, out_png: str | Path, title: str | None = None) -> Path:
+    """Two panels: the training batch's mean return before and after adaptation against meta-iterations
+    and wall-clock hours, with ``PUBLISHED``'s numbers for ``env_id`` as bands; prints the last row."""
+    import matplotlib.pyplot as plt
+
+    from carml_tools.figures import save_figure  # also selects matplotlib's Agg backend
+
+    iterations = np.arange(1, len(curve) + 1)
+    hours = curve[:, 1] / 3600
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), dpi=100, sharey=True)
+    colors = {"before": "tab:blue", "after": "tab:orange"}
+    for ax, x, xlabel in ((axes[0], iterations, "meta-iterations"), (axes[1], hours, "wall-clock hours")):
+        ax.plot(x, curve[:, 2], color=colors["before"], lw=1.0, label="before adaptation")
+        ax.plot(x, curve[:, 3], color=colors["after"], lw=1.0, label="after one inner step")
+        for i, (label, low, high, which) in enumerate(PUBLISHED.get(env_id, [])):
+            hatch = None if i % 2 == 0 else "//"
+            ax.axhspan(low, high, color=colors[which], alpha=0.15, hatch=hatch, label=label)
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("training batch's mean return")
+    fig.suptitle(title or f"{env_id}: {len(curve)} meta-iterations, {curve[-1, 0]:.3g} transitions")
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=3, fontsize=8, frameon=False)
+    out = Path(out_png)
+    save_figure(fig, out)
+    print(
+        f"{env_id}: {len(curve)} meta-iterations, {curve[-1, 0]:.3g} transitions, {hours[-1]:.2f} h; "
+        f"last return before {curve[-1, 2]:.1f}, after {curve[-1, 3]:.1f}"
+    )
+    return out
+
+
+def main(argv: Sequence[str] | None = None) -> Path:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    ex = sub.add_parser("export", help="one part's curve (a TensorBoard run folder) as CSV")
+    ex.add_argument("run")
+    ex.add_argument("out_csv")
+    pl = sub.add_parser("plot", help="join parts (CSVs or TensorBoard folders) and draw them")
+    pl.add_argument("parts", nargs="+")
+    pl.add_argument("--env", required=True, help=f"the env id; published numbers for {sorted(PUBLISHED)}")
+    pl.add_argument("--out", required=True, help="PNG path")
+    pl.add_argument("--title", default=None)
+    args = parser.parse_args(argv)
+    if args.command == "export":
+        return export(args.run, args.out_csv)
+    return plot(join_parts(args.parts), args.env, args.out, args.title)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,84 @@
+"""``carml_tools.benchmark_curves``: a run's curve read from its TensorBoard log, stored as CSV, joined from
+the parts of a run split across sittings, and drawn beside the published numbers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from log_capture import LogRows
+from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
+
+from carml_tools import benchmark_curves as bc
+from sb3_maml import MAML
+from sb3_maml.envs.navigation import Navigation2DVecEnv
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    """A 3-meta-iteration MAML run's TensorBoard folder and the rows its logger dumped."""
+    folder = tmp_path_factory.mktemp("bench") / "MAML_1"
+    model = MAML("MlpPolicy", Navigation2DVecEnv(4), meta_batch_size=2, fast_batch_size=2, seed=0)
+    rows = LogRows()
+    model.set_logger(Logger(folder=str(folder), output_formats=[TensorBoardOutputFormat(str(folder)), rows]))
+    model.learn(n_meta_iterations=3)
+    return folder, rows.rows
+
+
+def test_a_tensorboard_run_reads_as_one_row_per_meta_iteration(run):
+    folder, rows = run
+    curve = bc.read_part(folder)
+    assert curve.shape == (3, 4)
+    np.testing.assert_array_equal(curve[:, 0], [r["time/total_timesteps"] for r in rows])
+    for column, tag in ((2, "meta/return_before"), (3, "meta/return_after")):
+        np.testing.assert_allclose(curve[:, column], [r[tag] for r in rows], rtol=1e-6)  # float32 in TB
+    # The clock starts when the part does: the first iteration's own time, then the stamps.
+    first = sum(rows[0][t] for t in bc.FIRST_ITERATION_TAGS)
+    assert curve[0, 1] == pytest.approx(first, rel=1e-5) and (np.diff(curve[:, 1]) > 0).all()
+
+
+def test_export_round_trips_and_parts_join_with_their_clocks_continued(run, tmp_path):
+    folder, _ = run
+    curve = bc.read_part(folder)
+    stored = bc.read_part(bc.export(folder, tmp_path / "all.csv"))
+    np.testing.assert_allclose(stored, curve, rtol=1e-5, atol=1e-3)  # seconds kept to the millisecond
+    # The same run in two sittings: iterations 1-2, then 3 on a machine whose clock starts again.
+    first, second = tmp_path / "a.csv", tmp_path / "b.csv"
+    for path, part in ((first, stored[:2]), (second, stored[2:] - [0.0, stored[1, 1], 0.0, 0.0])):
+        lines = [",".join(bc.COLUMNS), *(",".join(map(repr, row)) for row in part.tolist())]
+        path.write_text("\n".join(lines) + "\n")
+    np.testing.assert_allclose(bc.join_parts([second, first]), stored)  # any order: by transitions
+    with pytest.raises(ValueError, match="overlaps one that ends at"):
+        bc.join_parts([first, first])
+    with pytest.raises(ValueError, match="no parts"):
+        bc.join_parts([])
+
+
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("transitions,seconds,success\n1,2,3\n", "header must be transitions, seconds, return_before"),
+        ("transitions,seconds,return_before,return_after\n", "at least one row of 4 numbers"),
+        ("transitions,seconds,return_before,return_after\n1,2,x,4\n", "rows must be numbers"),
+    ],
+)
+def test_malformed_curves_are_refused_by_name(tmp_path, text, message):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        bc.read_part(path)
+    with pytest.raises(ValueError, match="neither a curve CSV nor a TensorBoard run folder"):
+        bc.read_part(tmp_path / "missing")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="no meta/return_before"):
+        bc.read_part(tmp_path / "empty")
+
+
+def test_the_cli_exports_and_draws_with_the_published_numbers(run, tmp_path, capsys):
+    folder, _ = run
+    csv_path = bc.main(["export", str(folder), str(tmp_path / "part.csv")])
+    png = bc.main(["plot", str(csv_path), "--env", "HalfCheetahVel-v0", "--out", str(tmp_path / "c.png")])
+    assert png.is_file() and png.stat().st_size > 10_000
+    assert "HalfCheetahVel-v0: 3 meta-iterations" in capsys.readouterr().out
+    assert {label for label, *_ in bc.PUBLISHED["HalfCheetahVel-v0"]} >= {
+        "ANIL Table 2: MAML after adaptation, ± 1 sd"
+    }
