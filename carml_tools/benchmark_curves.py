@@ -5,7 +5,8 @@ A full-budget run (``maml_halfcheetah_vel``: 500 meta-iterations, about 3 hours 
 sittings, and each sitting's TensorBoard run stays on the machine that wrote it. ``export`` writes one
 part's curve as CSV, one row per meta-iteration: transitions, seconds since the part started, and the
 training batch's mean return before and after adaptation (``meta/return_before``/``meta/return_after``).
-``plot`` joins the parts (CSVs or TensorBoard folders) in transition order, each part's clock continuing
+``export --until N`` keeps the rows up to the checkpoint of N transitions that the next sitting continues
+from. ``plot`` joins the parts (CSVs or TensorBoard folders) in transition order, each part's clock continuing
 where the previous part's stopped (the hours spent training, not the time between sittings), and draws
 both returns against meta-iterations and wall-clock hours with the published figures marked
 (``PUBLISHED``).
@@ -76,9 +77,14 @@ def _read_csv(path: Path) -> np.ndarray:
         raise ValueError(f"{path}: a benchmark curve CSV's rows must be numbers ({err})") from err
 
 
-def export(run: str | Path, out_csv: str | Path) -> Path:
-    """Write one part's curve (``read_part``) as CSV."""
+def export(run: str | Path, out_csv: str | Path, until: int | None = None) -> Path:
+    """Write one part's curve (``read_part``) as CSV; ``until``: only its rows up to that many transitions,
+    the checkpoint the next sitting continues from (the iterations after it are trained again there)."""
     curve = read_part(run)
+    if until is not None:
+        curve = curve[curve[:, 0] <= until]
+        if not len(curve):
+            raise ValueError(f"{run}: no meta-iteration ends at or before {until} transitions")
     out = Path(out_csv)
     out.parent.mkdir(parents=True, exist_ok=True)
     with out.open("w", newline="") as f:
@@ -145,6 +151,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
     ex = sub.add_parser("export", help="one part's curve (a TensorBoard run folder) as CSV")
     ex.add_argument("run")
     ex.add_argument("out_csv")
+    ex.add_argument("--until", type=int, default=None, help="keep the rows up to this many transitions")
     pl = sub.add_parser("plot", help="join parts (CSVs or TensorBoard folders) and draw them")
     pl.add_argument("parts", nargs="+")
     pl.add_argument("--env", required=True, help=f"the env id; published numbers for {sorted(PUBLISHED)}")
@@ -152,7 +159,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
     pl.add_argument("--title", default=None)
     args = parser.parse_args(argv)
     if args.command == "export":
-        return export(args.run, args.out_csv)
+        return export(args.run, args.out_csv, args.until)
     return plot(join_parts(args.parts), args.env, args.out, args.title)
 
 

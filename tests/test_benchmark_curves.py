@@ -51,6 +51,11 @@ def test_export_round_trips_and_parts_join_with_their_clocks_continued(run, tmp_
         bc.join_parts([first, first])
     with pytest.raises(ValueError, match="no parts"):
         bc.join_parts([])
+    # A sitting ends past its last checkpoint: its part is cut there, where the next one continues.
+    cut = bc.read_part(bc.export(folder, tmp_path / "cut.csv", until=int(curve[1, 0])))
+    np.testing.assert_allclose(cut, stored[:2])
+    with pytest.raises(ValueError, match="no meta-iteration ends at or before 10 transitions"):
+        bc.export(folder, tmp_path / "none.csv", until=10)
 
 
 @pytest.mark.parametrize(
