@@ -42,10 +42,20 @@ PUBLISHED: dict[str, list[tuple[str, float, float, str]]] = {
 
 
 def read_part(path: str | Path) -> np.ndarray:
-    """One part's curve [iterations, 4] (``COLUMNS``): a CSV ``export`` wrote, or a TensorBoard run folder."""
+    """One part's curve [iterations, 4] (``COLUMNS``): a CSV ``export`` wrote, or a TensorBoard run folder.
+    Its transition counts must increase: a run resumed on the same machine goes on in the same TensorBoard
+    folder, which then holds the iterations after the checkpoint twice (export the part before resuming)."""
     path = Path(path)
-    if path.is_file():
-        return _read_csv(path)
+    curve = _read_csv(path) if path.is_file() else _read_tensorboard(path)
+    if (np.diff(curve[:, 0]) <= 0).any():
+        raise ValueError(
+            f"{path}: the transition counts do not increase, so it holds more than one sitting's "
+            "iterations; export each sitting's part before the next resumes"
+        )
+    return curve
+
+
+def _read_tensorboard(path: Path) -> np.ndarray:
     if not path.is_dir():
         raise ValueError(f"{path}: neither a curve CSV nor a TensorBoard run folder")
     from carml_tools.figures import read_scalars

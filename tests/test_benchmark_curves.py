@@ -64,6 +64,7 @@ def test_export_round_trips_and_parts_join_with_their_clocks_continued(run, tmp_
         ("transitions,seconds,success\n1,2,3\n", "header must be transitions, seconds, return_before"),
         ("transitions,seconds,return_before,return_after\n", "at least one row of 4 numbers"),
         ("transitions,seconds,return_before,return_after\n1,2,x,4\n", "rows must be numbers"),
+        ("transitions,seconds,return_before,return_after\n8,1,0,0\n8,2,0,0\n", "counts do not increase"),
     ],
 )
 def test_malformed_curves_are_refused_by_name(tmp_path, text, message):
