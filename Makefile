@@ -94,6 +94,11 @@ ZOO_EVAL = --eval-freq -1
 # Every trained CarmlNav model under logs/ (the hidden-task families too) unless MODELS=... is given.
 MODELS ?= $(wildcard logs/*/*/CarmlNav*-v0_*/CarmlNav*-v0.zip)
 
+# The curve make ship writes beside the zip: CarmlNav's training success (carml_tools.figures), a standard
+# benchmark's returns before and after adaptation (carml_tools.benchmark_curves), joined with the parts of a
+# run split across sittings that checkpoints/$(EXP)/ carries (docs/guide/meta_rl_benchmarks.md).
+SHIP_CURVE = $(if $(filter carml_envs,$(EXP_PACKAGES)),-m carml_tools.figures --export-curve,-m carml_tools.benchmark_curves export $(sort $(wildcard checkpoints/$(EXP)/part*.csv)))
+
 .PHONY: check-exp reproduce evaluate figures ship
 
 # Checked before $(STAMP) so that a wrong EXP fails at once, before any install.
@@ -127,7 +132,7 @@ ship: check-exp
 	$(PY) -c "from carml_tools.zoo import strip_for_acting; strip_for_acting('$(EXP_ALGO)', '$$run/$(EXP_ENV).zip', '$$tmp/$(EXP_ENV).zip')" && \
 	cp $$run/$(EXP_ENV)/config.yml $$run/$(EXP_ENV)/args.yml $$tmp/$(EXP_ENV)/ && \
 	tb=$$(ls -d runs/$(EXP)/$(EXP_ENV)/*_* 2>/dev/null | sort -V | tail -n 1) && \
-	if test -n "$$tb"; then $(PY) -m carml_tools.figures --export-curve $$tb $$tmp/$(EXP_ENV)/curve.csv; \
+	if test -n "$$tb"; then $(PY) $(SHIP_CURVE) $$tb $$tmp/$(EXP_ENV)/curve.csv; \
 	else echo "no TensorBoard run under runs/$(EXP)/$(EXP_ENV)/: shipped without curve.csv"; fi && \
 	rm -rf $(SHIP_DIR) && mv $$tmp $(SHIP_DIR) && echo "shipped $$run -> $(SHIP_DIR)"
 

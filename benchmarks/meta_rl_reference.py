@@ -36,7 +36,7 @@ SKIP = {"n_timesteps", "policy", "n_envs", "callback", "env_kwargs", "policy_kwa
 def recipe(name: str) -> tuple[str, dict, dict, dict]:
     """(env id, MAML kwargs, policy kwargs, env kwargs) of a zoo YAML."""
     with (ROOT / "zoo_hparams" / f"{name}.yml").open() as f:
-        ((env_id, settings),) = yaml.safe_load(f).items()
+        ((env_id, settings),) = [(k, v) for k, v in yaml.safe_load(f).items() if k != "recipe"]
     import torch.nn as nn
 
     policy_kwargs = eval(settings.get("policy_kwargs", "{}"), {"dict": dict, "nn": nn})  # noqa: S307 (our YAML)

@@ -2,9 +2,10 @@
 ``python -m carml_tools.benchmark_curves {export,plot}``.
 
 A full-budget run (``maml_halfcheetah_vel``: 500 meta-iterations, about 3 hours on 2 ranks) is split across
-sittings, and each sitting's TensorBoard run stays on the machine that wrote it. ``export`` writes one
-part's curve as CSV, one row per meta-iteration: transitions, seconds since the part started, and the
-training batch's mean return before and after adaptation (``meta/return_before``/``meta/return_after``).
+sittings, and each sitting's TensorBoard run stays on the machine that wrote it. ``export`` writes a
+part's curve (or several parts joined) as CSV, one row per meta-iteration: transitions, seconds since the
+part started, and the training batch's mean return before and after adaptation (``meta/return_before``/
+``meta/return_after``).
 ``export --until N`` keeps the rows up to the checkpoint of N transitions that the next sitting continues
 from. ``plot`` joins the parts (CSVs or TensorBoard folders) in transition order, each part's clock continuing
 where the previous part's stopped (the hours spent training, not the time between sittings), and draws
@@ -87,14 +88,18 @@ def _read_csv(path: Path) -> np.ndarray:
         raise ValueError(f"{path}: a benchmark curve CSV's rows must be numbers ({err})") from err
 
 
-def export(run: str | Path, out_csv: str | Path, until: int | None = None) -> Path:
-    """Write one part's curve (``read_part``) as CSV; ``until``: only its rows up to that many transitions,
-    the checkpoint the next sitting continues from (the iterations after it are trained again there)."""
-    curve = read_part(run)
+def export(parts: Sequence[str | Path], out_csv: str | Path, until: int | None = None) -> Path:
+    """Write the parts' curve (``join_parts``; one part: ``read_part``'s) as CSV; ``until``: only its rows
+    up to that many transitions, the checkpoint the next sitting continues from (the iterations after it
+    are trained again there). ``make ship`` writes a run's whole curve so, from the parts carried in
+    ``checkpoints/<EXP>/`` and the last sitting's TensorBoard run."""
+    curve = join_parts(parts)
     if until is not None:
         curve = curve[curve[:, 0] <= until]
         if not len(curve):
-            raise ValueError(f"{run}: no meta-iteration ends at or before {until} transitions")
+            raise ValueError(
+                f"{', '.join(map(str, parts))}: no meta-iteration ends at or before {until} transitions"
+            )
     out = Path(out_csv)
     out.parent.mkdir(parents=True, exist_ok=True)
     with out.open("w", newline="") as f:
@@ -158,8 +163,8 @@ def plot(curve: np.ndarray, env_id: str, out_png: str | Path, title: str | None 
 def main(argv: Sequence[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    ex = sub.add_parser("export", help="one part's curve (a TensorBoard run folder) as CSV")
-    ex.add_argument("run")
+    ex = sub.add_parser("export", help="parts (CSVs or TensorBoard folders) joined, as one CSV")
+    ex.add_argument("parts", nargs="+")
     ex.add_argument("out_csv")
     ex.add_argument("--until", type=int, default=None, help="keep the rows up to this many transitions")
     pl = sub.add_parser("plot", help="join parts (CSVs or TensorBoard folders) and draw them")
@@ -169,7 +174,7 @@ def main(argv: Sequence[str] | None = None) -> Path:
     pl.add_argument("--title", default=None)
     args = parser.parse_args(argv)
     if args.command == "export":
-        return export(args.run, args.out_csv, args.until)
+        return export(args.parts, args.out_csv, args.until)
     return plot(join_parts(args.parts), args.env, args.out, args.title)
 
 

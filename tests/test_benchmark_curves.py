@@ -39,7 +39,7 @@ def test_a_tensorboard_run_reads_as_one_row_per_meta_iteration(run):
 def test_export_round_trips_and_parts_join_with_their_clocks_continued(run, tmp_path):
     folder, _ = run
     curve = bc.read_part(folder)
-    stored = bc.read_part(bc.export(folder, tmp_path / "all.csv"))
+    stored = bc.read_part(bc.export([folder], tmp_path / "all.csv"))
     np.testing.assert_allclose(stored, curve, rtol=1e-5, atol=1e-3)  # seconds kept to the millisecond
     # The same run in two sittings: iterations 1-2, then 3 on a machine whose clock starts again.
     first, second = tmp_path / "a.csv", tmp_path / "b.csv"
@@ -47,15 +47,16 @@ def test_export_round_trips_and_parts_join_with_their_clocks_continued(run, tmp_
         lines = [",".join(bc.COLUMNS), *(",".join(map(repr, row)) for row in part.tolist())]
         path.write_text("\n".join(lines) + "\n")
     np.testing.assert_allclose(bc.join_parts([second, first]), stored)  # any order: by transitions
+    np.testing.assert_allclose(bc.read_part(bc.export([first, second], tmp_path / "joined.csv")), stored)
     with pytest.raises(ValueError, match="overlaps one that ends at"):
         bc.join_parts([first, first])
     with pytest.raises(ValueError, match="no parts"):
         bc.join_parts([])
     # A sitting ends past its last checkpoint: its part is cut there, where the next one continues.
-    cut = bc.read_part(bc.export(folder, tmp_path / "cut.csv", until=int(curve[1, 0])))
+    cut = bc.read_part(bc.export([folder], tmp_path / "cut.csv", until=int(curve[1, 0])))
     np.testing.assert_allclose(cut, stored[:2])
     with pytest.raises(ValueError, match="no meta-iteration ends at or before 10 transitions"):
-        bc.export(folder, tmp_path / "none.csv", until=10)
+        bc.export([folder], tmp_path / "none.csv", until=10)
 
 
 @pytest.mark.parametrize(

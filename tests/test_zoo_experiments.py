@@ -230,7 +230,7 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
     if extra is not None:
         pytest.importorskip(extra, reason=f"the {extra} extra is not installed")
     with (ROOT / "zoo_hparams" / f"{exp}.yml").open() as f:
-        ((env_id, settings),) = yaml.safe_load(f).items()
+        ((env_id, settings),) = [(k, v) for k, v in yaml.safe_load(f).items() if k != "recipe"]
     dry = subprocess.run(
         ["make", "-n", "reproduce", f"EXP={exp}"], cwd=ROOT, capture_output=True, text=True, check=True
     ).stdout

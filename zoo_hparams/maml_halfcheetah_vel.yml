@@ -3,7 +3,10 @@
 # one inner step, TRPO max_kl 0.01, second order, 500 meta-iterations (each counts at most
 # 2 x 40 x 20 x 200 = 320,000 transitions). Measured here: 31 s per meta-iteration on one core, 21 s on
 # 2 ranks (torchrun; docs/guide/meta_rl_benchmarks.md).
-# make reproduce EXP=maml_halfcheetah_vel
+# make reproduce EXP=maml_halfcheetah_vel RANKS=2 (1.47x faster; split across sittings:
+# docs/guide/meta_rl_benchmarks.md)
+recipe:
+  ship: maml/HalfCheetahVel-v0_1
 HalfCheetahVel-v0:
   n_timesteps: !!float 1.6e8
   policy: "MlpPolicy"
