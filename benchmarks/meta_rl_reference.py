@@ -75,7 +75,11 @@ def worker(args: argparse.Namespace) -> None:
     cls = {"maml": MAML, "promp": ProMP}[args.recipe.split("_")[0]]
     if args.model:  # the recipe's env, and the zip's policy and settings
         env = make_meta_vec_env(env_id, 1, kwargs.get("fast_batch_size", 20), env_kwargs)
+        # Python's, numpy's and torch's generators and the env's (applied at the reset): the same test tasks
+        # and episodes on every evaluation of a zip.
         model = cls.load(args.model, env=env, device="cpu")
+        model.set_random_seed(args.seed)
+        env.reset()
         rows, minutes = Rows(), 0.0
     else:
         model = cls(

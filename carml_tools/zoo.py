@@ -41,6 +41,7 @@ SCRIPTS = ("train", "enjoy")
 # rl_zoo3's on-policy algorithms, whose policy carries one Adam (``strip_for_acting`` drops its moments).
 ON_POLICY = ("ppo", "a2c", "trpo", "ppo_lstm")
 ALGO_NAMES = ("maml", "pretrained")
+DATA_PARALLEL = ("maml", "pretrained", "promp")  # the algorithms that split a meta-batch over ranks
 
 
 def register_maml() -> None:
@@ -264,6 +265,12 @@ def _rank_zero_writes_the_run(zoo_args: list[str]) -> list[str]:
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world > 1 and {"-optimize", "--optimize", "--optimize-hyperparameters"} & set(zoo_args):
         raise ValueError("-optimize runs one process per trial: launch it without torchrun (RANKS=1)")
+    algo = zoo_args[zoo_args.index("--algo") + 1] if "--algo" in zoo_args[:-1] else None
+    if world > 1 and algo not in DATA_PARALLEL:
+        raise ValueError(
+            f"under torchrun only {', '.join(DATA_PARALLEL)} train data-parallel; --algo {algo} would train "
+            f"{world} independent copies: launch it without torchrun (RANKS=1)"
+        )
     rank = int(os.environ.get("RANK", "0"))
     if rank == 0:
         return zoo_args

@@ -34,7 +34,8 @@ def baseline_features(obs: th.Tensor, t: th.Tensor) -> th.Tensor:
 
 def fit_linear_baseline(features: th.Tensor, targets: th.Tensor, mask: th.Tensor) -> th.Tensor:
     """Ridge weights [M, F] per task from features [M, N, F], targets [M, N] and a 0/1 mask [M, N]."""
-    system = _task_buffers(*features.shape[:2], features.shape[-1] + 1, features.dtype, features.device)
+    dtype = th.promote_types(features.dtype, targets.dtype)
+    system = _task_buffers(*features.shape[:2], features.shape[-1] + 1, dtype, features.device)
     th.cat([features, targets.unsqueeze(-1)], dim=-1, out=system)
     counts = _packed_counts(mask)
     if counts is None:
@@ -45,7 +46,8 @@ def fit_linear_baseline(features: th.Tensor, targets: th.Tensor, mask: th.Tensor
 
 def linear_baseline_values(obs: th.Tensor, t: th.Tensor, targets: th.Tensor, mask: th.Tensor) -> th.Tensor:
     """Baseline values [M, N] fitted to targets [M, N] from observations [M, N, obs_dim] at steps t
-    [M, N] under a packed mask [M, N] (each task's valid rows first), 0 on padding: the fit and the
+    [M, N] under a packed mask [M, N] (each task's valid rows first), 0 on padding (a view of padded
+    rows, ``_task_buffers``): the fit and the
     prediction of ``fit_linear_baseline`` with the features built once, on valid rows only, beside the
     targets in one buffer."""
     counts = _packed_counts(mask)
@@ -66,9 +68,9 @@ def linear_baseline_values(obs: th.Tensor, t: th.Tensor, targets: th.Tensor, mas
 
 
 def _task_buffers(n_tasks: int, n_rows: int, width: int, dtype: th.dtype, device: th.device) -> th.Tensor:
-    """An uninitialized [n_tasks, n_rows, width] tensor whose tasks each start 64 bytes after a multiple
-    of 64 from its base (torch's CPU allocator aligns the base to 64 bytes): the alignment a task's own
-    buffer would have."""
+    """An uninitialized [n_tasks, n_rows, width] view of a padded buffer whose tasks each start a multiple
+    of 64 bytes from its base (torch's CPU allocator aligns the base to 64 bytes): the alignment a task's
+    own buffer would have. Not contiguous where padded: callers index it, never ``view`` it."""
     per_block = max(64 // th.empty((), dtype=dtype).element_size(), 1)
     stride = -(-n_rows * width // per_block) * per_block
     buffer = th.empty(n_tasks, stride, dtype=dtype, device=device)

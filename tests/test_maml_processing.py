@@ -123,7 +123,7 @@ def test_linear_baseline_values_match_the_reference_fit_on_valid_rows():
         linear_baseline_values(th.as_tensor(obs), th.as_tensor(t), th.as_tensor(targets), th.as_tensor(holes))
 
 
-@pytest.mark.parametrize("shape", [(2, 200, 2), (3, 301, 7), (4, 4000, 20)])
+@pytest.mark.parametrize("shape", [(2, 200, 2), (3, 301, 7), (4, 4001, 20)])  # each misaligned before
 def test_a_tasks_linear_baseline_does_not_depend_on_its_place_in_the_batch(shape):
     # Float32, as training fits it. MKL rounds a matrix product on a misaligned address differently, so a
     # task fitted at index m > 0 of a batch gave other bits than fitted alone (what a data-parallel rank

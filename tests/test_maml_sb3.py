@@ -20,6 +20,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 from sb3_maml import MAML, AdaptedPolicy, evaluate_adaptation
 from sb3_maml.adaptation import adaptation_path
 from sb3_maml.envs.navigation import HORIZON, Navigation2DEnv, Navigation2DVecEnv
+from sb3_maml.evaluation import Z95
 
 TINY = dict(meta_batch_size=2, fast_batch_size=2, policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[])))
 STEPS_PER_ITERATION = 2 * 4 * HORIZON  # (inner + validation) x 4 envs x 100 steps
@@ -358,7 +359,7 @@ def test_evaluate_adaptation_reports_per_step_count():
     path = adaptation_path(model, model.evaluation_env(None), tasks, 2, 2, None)
     for k, _, episodes in (step for step in path if step[0] in result):
         task_means = episodes.returns.mean(axis=1)
-        half = 1.959964 * np.std(task_means, ddof=1) / np.sqrt(3)
+        half = Z95 * np.std(task_means, ddof=1) / np.sqrt(3)
         assert result[k]["return_low"] == pytest.approx(task_means.mean() - half, rel=1e-9)
         assert result[k]["return_high"] == pytest.approx(task_means.mean() + half, rel=1e-9)
         assert result[k]["mean_return"] == pytest.approx(task_means.mean(), rel=1e-9)

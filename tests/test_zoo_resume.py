@@ -82,8 +82,8 @@ def _assert_same(a: dict[str, th.Tensor], b: dict[str, th.Tensor]) -> None:
 
 def test_a_run_on_two_ranks_equals_one_rank_and_resumes_at_any_world_size(tmp_path):
     # One task per round on both layouts (n_envs = fast_batch_size), so each rank does one rank's
-    # arithmetic: 800 transitions a meta-iteration, --save-freq 1600: a checkpoint after 2 and 4 (written as
-    # the 5th starts, before the recipe's budget stops the run).
+    # arithmetic: 800 transitions a meta-iteration (no goal is reached in these 4 at seed 3, measured), so
+    # --save-freq 1600 writes a checkpoint after 2 and 4 (as the 5th starts, before the budget stops it).
     tiny = [*(x.replace("n_envs:4", "n_envs:2") for x in TINY), "--save-freq", "1600"]
     one, two = tmp_path / "one", tmp_path / "two"
     one.mkdir(), two.mkdir()
@@ -113,13 +113,16 @@ def test_a_run_on_two_ranks_equals_one_rank_and_resumes_at_any_world_size(tmp_pa
 def test_other_ranks_write_nowhere_and_optimize_is_refused_under_torchrun(monkeypatch):
     monkeypatch.setenv("WORLD_SIZE", "2")
     monkeypatch.setenv("RANK", "0")
-    assert zoo._rank_zero_writes_the_run(["-f", "logs"]) == ["-f", "logs"]
+    maml = ["--algo", "maml"]
+    assert zoo._rank_zero_writes_the_run([*maml, "-f", "logs"]) == [*maml, "-f", "logs"]
     with pytest.raises(ValueError, match="-optimize runs one process per trial"):
-        zoo._rank_zero_writes_the_run(["-optimize"])
+        zoo._rank_zero_writes_the_run([*maml, "-optimize"])
+    with pytest.raises(ValueError, match="--algo ppo would train 2 independent copies"):
+        zoo._rank_zero_writes_the_run(["--algo", "ppo"])
     monkeypatch.setenv("RANK", "1")
-    args = zoo._rank_zero_writes_the_run(["-f", "logs", "-tb", "runs"])
-    assert args[:4] == ["-f", "logs", "-tb", "runs"] and args[6:] == ["--tensorboard-log", ""]
-    assert args[4] == "--log-folder" and Path(args[5]).is_dir() and "logs" not in args[5]
+    args = zoo._rank_zero_writes_the_run([*maml, "-f", "logs", "-tb", "runs"])
+    assert args[:6] == [*maml, "-f", "logs", "-tb", "runs"] and args[8:] == ["--tensorboard-log", ""]
+    assert args[6] == "--log-folder" and Path(args[7]).is_dir() and "logs" not in args[7]
 
 
 def test_make_reproduce_runs_torchrun_for_ranks_and_refuses_what_it_cannot():
@@ -133,7 +136,7 @@ def test_make_reproduce_runs_torchrun_for_ranks_and_refuses_what_it_cannot():
         (["EXP=ppo", "RANKS=2"], "only maml, promp and pretrained recipes train data-parallel"),
         (["EXP=maml", "RANKS=two"], "RANKS must be a number of processes"),
     ):
-        out = subprocess.run(["make", "reproduce", *args], cwd=ROOT, capture_output=True, text=True)
+        out = subprocess.run(["make", "check-exp", *args], cwd=ROOT, capture_output=True, text=True)
         assert out.returncode != 0 and message in out.stdout + out.stderr, args
 
 
