@@ -35,7 +35,8 @@ def baseline_features(obs: th.Tensor, t: th.Tensor) -> th.Tensor:
 def fit_linear_baseline(features: th.Tensor, targets: th.Tensor, mask: th.Tensor) -> th.Tensor:
     """Ridge weights [M, F] per task from features [M, N, F], targets [M, N] and a 0/1 mask [M, N]."""
     dtype = th.promote_types(features.dtype, targets.dtype)
-    system = _task_buffers(*features.shape[:2], features.shape[-1] + 1, dtype, features.device)
+    n_tasks, n_rows, n_features = features.shape
+    system = _task_buffers(n_tasks, n_rows, n_features + 1, dtype, features.device)
     th.cat([features, targets.unsqueeze(-1)], dim=-1, out=system)
     counts = _packed_counts(mask)
     if counts is None:
