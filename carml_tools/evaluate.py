@@ -41,13 +41,12 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from carml_tools.run_files import load_run_yaml, run_config
 from sb3_maml.checkpoint import check_checkpoint, read_checkpoint_data
-from sb3_maml.evaluation import OUTCOMES, Episode, classify, episode_records
+from sb3_maml.evaluation import OUTCOMES, Z95, Episode, classify, episode_records, mean_interval
 
 if TYPE_CHECKING:
     from carml_envs import CarmlNavEnv, CarmlNavVecEnv
 
 ENV_ID = "CarmlNav-v0"
-Z95 = 1.959963984540054  # two-sided 95 % standard normal quantile
 Predictor = Callable[[np.ndarray], np.ndarray]
 
 
@@ -83,16 +82,6 @@ def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, floa
     if not 0 <= successes <= n:
         raise ValueError(f"successes must be in [0, n={n}], got {successes}")
     return _wilson_real(successes / n, float(n), z)
-
-
-def mean_interval(values: Sequence[float], z: float = Z95) -> tuple[float, float, float]:
-    """Mean and its normal-approximation interval (sample standard deviation; zero width for one value)."""
-    x = np.asarray(values, dtype=np.float64)
-    if x.size == 0:
-        raise ValueError("mean_interval needs at least one value")
-    mean = float(x.mean())
-    half = z * float(x.std(ddof=1)) / math.sqrt(x.size) if x.size > 1 else 0.0
-    return mean, mean - half, mean + half
 
 
 def cluster_interval(

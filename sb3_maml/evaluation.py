@@ -3,6 +3,7 @@ one per-episode record (``Episode``) that evaluations report, made from the samp
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -15,6 +16,16 @@ from sb3_maml.sampler import Episodes
 
 OUTCOMES = ("success", "collision", "timeout")
 Z95 = 1.959963984540054  # two-sided 95 % standard normal quantile
+
+
+def mean_interval(values: Sequence[float] | np.ndarray, z: float = Z95) -> tuple[float, float, float]:
+    """Mean and its normal-approximation interval (sample standard deviation; zero width for one value)."""
+    x = np.asarray(values, dtype=np.float64)
+    if x.size == 0:
+        raise ValueError("mean_interval needs at least one value")
+    mean = float(x.mean())
+    half = z * float(x.std(ddof=1)) / math.sqrt(x.size) if x.size > 1 else 0.0
+    return mean, mean - half, mean + half
 
 
 @dataclass(frozen=True)
@@ -96,13 +107,12 @@ def evaluate_adaptation(
         if k in steps:
             assert episodes is not None  # adaptation_path samples at every step (sample_last)
             returns = episodes.returns
-            task_means = returns.mean(axis=1)
-            half = Z95 * task_means.std(ddof=1) / np.sqrt(task_means.size) if task_means.size > 1 else 0.0
+            _, low, high = mean_interval(returns.mean(axis=1, dtype=np.float64))  # the task is the unit
             results[k] = {
-                "mean_return": float(returns.mean()),
-                "std_return": float(returns.std()),
-                "return_low": float(task_means.mean() - half),
-                "return_high": float(task_means.mean() + half),
+                "mean_return": float(returns.mean(dtype=np.float64)),
+                "std_return": float(returns.std(dtype=np.float64)),
+                "return_low": low,
+                "return_high": high,
                 "success_rate": _rate(episodes.success),
                 "collision_rate": _rate(episodes.collision),
                 "n_episodes": int(returns.size),

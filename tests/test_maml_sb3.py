@@ -358,7 +358,7 @@ def test_evaluate_adaptation_reports_per_step_count():
     model = tiny_model()
     path = adaptation_path(model, model.evaluation_env(None), tasks, 2, 2, None)
     for k, _, episodes in (step for step in path if step[0] in result):
-        task_means = episodes.returns.mean(axis=1)
+        task_means = episodes.returns.astype(np.float64).mean(axis=1)
         half = Z95 * np.std(task_means, ddof=1) / np.sqrt(3)
         assert result[k]["return_low"] == pytest.approx(task_means.mean() - half, rel=1e-9)
         assert result[k]["return_high"] == pytest.approx(task_means.mean() + half, rel=1e-9)
