@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from carml_tools.run_files import read_number_csv
+
 COLUMNS = ("transitions", "seconds", "return_before", "return_after")
 RETURN_TAGS = ("meta/return_before", "meta/return_after")
 FIRST_ITERATION_TAGS = ("time/sample_s", "time/inner_s", "time/outer_s")
@@ -76,16 +78,7 @@ def _read_tensorboard(path: Path) -> np.ndarray:
 
 
 def _read_csv(path: Path) -> np.ndarray:
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows or tuple(rows[0]) != COLUMNS:
-        raise ValueError(f"{path}: not a benchmark curve CSV (its header must be {', '.join(COLUMNS)})")
-    if len(rows) < 2 or any(len(row) != len(COLUMNS) for row in rows[1:]):
-        raise ValueError(f"{path}: a benchmark curve CSV needs at least one row of {len(COLUMNS)} numbers")
-    try:
-        return np.array(rows[1:], dtype=np.float64)
-    except ValueError as err:
-        raise ValueError(f"{path}: a benchmark curve CSV's rows must be numbers ({err})") from err
+    return read_number_csv(path, COLUMNS.__eq__, len(COLUMNS), "benchmark curve CSV", ", ".join(COLUMNS))[1]
 
 
 def export(parts: Sequence[str | Path], out_csv: str | Path, until: int | None = None) -> Path:

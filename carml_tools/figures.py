@@ -30,6 +30,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from carml_tools import evaluate  # noqa: E402
+from carml_tools.run_files import read_number_csv  # noqa: E402
 
 Scalars = dict[str, tuple[np.ndarray, np.ndarray]]  # tag -> (steps, values)
 MAML_TAGS = ("meta/return_before", "meta/return_after")
@@ -185,18 +186,13 @@ def export_curve(run_dir: str | Path, out_csv: str | Path) -> Path:
 
 def read_curve(path: str | Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
     """The ``success_curve`` stored by ``export_curve``."""
-    with Path(path).open(newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows or len(rows[0]) != 3 or tuple(rows[0][:2]) != CURVE_COLUMNS or rows[0][2] not in SUCCESS_TAGS:
-        expected = f"{', '.join(CURVE_COLUMNS)}, one of {SUCCESS_TAGS}"
-        raise ValueError(f"{path}: not a curve CSV (its header must be {expected})")
-    if len(rows) < 2 or any(len(row) != 3 for row in rows[1:]):
-        raise ValueError(f"{path}: a curve CSV needs at least one row of three numbers")
-    try:
-        data = np.array(rows[1:], dtype=np.float64)
-    except ValueError as err:
-        raise ValueError(f"{path}: a curve CSV's rows must be numbers ({err})") from err
-    return rows[0][2], data[:, 0], data[:, 1], data[:, 2]
+
+    def header_ok(header: tuple[str, ...]) -> bool:
+        return len(header) == 3 and header[:2] == CURVE_COLUMNS and header[2] in SUCCESS_TAGS
+
+    expected = f"{', '.join(CURVE_COLUMNS)}, one of {SUCCESS_TAGS}"
+    header, data = read_number_csv(Path(path), header_ok, 3, "curve CSV", expected)
+    return header[2], data[:, 0], data[:, 1], data[:, 2]
 
 
 def compare_runs(runs: dict[str, str | Path], out_png: Path) -> Path:

@@ -113,3 +113,33 @@ def test_a_shipped_curve_is_a_training_run_of_its_algorithm(curve):
     assert tag == ("meta/success_after" if on_policy_meta else "rollout/success_rate")
     assert steps.size > 1 and np.all(np.diff(steps) > 0) and np.all(np.diff(seconds) >= 0)
     assert np.all((success >= 0) & (success <= 1))
+
+
+# The standard meta-RL benchmarks' shipped agents (issue 21): trained_agents/maml/<benchmark id>_<n>/.
+BENCHMARK_RUNS = sorted(p for p in AGENTS.glob("*/*-v0_*/*-v0.zip") if not p.stem.startswith("CarmlNav"))
+
+
+@pytest.mark.parametrize("zip_path", BENCHMARK_RUNS, ids=lambda p: p.parent.name)
+def test_a_benchmark_agent_adapts_on_a_test_task_in_a_fresh_process(zip_path):
+    env_id = zip_path.stem
+    assert zip_path.stat().st_size < 1_000_000
+    for name in ("config.yml", "args.yml", "curve.csv"):
+        assert (zip_path.parent / env_id / name).is_file()
+    script = f"""
+import numpy as np
+from sb3_maml import MAML
+from sb3_maml.vec_envs import make_meta_vec_env
+env = make_meta_vec_env("{env_id}", 1, 2)
+model = MAML.load("{zip_path}", env=env, device="cpu")
+task = env.env_method("sample_tasks", 1, "test", indices=[0])[0][0]
+policy = model.adapt(task, n_episodes=2)
+assert not np.array_equal(policy.params.numpy(), model.policy.get_flat_actor_params().detach().numpy())
+action, _ = policy.predict(env.reset(), deterministic=True)
+assert action.shape == (2, *env.action_space.shape) and np.isfinite(action).all()
+print("adapted")
+"""
+    out = subprocess.run(
+        [sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("adapted")
