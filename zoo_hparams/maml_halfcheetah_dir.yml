@@ -3,7 +3,11 @@
 # one inner step, TRPO max_kl 0.01, second order, 500 meta-iterations (each counts at most
 # 2 x 40 x 20 x 200 = 320,000 transitions). Its cost per meta-iteration is that of HalfCheetahVel-v0:
 # the same env, another reward (docs/guide/meta_rl_benchmarks.md).
-# make reproduce EXP=maml_halfcheetah_dir
+# make reproduce EXP=maml_halfcheetah_dir RANKS=2 (split across sittings as HalfCheetahVel's:
+# docs/guide/meta_rl_benchmarks.md)
+# What make reads of this recipe (rl_zoo3 reads only the env's key): where make ship puts the run.
+recipe:
+  ship: maml/HalfCheetahDir-v0_1
 HalfCheetahDir-v0:
   n_timesteps: !!float 1.6e8
   policy: "MlpPolicy"
