@@ -80,12 +80,22 @@ def test_malformed_curves_are_refused_by_name(tmp_path, text, message):
         bc.read_part(tmp_path / "empty")
 
 
-def test_the_cli_exports_and_draws_with_the_published_numbers(run, tmp_path, capsys):
+def test_the_cli_exports_and_draws_with_the_published_numbers(run, tmp_path, capsys, monkeypatch):
+    from matplotlib.axes import Axes
+
+    bands: list[tuple[float, float, str]] = []
+    draw = Axes.axhspan
+
+    def recording_axhspan(self, ymin, ymax, *args, **kwargs):
+        bands.append((ymin, ymax, kwargs.get("label", "")))
+        return draw(self, ymin, ymax, *args, **kwargs)
+
+    monkeypatch.setattr(Axes, "axhspan", recording_axhspan)
     folder, _ = run
     csv_path = bc.main(["export", str(folder), str(tmp_path / "part.csv")])
     png = bc.main(["plot", str(csv_path), "--env", "HalfCheetahVel-v0", "--out", str(tmp_path / "c.png")])
     assert png.is_file() and png.stat().st_size > 10_000
     assert "HalfCheetahVel-v0: 3 meta-iterations" in capsys.readouterr().out
-    assert {label for label, *_ in bc.PUBLISHED["HalfCheetahVel-v0"]} >= {
-        "ANIL Table 2: MAML after adaptation, ± 1 sd"
-    }
+    # Both panels carry the papers' numbers: the MAML paper's, and ANIL's MAML at mean +- 1 sd.
+    assert bands.count((-139.0 - 18.9, -139.0 + 18.9, "ANIL Table 2: MAML after adaptation, ± 1 sd")) == 2
+    assert sum(label.startswith("MAML paper Fig. 5") for *_, label in bands) == 4
