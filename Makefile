@@ -97,7 +97,9 @@ MODELS ?= $(wildcard logs/*/*/CarmlNav*-v0_*/CarmlNav*-v0.zip)
 # The curve make ship writes beside the zip: CarmlNav's training success (carml_tools.figures), a standard
 # benchmark's returns before and after adaptation (carml_tools.benchmark_curves), joined with the parts of a
 # run split across sittings that checkpoints/$(EXP)/ carries (docs/guide/meta_rl_benchmarks.md).
-SHIP_CURVE = $(if $(filter carml_envs,$(EXP_PACKAGES)),-m carml_tools.figures --export-curve,-m carml_tools.benchmark_curves export $(sort $(wildcard checkpoints/$(EXP)/part*.csv)))
+# The last sitting is the newest event file of the TensorBoard run (a run resumed on the same machine goes
+# on in the same folder).
+SHIP_CURVE = $(if $(filter carml_envs,$(EXP_PACKAGES)),-m carml_tools.figures --export-curve $$tb,-m carml_tools.benchmark_curves export $(sort $(wildcard checkpoints/$(EXP)/part*.csv)) $$(ls -t $$tb/events.out.tfevents.* | head -n 1))
 
 .PHONY: check-exp reproduce evaluate figures ship
 
@@ -132,7 +134,7 @@ ship: check-exp
 	$(PY) -c "from carml_tools.zoo import strip_for_acting; strip_for_acting('$(EXP_ALGO)', '$$run/$(EXP_ENV).zip', '$$tmp/$(EXP_ENV).zip')" && \
 	cp $$run/$(EXP_ENV)/config.yml $$run/$(EXP_ENV)/args.yml $$tmp/$(EXP_ENV)/ && \
 	tb=$$(ls -d runs/$(EXP)/$(EXP_ENV)/*_* 2>/dev/null | sort -V | tail -n 1) && \
-	if test -n "$$tb"; then $(PY) $(SHIP_CURVE) $$tb $$tmp/$(EXP_ENV)/curve.csv; \
+	if test -n "$$tb"; then $(PY) $(SHIP_CURVE) $$tmp/$(EXP_ENV)/curve.csv; \
 	else echo "no TensorBoard run under runs/$(EXP)/$(EXP_ENV)/: shipped without curve.csv"; fi && \
 	rm -rf $(SHIP_DIR) && mv $$tmp $(SHIP_DIR) && echo "shipped $$run -> $(SHIP_DIR)"
 

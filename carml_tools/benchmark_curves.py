@@ -7,10 +7,11 @@ part's curve (or several parts joined) as CSV, one row per meta-iteration: trans
 part started, and the training batch's mean return before and after adaptation (``meta/return_before``/
 ``meta/return_after``).
 ``export --until N`` keeps the rows up to the checkpoint of N transitions that the next sitting continues
-from. ``plot`` joins the parts (CSVs or TensorBoard folders) in transition order, each part's clock continuing
-where the previous part's stopped (the hours spent training, not the time between sittings), and draws
-both returns against meta-iterations and wall-clock hours with the published figures marked
-(``PUBLISHED``).
+from. ``plot`` joins the parts (CSVs, TensorBoard folders or a sitting's event file) in transition order,
+each part's clock continuing where the previous part's stopped (the hours spent training, not the time
+between sittings), and draws both returns against meta-iterations and wall-clock hours with the published
+figures marked (``PUBLISHED``). A run resumed on the same machine goes on in the same TensorBoard folder, in
+an event file of its own: each sitting's event file is then its part.
 
 A part's clock: TensorBoard stamps each iteration's scalars when the iteration ends, so a part's seconds
 are its stamps since the first one plus the first iteration's own time (``time/sample_s``, ``time/inner_s``
@@ -31,6 +32,7 @@ from carml_tools.run_files import read_number_csv
 COLUMNS = ("transitions", "seconds", "return_before", "return_after")
 RETURN_TAGS = ("meta/return_before", "meta/return_after")
 FIRST_ITERATION_TAGS = ("time/sample_s", "time/inner_s", "time/outer_s")
+EVENTS = "events.out.tfevents."
 # env id -> (label, low, high, which return it marks): the published numbers a run is set beside.
 PUBLISHED: dict[str, list[tuple[str, float, float, str]]] = {
     "HalfCheetahVel-v0": [
@@ -45,22 +47,31 @@ PUBLISHED: dict[str, list[tuple[str, float, float, str]]] = {
 
 
 def read_part(path: str | Path) -> np.ndarray:
-    """One part's curve [iterations, 4] (``COLUMNS``): a CSV ``export`` wrote, or a TensorBoard run folder.
-    Its transition counts must increase: a run resumed on the same machine goes on in the same TensorBoard
-    folder, which then holds the iterations after the checkpoint twice (export the part before resuming)."""
+    """One part's curve [iterations, 4] (``COLUMNS``): a CSV ``export`` wrote, a TensorBoard run folder,
+    or one TensorBoard event file. Each sitting writes an event file of its own, and a run resumed on the
+    same machine goes on in the same folder: a folder with several is refused (its clock would count the
+    hours between sittings), and each sitting's event file is then a part of its own."""
     path = Path(path)
-    curve = _read_csv(path) if path.is_file() else _read_tensorboard(path)
+    if path.is_dir():
+        sittings = sorted(path.glob(f"{EVENTS}*"))
+        if len(sittings) > 1:
+            raise ValueError(
+                f"{path} holds {len(sittings)} sittings' event files "
+                f"({', '.join(p.name for p in sittings)}): pass the sitting's event file as the part"
+            )
+        curve = _read_tensorboard(path)
+    elif path.name.startswith(EVENTS):
+        curve = _read_tensorboard(path)
+    elif path.is_file():
+        curve = _read_csv(path)
+    else:
+        raise ValueError(f"{path}: neither a curve CSV nor a TensorBoard run folder or event file")
     if (np.diff(curve[:, 0]) <= 0).any():
-        raise ValueError(
-            f"{path}: the transition counts do not increase, so it holds more than one sitting's "
-            "iterations; export each sitting's part before the next resumes"
-        )
+        raise ValueError(f"{path}: the transition counts do not increase, so it is not one sitting's part")
     return curve
 
 
 def _read_tensorboard(path: Path) -> np.ndarray:
-    if not path.is_dir():
-        raise ValueError(f"{path}: neither a curve CSV nor a TensorBoard run folder")
     from carml_tools.figures import read_scalars
 
     wall: dict[str, tuple[np.ndarray, np.ndarray]] = {}
@@ -156,11 +167,11 @@ def plot(curve: np.ndarray, env_id: str, out_png: str | Path, title: str | None 
 def main(argv: Sequence[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    ex = sub.add_parser("export", help="parts (CSVs or TensorBoard folders) joined, as one CSV")
+    ex = sub.add_parser("export", help="parts (CSVs, TensorBoard folders or event files) joined, as one CSV")
     ex.add_argument("parts", nargs="+")
     ex.add_argument("out_csv")
     ex.add_argument("--until", type=int, default=None, help="keep the rows up to this many transitions")
-    pl = sub.add_parser("plot", help="join parts (CSVs or TensorBoard folders) and draw them")
+    pl = sub.add_parser("plot", help="join parts (CSVs, TensorBoard folders or event files) and draw them")
     pl.add_argument("parts", nargs="+")
     pl.add_argument("--env", required=True, help=f"the env id; published numbers for {sorted(PUBLISHED)}")
     pl.add_argument("--out", required=True, help="PNG path")

@@ -39,8 +39,11 @@ def read_number_csv(
 ) -> tuple[tuple[str, ...], np.ndarray]:
     """(header, rows as float64 [N, n_columns]) of a curve CSV, N >= 1; a ValueError naming the file and
     what is wrong (``kind``: what the file should be; ``expected``: its header) for anything else."""
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
+    try:
+        with path.open(newline="") as f:
+            rows = list(csv.reader(f))
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not a {kind} (not text: {err})") from err
     if not rows or not header_ok(tuple(rows[0])):
         raise ValueError(f"{path}: not a {kind} (its header must be {expected})")
     if len(rows) < 2 or any(len(row) != n_columns for row in rows[1:]):

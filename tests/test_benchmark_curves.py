@@ -3,6 +3,8 @@ the parts of a run split across sittings, and drawn beside the published numbers
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 from log_capture import LogRows
@@ -59,6 +61,25 @@ def test_export_round_trips_and_parts_join_with_their_clocks_continued(run, tmp_
         bc.export([folder], tmp_path / "none.csv", until=10)
 
 
+def test_a_folder_of_several_sittings_is_refused_and_each_sittings_event_file_is_a_part(run, tmp_path):
+    # A run resumed on the same machine goes on in the same TensorBoard folder, in an event file of its own.
+    folder, _ = run
+    (events,) = folder.glob(f"{bc.EVENTS}*")
+    resumed = tmp_path / "MAML_1"
+    resumed.mkdir()
+    stamp = int(events.name[len(bc.EVENTS) :].split(".")[0])
+    for name in (events.name, events.name.replace(str(stamp), str(stamp + 3600), 1)):
+        shutil.copy(events, resumed / name)
+    with pytest.raises(ValueError, match="holds 2 sittings' event files"):
+        bc.read_part(resumed)
+    for sitting in resumed.iterdir():
+        np.testing.assert_array_equal(bc.read_part(sitting), bc.read_part(folder))
+    not_text = tmp_path / "part.csv"
+    not_text.write_bytes(events.read_bytes())
+    with pytest.raises(ValueError, match="not a benchmark curve CSV"):
+        bc.read_part(not_text)
+
+
 @pytest.mark.parametrize(
     "text, message",
     [
@@ -73,7 +94,7 @@ def test_malformed_curves_are_refused_by_name(tmp_path, text, message):
     path.write_text(text)
     with pytest.raises(ValueError, match=message):
         bc.read_part(path)
-    with pytest.raises(ValueError, match="neither a curve CSV nor a TensorBoard run folder"):
+    with pytest.raises(ValueError, match="neither a curve CSV nor a TensorBoard run folder or event file"):
         bc.read_part(tmp_path / "missing")
     (tmp_path / "empty").mkdir()
     with pytest.raises(ValueError, match="no meta/return_before"):
