@@ -2,7 +2,8 @@
 # pytorch-maml-rl's halfcheetah-vel config): 40 tasks x 20 episodes x 200 steps, 2x100 ReLU, fast_lr 0.1,
 # one inner step, TRPO max_kl 0.01, second order, 500 meta-iterations (each counts at most
 # 2 x 40 x 20 x 200 = 320,000 transitions). Measured here: 31 s per meta-iteration on one core, 21 s on
-# 2 ranks (torchrun; docs/guide/meta_rl_benchmarks.md).
+# 2 ranks (torchrun) early in the run; all 500 on 2 ranks took 3.08 h (22 s each on average, the later
+# ones slower: docs/guide/meta_rl_benchmarks.md).
 # make reproduce EXP=maml_halfcheetah_vel RANKS=2 (1.47x faster; split across sittings:
 # docs/guide/meta_rl_benchmarks.md)
 recipe:
