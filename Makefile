@@ -98,8 +98,9 @@ MODELS ?= $(wildcard logs/*/*/CarmlNav*-v0_*/CarmlNav*-v0.zip)
 # benchmark's returns before and after adaptation (carml_tools.benchmark_curves), joined with the parts of a
 # run split across sittings that checkpoints/$(EXP)/ carries (docs/guide/meta_rl_benchmarks.md).
 # The last sitting is the newest event file of the TensorBoard run (a run resumed on the same machine goes
-# on in the same folder).
-SHIP_CURVE = $(if $(filter carml_envs,$(EXP_PACKAGES)),-m carml_tools.figures --export-curve $$tb,-m carml_tools.benchmark_curves export $(sort $(wildcard checkpoints/$(EXP)/part*.csv)) $$(ls -t $$tb/events.out.tfevents.* | head -n 1))
+# on in the same folder); their names begin with the unix time they were opened, so ls's name order is
+# their time order (mtimes are not: a copy resets them).
+SHIP_CURVE = $(if $(filter carml_envs,$(EXP_PACKAGES)),-m carml_tools.figures --export-curve $$tb,-m carml_tools.benchmark_curves export $(sort $(wildcard checkpoints/$(EXP)/part*.csv)) $$(ls $$tb/events.out.tfevents.* | tail -n 1))
 
 .PHONY: check-exp reproduce evaluate figures ship
 

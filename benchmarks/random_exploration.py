@@ -19,6 +19,7 @@ import numpy as np
 
 import carml_envs
 from carml_tools.evaluate import parse_kwargs
+from sb3_maml.evaluation import OUTCOMES, classify
 
 STD = 0.6  # exp(-0.5): the action std of the recipes' policies (log_std_init -0.5) before training
 
@@ -29,16 +30,14 @@ def outcome_rates(env_id: str, policy: str, n_envs: int, steps: int, seed: int, 
     env.seed(seed)
     env.reset()
     rng = np.random.default_rng(seed)
-    counts = {"success": 0, "collision": 0, "timeout": 0}
+    counts = dict.fromkeys(OUTCOMES, 0)
     for _ in range(steps):
         actions = np.clip(rng.normal(0.0, STD, (n_envs, 2)), -1.0, 1.0)
         if policy == "forward":
             actions[:, 0] = np.abs(actions[:, 0])
         _, _, dones, infos = env.step(actions)
         for i in np.flatnonzero(dones):
-            info = infos[i]
-            outcome = "success" if info["is_success"] else "collision" if info["collision"] else "timeout"
-            counts[outcome] += 1
+            counts[classify(infos[i])] += 1
     episodes = sum(counts.values())
     if episodes == 0:
         raise ValueError(f"no episode ended within {steps} steps; raise --steps")
