@@ -40,7 +40,9 @@ PUBLISHED: dict[str, list[tuple[str, float, float, str]]] = {
         ("MAML paper Fig. 5, 1 step (read from the figure)", -80.0, -70.0, "after"),
         ("ANIL Table 2: MAML after adaptation, ± 1 sd", -139.0 - 18.9, -139.0 + 18.9, "after"),
     ],
-    "HalfCheetahDir-v0": [
+    "HalfCheetahDir-v0": [  # the figure's forward/backward panel, whose axis runs 0 to 400: read to ±25
+        ("MAML paper Fig. 5, 0 steps (read from the figure)", -25.0, 25.0, "before"),
+        ("MAML paper Fig. 5, 1 step (read from the figure)", 275.0, 325.0, "after"),
         ("ANIL Table 2: MAML after adaptation, ± 1 sd", 170.4 - 21.0, 170.4 + 21.0, "after"),
     ],
 }

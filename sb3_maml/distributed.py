@@ -11,7 +11,9 @@ conjugate gradient on a nearly singular KL Hessian amplifies that last-bit diffe
 parameters within a few meta-iterations). A script started
 by ``torchrun`` runs this way without change: ``from_environment`` initializes the default process group
 from torchrun's variables (``WORLD_SIZE``, ``RANK``, ``MASTER_ADDR``, ``MASTER_PORT``) when the script
-has not; gloo on CPU, NCCL when the policy is on a GPU.
+has not; gloo on CPU, NCCL when the policy is on a GPU. A group made here is destroyed at exit, while
+the interpreter is still whole: left to interpreter teardown, gloo's worker threads can abort the
+process (``terminate called without an active exception``, SIGABRT) after a run that succeeded.
 
 A rank that fails closes its connections, so the others' next collective raises (gloo reports the
 closed peer) instead of waiting; ``PROCESS_GROUP_TIMEOUT`` bounds any other wait.
@@ -19,6 +21,7 @@ closed peer) instead of waiting; ``PROCESS_GROUP_TIMEOUT`` bounds any other wait
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import datetime
 import os
@@ -144,6 +147,12 @@ def _peer_failures() -> Iterator[None]:
         ) from error
 
 
+def _destroy_process_group() -> None:
+    """Destroy the default process group if it still exists (a script may have destroyed it)."""
+    if dist.is_initialized():
+        dist.destroy_process_group()
+
+
 def launched_by_torchrun() -> bool:
     """Whether torchrun's variables name more than one process."""
     return int(os.environ.get("WORLD_SIZE", "1")) > 1
@@ -169,6 +178,7 @@ def from_environment(device: th.device) -> Ranks:
             device = th.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
             th.cuda.set_device(device)
         dist.init_process_group(backend=backend, timeout=PROCESS_GROUP_TIMEOUT)
+        atexit.register(_destroy_process_group)
     backend = dist.get_backend()
     if backend == "nccl" and device.type != "cuda":
         raise ValueError("the process group uses NCCL, which needs the policy on a GPU (device='cuda')")

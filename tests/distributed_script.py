@@ -1,18 +1,21 @@
 """A user's MAML script, run by tests/test_distributed.py on 1 or 2 ranks (torchrun or by hand).
 
 python distributed_script.py OUT_DIR N_ENVS [--die-at-step N]: trains 2 meta-iterations on point
-navigation and writes OUT_DIR/rank<r>.npz (actor and critic parameters, num_timesteps). With
+navigation and writes OUT_DIR/rank<r>.npz (actor and critic parameters, num_timesteps), and at exit
+OUT_DIR/rank<r>.exit: whether the process group still existed after the library's exit handler. With
 --die-at-step, rank 1 exits abruptly at that env step (a crashed rank).
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
 from pathlib import Path
 
 import numpy as np
 import torch as th
+import torch.distributed as dist
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_maml import MAML, ProMP
@@ -52,6 +55,8 @@ def main() -> None:
     parser.add_argument("--algo", choices=("maml", "promp"), default="maml")
     args = parser.parse_args()
     rank = int(os.environ.get("RANK", "0"))
+    # Registered before the model makes the group, so it runs after the library's handler (atexit is LIFO).
+    atexit.register(lambda: (args.out / f"rank{rank}.exit").write_text(str(dist.is_initialized())))
     env = Navigation2DVecEnv(args.n_envs)
     if args.die_at_step is not None and rank == 1:
         env = DyingVecEnv(args.n_envs, args.die_at_step)

@@ -62,6 +62,9 @@ def test_two_ranks_under_torchrun_give_one_ranks_run(tmp_path, algo):
     # Rank 0 alone writes: one TensorBoard run, one checkpoint.
     assert len(list((two / "tb").iterdir())) == 1
     assert (two / "model.zip").is_file()
+    # The group the algorithm made is destroyed at exit, not left to interpreter teardown (where gloo's
+    # threads can abort a finished run).
+    assert [(two / f"rank{r}.exit").read_text() for r in range(2)] == ["False", "False"]
 
 
 def test_a_crashed_rank_fails_the_other_instead_of_hanging(tmp_path):
