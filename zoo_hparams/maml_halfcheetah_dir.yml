@@ -5,6 +5,7 @@
 # the same env, another reward (docs/guide/meta_rl_benchmarks.md).
 # make reproduce EXP=maml_halfcheetah_dir RANKS=2 (split across sittings as HalfCheetahVel's:
 # docs/guide/meta_rl_benchmarks.md)
+# The full run on AMD EPYC, 2 ranks of one thread: 2.86 h in 2 sittings (17-22 s per meta-iteration).
 # What make reads of this recipe (rl_zoo3 reads only the env's key): where make ship puts the run.
 recipe:
   ship: maml/HalfCheetahDir-v0_1
