@@ -4,8 +4,8 @@ errors."""
 
 from __future__ import annotations
 
+import re
 import sys
-import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -14,7 +14,8 @@ sys.path.insert(0, str(ROOT))
 project = "CARML"
 author = "the CARML team"
 copyright = "2026, the CARML team"
-release = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["version"]
+# The version is sb3_maml.__version__ (pyproject.toml reads it from there), read without importing torch.
+release = re.search(r'^__version__ = "([^"]+)"', (ROOT / "sb3_maml" / "__init__.py").read_text(), re.M).group(1)
 version = release
 
 extensions = [
