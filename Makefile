@@ -45,9 +45,9 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 
-# mypy as SB3 runs it (pyproject.toml's [tool.mypy]) over the three packages.
+# mypy as SB3 runs it (pyproject.toml's [tool.mypy]) over the four packages.
 type: $(STAMP)
-	$(VENV)/bin/mypy sb3_maml carml_envs carml_tools
+	$(VENV)/bin/mypy sb3_maml carml_envs meta_rl_envs carml_tools
 
 tensorboard: $(STAMP)
 	$(VENV)/bin/tensorboard --logdir runs
@@ -82,9 +82,9 @@ ZOO_RANKS = $(if $(filter-out 1,$(RANKS)),-m torch.distributed.run --standalone 
 # The algorithm is the recipe name's first word (td3_exp1: td3) unless the recipe declares it (`algo:`).
 EXP_ALGO = $(or $(call recipe_key,algo),$(firstword $(subst _, ,$(EXP))))
 # The env is the YAML's top-level key (rl_zoo3's format): CarmlNav from carml_envs, the standard meta-RL
-# benchmarks (maml_navigation2d, maml_halfcheetah_vel, ..., maml_ml1_reach) from sb3_maml.envs.
+# benchmarks (maml_navigation2d, maml_halfcheetah_vel, ..., maml_ml1_reach) from meta_rl_envs.
 EXP_ENV = $(shell sed -n 's/^\([A-Za-z][A-Za-z0-9_-]*-v[0-9][0-9]*\):.*/\1/p' zoo_hparams/$(EXP).yml | head -n 1)
-EXP_PACKAGES = $(if $(filter CarmlNav%,$(EXP_ENV)),carml_envs,sb3_maml.envs)
+EXP_PACKAGES = $(if $(filter CarmlNav%,$(EXP_ENV)),carml_envs,meta_rl_envs)
 ZOO_TRAIN = $(if $(filter td3,$(EXP_ALGO)),-m rl_zoo3.train,-m carml_tools.zoo train)
 # No periodic EvalCallback: for MAML it would score the unadapted meta-policy ~10 times per meta-iteration,
 # and stock rl_zoo3 2.9 builds its evaluation env without the YAML's env_kwargs (carml_tools.zoo mends that,
@@ -104,10 +104,12 @@ SHIP_CURVE = $(if $(filter carml_envs,$(EXP_PACKAGES)),-m carml_tools.figures --
 
 .PHONY: check-exp reproduce evaluate figures ship
 
-# Checked before $(STAMP) so that a wrong EXP fails at once, before any install.
-check-exp:
+# Checked before $(STAMP) so that a wrong EXP fails at once, before any install; with RANKS > 1 after it,
+# since the meta-algorithms that train data-parallel are read from sb3_maml's registry (carml_tools.zoo).
+check-exp: $(if $(filter-out 1,$(RANKS)),$(STAMP))
 	@test -f zoo_hparams/$(EXP).yml || { echo "no zoo_hparams/$(EXP).yml; EXP is one of: $(basename $(notdir $(wildcard zoo_hparams/*.yml)))"; exit 2; }
-	@case "$(RANKS)" in 1) ;; [2-9]|[1-9][0-9]) test -n "$(filter maml promp pretrained,$(EXP_ALGO))" || { echo "RANKS=$(RANKS): only maml, promp and pretrained recipes train data-parallel; $(EXP) is $(EXP_ALGO)"; exit 2; } ;; \
+	@case "$(RANKS)" in 1) ;; [2-9]|[1-9][0-9]) algos="$$($(PY) -m carml_tools.zoo algorithms)" && \
+		case " $$algos " in *" $(EXP_ALGO) "*) ;; *) echo "RANKS=$(RANKS): only the meta-algorithms ($$algos) train data-parallel; $(EXP) is $(EXP_ALGO)"; exit 2 ;; esac ;; \
 		*) echo "RANKS must be a number of processes (1 to 99); got '$(RANKS)'"; exit 2 ;; esac
 
 reproduce: check-exp $(STAMP)

@@ -32,11 +32,11 @@ import json
 import math
 import os
 import resource
-import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
+
+from carml_tools.torchrun import run_ranks
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = {
@@ -55,7 +55,7 @@ def worker(args: argparse.Namespace) -> None:
     import torch.distributed as dist
 
     from sb3_maml import MAML
-    from sb3_maml.malloc import keep_freed_memory
+    from sb3_maml.common.memory import ReleaseFreedMemory, keep_freed_memory
 
     keep_freed_memory()  # as benchmarks/meta_iteration.py and make train do
     vec_env_cls = None
@@ -75,9 +75,11 @@ def worker(args: argparse.Namespace) -> None:
         seed=0,
         torch_threads=1,
     )
-    model.learn(n_meta_iterations=1)  # warm-up (allocations, first-touch pages)
+    model.learn(
+        n_meta_iterations=1, callback=ReleaseFreedMemory()
+    )  # warm-up (allocations, first-touch pages)
     start = time.perf_counter()
-    model.learn(n_meta_iterations=args.iterations, reset_num_timesteps=False)
+    model.learn(n_meta_iterations=args.iterations, reset_num_timesteps=False, callback=ReleaseFreedMemory())
     seconds = (time.perf_counter() - start) / args.iterations
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     n_params = model.policy.get_flat_actor_params().numel()
@@ -98,22 +100,6 @@ def worker(args: argparse.Namespace) -> None:
             result[name] = (time.perf_counter() - t0) / args.allreduce_repeats
     if int(os.environ.get("RANK", "0")) == 0:
         print("RESULT " + json.dumps(result), flush=True)
-
-
-def run_ranks(world: int, script: list[str]) -> dict:
-    """Run a worker command line ``script`` on ``world`` ranks, one torch thread each (torchrun on a free
-    port when more than one, as a user would launch it); the JSON of rank 0's ``RESULT`` line."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(ROOT)}
-    command = [sys.executable, *script]
-    if world > 1:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            port = s.getsockname()[1]
-        launcher = [sys.executable, "-m", "torch.distributed.run", f"--nproc_per_node={world}"]
-        command = [*launcher, f"--master_port={port}", *script]
-    out = subprocess.run(command, env=env, capture_output=True, text=True, check=True).stdout
-    line = next(x for x in out.splitlines() if x.startswith("RESULT "))
-    return json.loads(line.removeprefix("RESULT "))
 
 
 def main() -> None:

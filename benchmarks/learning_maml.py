@@ -7,7 +7,7 @@ the mean of the first and of the last ``--window`` iterations, the mean pre-adap
 last window, and seconds per meta-iteration. Both runs of a seed see the same tasks at the first
 iteration; after that their parameters differ, so their episodes do too.
 
-Cases: ``point`` (the MAML paper's 2-D point navigation, ``sb3_maml/envs/navigation.py``, 20 x 20 x 100) and
+Cases: ``point`` (the MAML paper's 2-D point navigation, ``meta_rl_envs/navigation.py``, 20 x 20 x 100) and
 ``carml`` (CarmlNav-v0 with ``normalize_obs`` and ``relative_goal``, 20 x 20 x up to 300).
 
 Usage: ``python benchmarks/learning_maml.py --case point --iterations 20 --seeds 0 1 2
@@ -21,22 +21,20 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch as th
-from meta_iteration import Capture  # benchmarks/ is this script's directory, so on sys.path
-from stable_baselines3.common.logger import Logger
+
+from carml_tools.log_rows import capture_logs
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def make_env(case: str, env_kwargs: dict):
     if case == "point":
-        sys.path.insert(0, str(ROOT / "tests"))
-        from sb3_maml.envs.navigation import Navigation2DVecEnv
+        from meta_rl_envs.navigation import Navigation2DVecEnv
 
         return Navigation2DVecEnv(400)
     import carml_envs
@@ -55,7 +53,7 @@ def run(
     env_kwargs: dict,
 ) -> None:
     from sb3_maml import MAML
-    from sb3_maml.callbacks import StopAfterMetaIterations
+    from sb3_maml.common.callbacks import StopAfterMetaIterations
 
     model = MAML(
         "MlpPolicy",
@@ -65,8 +63,7 @@ def run(
         curvature_dtype=curvature_dtype,
         **maml_kwargs,
     )
-    capture = Capture()
-    model.set_logger(Logger(folder=None, output_formats=[capture]))
+    capture = capture_logs(model)
     start = time.perf_counter()
     model.learn(10**12, callback=StopAfterMetaIterations(iterations))
     seconds = (time.perf_counter() - start) / max(len(capture.rows), 1)

@@ -2,7 +2,7 @@
 
 Cases (second-order, LVC inner loss, TRPO max_kl 0.01, cg_iters 10, cg_damping 1e-5, line search 15/0.8):
 - ``point``: the MAML paper's 2-D point navigation with pytorch-maml-rl's settings, 20 tasks x 20
-  episodes x 100 steps, fast_lr 0.1 (``sb3_maml/envs/navigation.py``, 400 points stepped by one numpy VecEnv).
+  episodes x 100 steps, fast_lr 0.1 (``meta_rl_envs/navigation.py``, 400 points stepped by one numpy VecEnv).
 - ``carml``: the CARML paper's scale on CarmlNav-v0, 20 tasks x 20 episodes x up to 300 steps, in one
   ``CarmlNavVecEnv(400)``.
 
@@ -17,8 +17,8 @@ are printed too: on a shared machine they are less disturbed by other load than 
 Each run is its own process so that its peak RSS is its own.
 Usage: ``OMP_NUM_THREADS=1 python benchmarks/meta_iteration.py [--case point|carml] [--cg-subsample F]
 [--curvature-dtype float32|bfloat16] [--iterations N] [--no-malloc-tuning] [--device cuda]`` (by default
-the benchmark calls ``sb3_maml.malloc.keep_freed_memory``; ``--device cuda`` keeps the envs on the CPU and
-puts the policy, the inner and the outer step on the GPU).
+the benchmark calls ``sb3_maml.common.memory.keep_freed_memory``; ``--device cuda`` keeps the envs on the CPU
+and puts the policy, the inner and the outer step on the GPU).
 """
 
 from __future__ import annotations
@@ -32,19 +32,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from stable_baselines3.common.logger import KVWriter
+
+from carml_tools.log_rows import capture_logs
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-class Capture(KVWriter):
-    """Keeps every logged row in memory."""
-
-    def __init__(self) -> None:
-        self.rows: list[dict] = []
-
-    def write(self, key_values, key_excluded, step=0) -> None:
-        self.rows.append(dict(key_values))
 
 
 def run_case(
@@ -57,16 +48,14 @@ def run_case(
     device: str = "cpu",
 ) -> None:
     import torch as th
-    from stable_baselines3.common.logger import Logger
 
     from sb3_maml import MAML
-    from sb3_maml.malloc import keep_freed_memory
+    from sb3_maml.common.memory import ReleaseFreedMemory, keep_freed_memory
 
     th.set_num_threads(threads)
     tuned = keep_freed_memory() if malloc_tuning else False
     if case == "point":
-        sys.path.insert(0, str(ROOT / "tests"))
-        from sb3_maml.envs.navigation import Navigation2DVecEnv
+        from meta_rl_envs.navigation import Navigation2DVecEnv
 
         env = Navigation2DVecEnv(400)
     else:
@@ -74,7 +63,6 @@ def run_case(
 
         env = carml_envs.CarmlNavVecEnv(400)
 
-    capture = Capture()
     model = MAML(
         "MlpPolicy",
         env,
@@ -84,9 +72,11 @@ def run_case(
         torch_threads=threads,
         device=device,
     )
-    model.set_logger(Logger(folder=None, output_formats=[capture]))
+    capture = capture_logs(model)
     start = time.perf_counter()
-    model.learn(1)  # warm-up iteration (allocator, first-call overheads): not reported
+    model.learn(
+        1, callback=ReleaseFreedMemory()
+    )  # warm-up iteration (allocator, first-call overheads): not reported
     warm = time.perf_counter() - start
     spent = {"env": 0.0, "process": 0.0}
 
@@ -108,7 +98,7 @@ def run_case(
     for _ in range(iterations):
         steps_before = model.num_timesteps
         start = time.perf_counter()
-        model.learn(1, reset_num_timesteps=False)
+        model.learn(1, reset_num_timesteps=False, callback=ReleaseFreedMemory())
         totals.append((time.perf_counter() - start, model.num_timesteps - steps_before))
     cpu = (time.process_time() - cpu_start) / iterations
     env_s, process_s = spent["env"] / iterations, spent["process"] / iterations
@@ -157,7 +147,9 @@ def main() -> None:
         "--curvature-dtype", help="run only this curvature_dtype (default: float32 and bfloat16)"
     )
     parser.add_argument(
-        "--no-malloc-tuning", action="store_true", help="leave glibc's thresholds (see sb3_maml.malloc)"
+        "--no-malloc-tuning",
+        action="store_true",
+        help="leave glibc's thresholds (see sb3_maml.common.memory)",
     )
     parser.add_argument(
         "--device", default="cpu", help="the policy's device (cuda: envs on the CPU, the rest on the GPU)"

@@ -1,4 +1,4 @@
-"""MAML or ProMP on a standard meta-RL benchmark of ``sb3_maml.envs`` at a zoo recipe's settings, for a
+"""MAML or ProMP on a standard meta-RL benchmark of ``meta_rl_envs`` at a zoo recipe's settings, for a
 budget that fits, then adaptation on held-out tasks: the figures docs/guide/meta_rl_benchmarks.md sets beside
 the papers', and ProMP against MAML at equal wall time (docs/modules/promp.md).
 
@@ -27,7 +27,9 @@ import time
 from pathlib import Path
 
 import yaml
-from distributed import run_ranks  # benchmarks/distributed.py: this folder is on sys.path
+
+from carml_tools.log_rows import LogRows, capture_logs
+from carml_tools.torchrun import run_ranks
 
 ROOT = Path(__file__).resolve().parents[1]
 SKIP = {"n_timesteps", "policy", "n_envs", "callback", "env_kwargs", "policy_kwargs"}
@@ -46,18 +48,9 @@ def recipe(name: str) -> tuple[str, dict, dict, dict]:
 
 def worker(args: argparse.Namespace) -> None:
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.logger import KVWriter, Logger
 
     from sb3_maml import MAML, ProMP, evaluate_adaptation
-    from sb3_maml.vec_envs import make_meta_vec_env
-
-    class Rows(KVWriter):
-        def __init__(self) -> None:
-            self.rows: list[dict] = []
-
-        def write(self, key_values, key_excluded, step=0) -> None:
-            row = {k: v for k, v in key_values.items() if isinstance(v, (int, float))}
-            self.rows.append({**row, "seconds": time.perf_counter() - start})
+    from sb3_maml.common.env_util import make_meta_vec_env
 
     class StopAfterMinutes(BaseCallback):
         """Stop once the wall time is spent, decided at an iteration's start (rank 0 alone runs callbacks
@@ -80,14 +73,13 @@ def worker(args: argparse.Namespace) -> None:
         model = cls.load(args.model, env=env, device="cpu")
         model.set_random_seed(args.seed)
         env.reset()
-        rows, minutes = Rows(), 0.0
+        rows, minutes = LogRows(), 0.0
     else:
         model = cls(
             "MlpPolicy", env_id, policy_kwargs=policy_kwargs, env_kwargs=env_kwargs, seed=args.seed, **kwargs
         )
-        rows = Rows()
-        model.set_logger(Logger(folder=None, output_formats=[rows]))
         start = time.perf_counter()
+        rows = capture_logs(model, clock=lambda: time.perf_counter() - start)
         callback = StopAfterMinutes() if args.minutes else None
         model.learn(n_meta_iterations=args.iterations or (10**6 if args.minutes else 100), callback=callback)
         minutes = (time.perf_counter() - start) / 60

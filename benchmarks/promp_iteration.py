@@ -20,7 +20,8 @@ import time
 from pathlib import Path
 
 import numpy as np
-from stable_baselines3.common.logger import KVWriter
+
+from carml_tools.log_rows import capture_logs
 
 ROOT = Path(__file__).resolve().parents[1]
 ROWS = {
@@ -30,21 +31,12 @@ ROWS = {
 }
 
 
-class Capture(KVWriter):
-    def __init__(self) -> None:
-        self.rows: list[dict] = []
-
-    def write(self, key_values, key_excluded, step=0) -> None:
-        self.rows.append(dict(key_values))
-
-
 def run_row(case: str, row: str, iterations: int) -> None:
     import torch as th
-    from stable_baselines3.common.logger import Logger
     from torch import nn
 
     from sb3_maml import MAML, ProMP
-    from sb3_maml.malloc import keep_freed_memory
+    from sb3_maml.common.memory import ReleaseFreedMemory, keep_freed_memory
 
     th.set_num_threads(1)
     keep_freed_memory()
@@ -55,7 +47,7 @@ def run_row(case: str, row: str, iterations: int) -> None:
         policy_kwargs = dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU, log_std_init=-0.5)
         shared = dict(fast_lr=0.05, gae_lambda=0.95)
     else:
-        from sb3_maml.envs.navigation import Navigation2DVecEnv
+        from meta_rl_envs.navigation import Navigation2DVecEnv
 
         env = Navigation2DVecEnv(400)
         policy_kwargs = dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU)
@@ -67,11 +59,10 @@ def run_row(case: str, row: str, iterations: int) -> None:
         "MlpPolicy", env, seed=0, meta_batch_size=20, fast_batch_size=20, policy_kwargs=policy_kwargs,
         **shared, **extra,
     )  # fmt: skip
-    capture = Capture()
-    model.set_logger(Logger(folder=None, output_formats=[capture]))
-    model.learn(n_meta_iterations=1)  # warm-up: not reported
+    capture = capture_logs(model)
+    model.learn(n_meta_iterations=1, callback=ReleaseFreedMemory())  # warm-up: not reported
     start = time.perf_counter()
-    model.learn(n_meta_iterations=iterations, reset_num_timesteps=False)
+    model.learn(n_meta_iterations=iterations, reset_num_timesteps=False, callback=ReleaseFreedMemory())
     seconds = (time.perf_counter() - start) / iterations
     rows = capture.rows[1:]
     split = {k: float(np.mean([r[f"time/{k}_s"] for r in rows])) for k in ("sample", "inner", "outer")}

@@ -16,7 +16,8 @@ rates with 95 % intervals that count the layout as the unit (``cluster_interval`
 rates, a Wilson interval at the design-effect sample size, so it covers the variation across layouts and
 across draws, and is plain Wilson when every layout has one episode), and the mean return with a 95 %
 normal interval over per-layout mean returns. The table is printed and written as markdown and CSV
-(``OUT.md``, ``OUT.csv``), and the per-layout outcomes as ``OUT_tasks.csv`` (what a rerun compares with).
+(``OUT.md``, ``OUT.csv``), and the per-layout outcomes as ``OUT_tasks.csv`` or ``--tasks-out`` (what a rerun
+compares with).
 
 Env settings come from the rl_zoo3 run folder next to the model (``<env>/config.yml`` and ``args.yml``,
 as ``rl_zoo3.enjoy`` reads them), overridden by ``--env-kwargs``; the env's defaults otherwise.
@@ -40,8 +41,8 @@ from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
 from carml_tools.run_files import load_run_yaml, run_config
-from sb3_maml.checkpoint import check_checkpoint, read_checkpoint_data
-from sb3_maml.evaluation import OUTCOMES, Z95, Episode, classify, episode_records, mean_interval
+from sb3_maml.common.evaluation import OUTCOMES, Z95, Episode, classify, episode_records, mean_interval
+from sb3_maml.common.zip_checks import check_checkpoint, read_checkpoint_data
 
 if TYPE_CHECKING:
     from carml_envs import CarmlNavEnv, CarmlNavVecEnv
@@ -296,7 +297,7 @@ def evaluate_maml(
     """
     import torch as th
 
-    from sb3_maml.adaptation import adaptation_path
+    from sb3_maml.common.adaptation import adaptation_path
 
     n_episodes = args.adaptation_episodes or model.fast_batch_size
     n_draws = getattr(args, "adaptation_draws", 1)
@@ -355,7 +356,7 @@ def adapted_predictor(
     ``num_steps`` steps."""
     import torch as th
 
-    from sb3_maml.adaptation import adaptation_path
+    from sb3_maml.common.adaptation import adaptation_path
 
     n_episodes = model.fast_batch_size
     venv = make_eval_env(len(tasks) * n_episodes, env_kwargs, seed)
@@ -610,6 +611,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--out", default="results/evaluation", help="writes OUT.md, OUT.csv and OUT_tasks.csv (per task)"
     )
+    parser.add_argument(
+        "--tasks-out",
+        default=None,
+        help="the per-task CSV's path instead of OUT_tasks.csv (the documented tables keep theirs in "
+        "tests/data/, where the reruns that compare with it read it)",
+    )
     return parser
 
 
@@ -658,6 +665,9 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     out.parent.mkdir(parents=True, exist_ok=True)
     # Appended, not with_suffix: a dotted stem such as results/lr0.05 must not lose its ".05".
     md, csv, tasks_csv = (out.with_name(out.name + end) for end in (".md", ".csv", "_tasks.csv"))
+    if args.tasks_out is not None:
+        tasks_csv = Path(args.tasks_out)
+        tasks_csv.parent.mkdir(parents=True, exist_ok=True)
     table = markdown_table(rows)
     md.write_text(table)
     write_csv(rows, csv)

@@ -2,10 +2,10 @@
 
 Learning curves (one PNG per TensorBoard run found under ``--runs``): a MAML run (it logs
 ``meta/return_before``/``meta/return_after``) gives the average return per meta-iteration before and after
-adaptation, the paper's Figures for MAML-1..3; a TD3 run
-gives every episode's return (``episode/return``, written by ``sb3_maml.callbacks.EpisodeReturnLogger``,
-which the TD3 YAMLs enable) with its running mean over the last 100 episodes, the paper's Figures for
-TD3-1..3; a run without it falls back to SB3's ``rollout/ep_rew_mean`` against timesteps.
+adaptation, the paper's Figures for MAML-1..3; a TD3 run gives every episode's return (``episode/return``,
+written by ``sb3_maml.EpisodeReturnLogger``, which the TD3 YAMLs enable) with its running mean over the
+last 100 episodes, the paper's Figures for TD3-1..3; a run without it falls back to SB3's
+``rollout/ep_rew_mean`` against timesteps.
 
 ``--compare`` draws several runs' training success against transitions and wall time; a run is a
 TensorBoard folder or the ``curve.csv`` that ``--export-curve`` (called by ``make ship``) writes beside a
@@ -319,7 +319,7 @@ def adaptation_episodes(
 
     import carml_envs
     from sb3_maml import MAML
-    from sb3_maml.adaptation import adaptation_path
+    from sb3_maml.common.adaptation import adaptation_path
 
     if evaluate.detect_algo(model_path) != "maml":
         raise ValueError(f"{model_path}: the adaptation picture needs a MAML zip")

@@ -36,10 +36,9 @@ def main(argv: list[str] | None = None) -> None:
         parser.error("--iterations must be >= 1")
     th.set_num_threads(args.threads)
 
-    from sb3_maml import MAML
-    from sb3_maml.callbacks import StopAfterMetaIterations
-    from sb3_maml.malloc import keep_freed_memory
-    from sb3_maml.sampler import episode_step_limit
+    from sb3_maml import MAML, StopAfterMetaIterations
+    from sb3_maml.common.memory import ReleaseFreedMemory, keep_freed_memory
+    from sb3_maml.common.sampler import episode_step_limit
 
     keep_freed_memory()
 
@@ -65,7 +64,7 @@ def main(argv: list[str] | None = None) -> None:
     start = time.perf_counter()
     model.learn(
         args.iterations * per_iteration,
-        callback=StopAfterMetaIterations(args.iterations),
+        callback=[StopAfterMetaIterations(args.iterations), ReleaseFreedMemory()],
         tb_log_name=f"MAML_{args.env.split(':')[-1]}",
     )
     out = Path(args.out) if args.out else Path(args.logdir) / f"maml_{args.env.split(':')[-1]}.zip"

@@ -15,8 +15,8 @@ import gymnasium as gym
 import numpy as np
 
 from carml_envs import ENV_ID, CarmlNavEnv
-from sb3_maml.evaluation import Episode, classify
-from sb3_maml.trials import DEFAULT_EPISODES_PER_TRIAL, TrialWrapper
+from sb3_maml.common.evaluation import Episode, classify
+from sb3_maml.rl2.trial_wrapper import DEFAULT_EPISODES_PER_TRIAL, TrialWrapper
 
 
 def saved_episodes_per_trial(config: dict[str, Any]) -> int:

@@ -6,19 +6,21 @@ of rl_zoo3's guide for external SBX algorithms, docs/guide/sbx). Everything afte
 rl_zoo3's: same flags, same ``logs/<algo>/<env>_<n>/`` folders, same ``<env>.zip`` checkpoints, same
 TensorBoard layout.
 
-Three algorithm names are added: ``maml`` and ``pretrained``, the same ``MAML`` class under a second name
-so that the MAML paper's pretrained baseline (``num_inner_steps: 0``, ``zoo_hparams/pretrained.yml``)
-gets its own ``logs/pretrained/`` and ``trained_agents/pretrained/`` folders, and ``promp`` (``ProMP``).
+The algorithm names added are those of ``sb3_maml.META_ALGORITHMS`` (``maml``, ``promp``) and the aliases
+of ``ZOO_ALIASES``: ``pretrained``, the ``MAML`` class under a second name so that the MAML paper's
+pretrained baseline (``num_inner_steps: 0``, ``zoo_hparams/pretrained.yml``) gets its own
+``logs/pretrained/`` and ``trained_agents/pretrained/`` folders. ``python -m carml_tools.zoo algorithms``
+prints them (the Makefile's data-parallel check reads it).
 
-Also added: MAML's and ProMP's optuna samplers in rl_zoo3's sampler table (``-optimize``); the YAML's
+Also added: the meta-algorithms' optuna samplers in rl_zoo3's sampler table (``-optimize``); the YAML's
 ``env_kwargs`` for rl_zoo3's evaluation env, which rl_zoo3 2.9 drops; ``strip_for_acting``, the small copies
 that ``make ship`` puts in ``trained_agents/``. And for training on CarmlNav (any algorithm, e.g. ``--algo
 ppo``): rl_zoo3 builds a ``DummyVecEnv`` of Monitor-wrapped single envs, a Python loop per step. Through
 rl_zoo3's own hook for special vector envs (``ExperimentManager.default_vec_env_cls``) the same envs become
-the env's own batched VecEnv where its class declares one (``sb3_maml.vec_envs.auto_vec_env``; for CarmlNav
-one ``CarmlNavVecEnv``: same transitions, same env kwargs and seed, episodes still written to rl_zoo3's
-monitor file), which is what MAML's sampler is built for and what makes an on-policy baseline with hundreds
-of envs affordable. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's default.
+the env's own batched VecEnv where its class declares one (``sb3_maml.common.env_util.auto_vec_env``; for
+CarmlNav one ``CarmlNavVecEnv``: same transitions, same env kwargs and seed, episodes still written to
+rl_zoo3's monitor file), which is what MAML's sampler is built for and what makes an on-policy baseline with
+hundreds of envs affordable. Any other env, or one with an extra ``env_wrapper``, keeps rl_zoo3's default.
 """
 
 from __future__ import annotations
@@ -32,35 +34,45 @@ import tempfile
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, cast
 
-from sb3_maml.vec_envs import auto_vec_env
+from sb3_maml.common.env_util import auto_vec_env
 
 if TYPE_CHECKING:
     from rl_zoo3.exp_manager import ExperimentManager
 
-SCRIPTS = ("train", "enjoy")
+SCRIPTS = ("train", "enjoy", "algorithms")
 # rl_zoo3's on-policy algorithms, whose policy carries one Adam (``strip_for_acting`` drops its moments).
 ON_POLICY = ("ppo", "a2c", "trpo", "ppo_lstm")
-ALGO_NAMES = ("maml", "pretrained")
-DATA_PARALLEL = ("maml", "pretrained", "promp")  # the algorithms that split a meta-batch over ranks
+# rl_zoo3 names for a registered meta-algorithm under a second name (its own logs/ and trained_agents/).
+ZOO_ALIASES = {"pretrained": "maml"}
+
+
+def zoo_algorithms() -> dict[str, str]:
+    """rl_zoo3 name -> the ``sb3_maml.META_ALGORITHMS`` name it runs: every meta-algorithm under its own
+    name, and the aliases. These are the algorithms that split a meta-batch over ranks under torchrun."""
+    from sb3_maml import META_ALGORITHMS
+
+    return {**{name: name for name in META_ALGORITHMS}, **ZOO_ALIASES}
 
 
 def register_maml() -> None:
-    """Add MAML to rl_zoo3's algorithm table under ``ALGO_NAMES`` and its optuna sampler to rl_zoo3's
-    sampler table (idempotent), and register CarmlNav-v0."""
+    """Add the meta-algorithms (``zoo_algorithms``) to rl_zoo3's algorithm table and their optuna samplers to
+    rl_zoo3's sampler table (idempotent), and register CarmlNav-v0."""
     from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
     from rl_zoo3.utils import ALGOS
 
     import carml_envs  # noqa: F401  (registers CarmlNav-v0, so --gym-packages is optional)
-    from sb3_maml import MAML, ProMP
+    from sb3_maml import META_ALGORITHMS
 
-    for name in ALGO_NAMES:
-        ALGOS[name] = MAML
-        HYPERPARAMS_SAMPLER[name] = sample_maml_params
-        # rl_zoo3 types its table by its converters' parameter name (sampled_params); it calls by position.
-        HYPERPARAMS_CONVERTER[name] = convert_maml_params  # type: ignore[assignment]
-    ALGOS["promp"] = ProMP
-    HYPERPARAMS_SAMPLER["promp"] = sample_promp_params
-    HYPERPARAMS_CONVERTER["promp"] = convert_promp_params  # type: ignore[assignment]
+    samplers = {
+        "maml": (sample_maml_params, convert_maml_params),
+        "promp": (sample_promp_params, convert_promp_params),
+    }
+    for name, algorithm in zoo_algorithms().items():
+        ALGOS[name] = META_ALGORITHMS[algorithm]
+        if algorithm in samplers:
+            HYPERPARAMS_SAMPLER[name], converter = samplers[algorithm]
+            # rl_zoo3 types its table by its converters' parameter name (sampled_params); calls by position.
+            HYPERPARAMS_CONVERTER[name] = converter  # type: ignore[assignment]
 
 
 def sample_maml_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
@@ -266,10 +278,10 @@ def _rank_zero_writes_the_run(zoo_args: list[str]) -> list[str]:
     if world > 1 and {"-optimize", "--optimize", "--optimize-hyperparameters"} & set(zoo_args):
         raise ValueError("-optimize runs one process per trial: launch it without torchrun (RANKS=1)")
     algo = zoo_args[zoo_args.index("--algo") + 1] if "--algo" in zoo_args[:-1] else None
-    if world > 1 and algo not in DATA_PARALLEL:
+    if world > 1 and algo not in zoo_algorithms():
         raise ValueError(
-            f"under torchrun only {', '.join(DATA_PARALLEL)} train data-parallel; --algo {algo} would train "
-            f"{world} independent copies: launch it without torchrun (RANKS=1)"
+            f"under torchrun only {', '.join(zoo_algorithms())} train data-parallel; --algo {algo} would "
+            f"train {world} independent copies: launch it without torchrun (RANKS=1)"
         )
     rank = int(os.environ.get("RANK", "0"))
     if rank == 0:
@@ -290,13 +302,16 @@ def main(argv: Sequence[str] | None = None) -> None:
             f"usage: python -m carml_tools.zoo {{{'|'.join(SCRIPTS)}}} [rl_zoo3 flags]; got {got!r}"
         )
     script, zoo_args = args[0], args[1:]
+    if script == "algorithms":
+        print(" ".join(zoo_algorithms()))
+        return
     register_maml()
     import rl_zoo3.exp_manager
     from rl_zoo3.enjoy import enjoy
     from rl_zoo3.exp_manager import ExperimentManager
     from rl_zoo3.train import train
 
-    from sb3_maml.callbacks import MetaCheckpointCallback
+    from sb3_maml import MetaCheckpointCallback
 
     if script == "train":
         ExperimentManager.default_vec_env_cls = staticmethod(auto_vec_env)  # type: ignore[assignment]

@@ -1,19 +1,30 @@
-"""Meta-reinforcement learning for Stable-Baselines3: second-order MAML-TRPO, ProMP, RL² trials."""
+"""Meta-reinforcement learning for Stable-Baselines3: MAML-TRPO (with Meta-SGD), ProMP and RL² trials, on
+one ``MetaAlgorithm`` API."""
 
-from sb3_maml.adaptation import AdaptedPolicy
-from sb3_maml.evaluation import evaluate_adaptation
+from sb3_maml.common.adaptation import AdaptedPolicy
+from sb3_maml.common.callbacks import EpisodeReturnLogger, MetaCheckpointCallback, StopAfterMetaIterations
+from sb3_maml.common.evaluation import evaluate_adaptation
+from sb3_maml.common.meta_algorithm import MetaAlgorithm
+from sb3_maml.common.policies import MAMLPolicy
 from sb3_maml.maml import MAML
-from sb3_maml.policies import MAMLPolicy
 from sb3_maml.promp import ProMP
-from sb3_maml.trial_vec_env import TrialVecEnv
-from sb3_maml.trials import TrialWrapper
+from sb3_maml.registry import META_ALGORITHMS
+from sb3_maml.rl2 import TrialVecEnv, TrialWrapper
+
+__version__ = "0.5.0"
 
 __all__ = [
     "MAML",
+    "META_ALGORITHMS",
     "AdaptedPolicy",
+    "EpisodeReturnLogger",
     "MAMLPolicy",
+    "MetaAlgorithm",
+    "MetaCheckpointCallback",
     "ProMP",
+    "StopAfterMetaIterations",
     "TrialVecEnv",
     "TrialWrapper",
+    "__version__",
     "evaluate_adaptation",
 ]

@@ -18,8 +18,8 @@ import torch as th
 import torch.distributed as dist
 from stable_baselines3.common.callbacks import BaseCallback
 
+from meta_rl_envs.navigation import Navigation2DVecEnv
 from sb3_maml import MAML, ProMP
-from sb3_maml.envs.navigation import Navigation2DVecEnv
 
 
 class DrawsFromTheGlobalRNG(BaseCallback):

@@ -7,9 +7,9 @@ from collections.abc import Sequence
 
 import torch as th
 
-from sb3_maml.inner_loop import InnerLoop, InnerStep
-from sb3_maml.meta_objective import MetaObjective
-from sb3_maml.returns import Batch
+from sb3_maml.common.batch import Batch
+from sb3_maml.common.inner_loop import InnerLoop, InnerStep
+from sb3_maml.maml.objective import MetaObjective
 
 
 def objective_from_batches(

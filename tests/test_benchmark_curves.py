@@ -7,12 +7,12 @@ import shutil
 
 import numpy as np
 import pytest
-from log_capture import LogRows
 from stable_baselines3.common.logger import Logger, TensorBoardOutputFormat
 
 from carml_tools import benchmark_curves as bc
+from carml_tools.log_rows import LogRows
+from meta_rl_envs.navigation import Navigation2DVecEnv
 from sb3_maml import MAML
-from sb3_maml.envs.navigation import Navigation2DVecEnv
 
 
 @pytest.fixture(scope="module")

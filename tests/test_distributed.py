@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch.distributed as dist
 
-from sb3_maml.distributed import Ranks
+from sb3_maml.common.distributed import Ranks
 
 SCRIPT = str(Path(__file__).with_name("distributed_script.py"))
 ROOT = str(Path(__file__).resolve().parents[1])
@@ -91,10 +91,10 @@ def test_a_crashed_rank_fails_the_other_instead_of_hanging(tmp_path):
 def test_seeded_sampling_gives_each_episode_the_same_randomness_however_the_tasks_are_split():
     """4 tasks x 3 episodes in one call on 12 slots == tasks 0-1 and 2-3 in two calls (two ranks' blocks)
     on 4 slots each (several rounds): episode j's env seed and noise depend on j alone."""
+    from meta_rl_envs.navigation import Navigation2DVecEnv
     from sb3_maml import MAML
-    from sb3_maml.envs.navigation import Navigation2DVecEnv
-    from sb3_maml.episode_seeds import IterationSeeds
-    from sb3_maml.sampler import TaskSampler
+    from sb3_maml.common.iteration_seeds import IterationSeeds
+    from sb3_maml.common.sampler import TaskSampler
 
     model = MAML("MlpPolicy", Navigation2DVecEnv(12), meta_batch_size=4, fast_batch_size=3, seed=0)
     tasks = model.sample_tasks(4)

@@ -26,7 +26,7 @@ from carml_tools.evaluate import (
     saved_env_kwargs,
 )
 from sb3_maml import MAML, AdaptedPolicy, evaluate_adaptation
-from sb3_maml.adaptation import adaptation_path
+from sb3_maml.common.adaptation import adaptation_path
 
 ENV_KWARGS = {"reward": "r1", "goal_bonus": 0.0, "horizon": 40}
 

@@ -178,7 +178,7 @@ def test_parse_kwargs_reads_literals_like_rl_zoo3():
 def test_episode_records_are_the_sampler_episodes_one_by_one_without_dropped_ones():
     from test_maml_processing import random_episodes
 
-    from sb3_maml.evaluation import episode_records
+    from sb3_maml.common.evaluation import episode_records
 
     episodes = random_episodes(2, m=2, t=6, b=3, d=3)
     episodes.success = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])

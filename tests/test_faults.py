@@ -13,11 +13,11 @@ from pathlib import Path
 
 import pytest
 import torch as th
-from log_capture import capture_logs
 from stable_baselines3.common.vec_env import VecEnvWrapper
 
+from carml_tools.log_rows import capture_logs
+from meta_rl_envs.navigation import Navigation2DVecEnv
 from sb3_maml import MAML
-from sb3_maml.envs.navigation import Navigation2DVecEnv
 
 TESTS = Path(__file__).resolve().parent
 TINY = dict(meta_batch_size=2, fast_batch_size=2, policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[])))
@@ -27,7 +27,7 @@ import sys, time
 from pathlib import Path
 sys.path.insert(0, sys.argv[2])
 import stable_baselines3.common.base_class as base_class
-from sb3_maml.envs.navigation import Navigation2DVecEnv
+from meta_rl_envs.navigation import Navigation2DVecEnv
 from stable_baselines3.common.callbacks import CheckpointCallback
 from sb3_maml import MAML
 

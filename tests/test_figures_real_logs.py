@@ -22,7 +22,7 @@ from carml_tools.figures import (
     running_mean,
 )
 from sb3_maml import MAML
-from sb3_maml.callbacks import EpisodeReturnLogger
+from sb3_maml.common.callbacks import EpisodeReturnLogger
 
 ENV_KWARGS = {"reward": "r2", "horizon": 30}
 

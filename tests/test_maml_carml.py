@@ -10,7 +10,7 @@ from stable_baselines3.common.vec_env import VecMonitor
 
 import carml_envs
 from sb3_maml import MAML, evaluate_adaptation
-from sb3_maml.sampler import TaskSampler
+from sb3_maml.common.sampler import TaskSampler
 
 
 def test_carmlnav_meta_iteration_and_adaptation_smoke():
@@ -49,7 +49,7 @@ def test_seeded_carmlnav_models_sample_the_same_tasks_before_learning():
 
 
 def test_adapt_refuses_a_carmlnav_env_without_a_task_and_uses_the_env_horizon():
-    from sb3_maml.sampler import episode_step_limit
+    from sb3_maml.common.sampler import episode_step_limit
 
     model = MAML("MlpPolicy", "CarmlNav-v0", meta_batch_size=1, fast_batch_size=1, seed=0)
     assert episode_step_limit(model.env) == model.env.config.horizon

@@ -1,6 +1,6 @@
-"""The closed-form derivatives of ``sb3_maml.curvature`` against plain autograd and against the autograd
-engine on the same policy (the autograd path is itself checked against finite differences in
-test_maml_math.py, as is the default, closed-form, path there)."""
+"""The closed-form derivatives of ``sb3_maml.common.derivatives.closed_form`` against plain autograd and
+against the autograd engine on the same policy (the autograd path is itself checked against finite differences
+in test_maml_math.py, as is the default, closed-form, path there)."""
 
 from __future__ import annotations
 
@@ -11,13 +11,13 @@ from gymnasium import spaces
 from objective_from_batches import objective_from_batches
 from torch import nn
 
-import sb3_maml.curvature as curvature
-from sb3_maml.curvature import MLPDerivatives
-from sb3_maml.derivative_engines import derivatives_for
-from sb3_maml.inner_loop import InnerLoop
-from sb3_maml.objectives import StepLoss, inner_loss
-from sb3_maml.policies import MAMLPolicy, gaussian_log_prob
-from sb3_maml.returns import Batch
+import sb3_maml.common.derivatives.closed_form as curvature
+from sb3_maml.common.batch import Batch
+from sb3_maml.common.derivatives import derivatives_for
+from sb3_maml.common.derivatives.closed_form import MLPDerivatives
+from sb3_maml.common.inner_loop import InnerLoop
+from sb3_maml.common.losses import StepLoss, inner_loss
+from sb3_maml.common.policies import MAMLPolicy, gaussian_log_prob
 
 OBS_DIM, ACT_DIM, N_TASKS, N = 4, 2, 3, 30
 
@@ -111,7 +111,7 @@ def test_fisher_vp_is_the_kl_hessian(activation, chunking):
         old_mean, old_log_std = policy.mean_log_std(params, batch.obs)
 
     def weighted_kl(p: th.Tensor) -> th.Tensor:
-        from sb3_maml.policies import gaussian_kl
+        from sb3_maml.common.policies import gaussian_kl
 
         mean, log_std = policy.mean_log_std(p, batch.obs)
         return (gaussian_kl(old_mean, old_log_std, mean, log_std) * weight).sum()

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-from log_capture import capture_logs
 
+from carml_tools.log_rows import capture_logs
+from meta_rl_envs.navigation import Navigation2DVecEnv
 from sb3_maml import MAML
-from sb3_maml.callbacks import StopAfterMetaIterations
-from sb3_maml.envs.navigation import Navigation2DVecEnv
+from sb3_maml.common.callbacks import StopAfterMetaIterations
 
 
 def test_adaptation_and_meta_training_improve_the_return():

@@ -13,15 +13,15 @@ from gymnasium import spaces
 from objective_from_batches import objective_from_batches
 from torch import nn
 
-from sb3_maml.baseline import baseline_features, fit_linear_baseline
-from sb3_maml.derivative_engines import derivatives_for
-from sb3_maml.inner_loop import InnerLoop
-from sb3_maml.meta_objective import MetaObjective
-from sb3_maml.objectives import inner_loss, surrogate_loss
-from sb3_maml.policies import MAMLPolicy, gaussian_kl, gaussian_log_prob
-from sb3_maml.returns import Batch, process_episodes
-from sb3_maml.sampler import Episodes
-from sb3_maml.trpo import conjugate_gradient, trpo_step
+from sb3_maml.common.batch import Batch, process_episodes
+from sb3_maml.common.derivatives import derivatives_for
+from sb3_maml.common.inner_loop import InnerLoop
+from sb3_maml.common.linear_baseline import baseline_features, fit_linear_baseline
+from sb3_maml.common.losses import inner_loss, surrogate_loss
+from sb3_maml.common.policies import MAMLPolicy, gaussian_kl, gaussian_log_prob
+from sb3_maml.common.sampler import Episodes
+from sb3_maml.maml.objective import MetaObjective
+from sb3_maml.maml.trpo import conjugate_gradient, trpo_step
 
 ALPHA = 0.3
 OBS_DIM, ACT_DIM, N_TASKS, N = 3, 2, 3, 40

@@ -6,14 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
-from log_capture import capture_logs
 from stable_baselines3.common.vec_env import VecEnvWrapper
 from test_maml_processing import random_episodes
 
 import carml_envs
+from carml_tools.log_rows import capture_logs
+from meta_rl_envs.navigation import Navigation2DVecEnv
 from sb3_maml import MAML
-from sb3_maml.envs.navigation import Navigation2DVecEnv
-from sb3_maml.sampler import TaskSampler
+from sb3_maml.common.sampler import TaskSampler
 
 
 class Corrupting(VecEnvWrapper):

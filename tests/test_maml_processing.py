@@ -8,17 +8,17 @@ import pytest
 import torch as th
 from torch import nn
 
-from sb3_maml.baseline import (
+from meta_rl_envs.navigation import Navigation2DVecEnv
+from sb3_maml.common.batch import discounted_returns, gae_advantages, process_episodes
+from sb3_maml.common.linear_baseline import (
     RIDGES,
     baseline_features,
     fit_linear_baseline,
     linear_baseline_values,
     ridge_solve,
 )
-from sb3_maml.envs.navigation import Navigation2DVecEnv
-from sb3_maml.policies import MAMLPolicy
-from sb3_maml.returns import discounted_returns, gae_advantages, process_episodes
-from sb3_maml.sampler import Episodes, Round, TaskSampler
+from sb3_maml.common.policies import MAMLPolicy
+from sb3_maml.common.sampler import Episodes, Round, TaskSampler
 
 GAMMA, LAMBDA = 0.97, 0.9
 

@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 import torch as th
 from float_tolerance import ACTION_ATOL
-from log_capture import capture_logs
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
+from carml_tools.log_rows import capture_logs
+from meta_rl_envs.navigation import HORIZON, Navigation2DEnv, Navigation2DVecEnv
 from sb3_maml import MAML, AdaptedPolicy, evaluate_adaptation
-from sb3_maml.adaptation import adaptation_path
-from sb3_maml.envs.navigation import HORIZON, Navigation2DEnv, Navigation2DVecEnv
-from sb3_maml.evaluation import Z95
+from sb3_maml.common.adaptation import adaptation_path
+from sb3_maml.common.evaluation import Z95
 
 TINY = dict(meta_batch_size=2, fast_batch_size=2, policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[])))
 STEPS_PER_ITERATION = 2 * 4 * HORIZON  # (inner + validation) x 4 envs x 100 steps
@@ -30,7 +30,7 @@ STEPS_PER_ITERATION = 2 * 4 * HORIZON  # (inner + validation) x 4 envs x 100 ste
 def full_length_episodes(monkeypatch):
     """Point episodes that never reach their goal (a random walk does now and then), so the tests here
     can count transitions: every episode is the horizon long."""
-    monkeypatch.setattr("sb3_maml.envs.navigation.GOAL_TOLERANCE", 0.0)
+    monkeypatch.setattr("meta_rl_envs.navigation.GOAL_TOLERANCE", 0.0)
 
 
 def tiny_model(seed: int = 0, **kwargs) -> MAML:
@@ -164,7 +164,7 @@ RESUME_SCRIPT = """
 import sys
 sys.path.insert(0, sys.argv[3])
 import numpy as np
-import sb3_maml.envs.navigation as navigation
+import meta_rl_envs.navigation as navigation
 from sb3_maml import MAML
 navigation.GOAL_TOLERANCE = 0.0  # as full_length_episodes does here
 model = MAML.load(sys.argv[1], env=navigation.Navigation2DVecEnv(4))
@@ -218,7 +218,7 @@ def test_meta_sgd_learns_per_parameter_step_sizes_that_adapt_and_load(tmp_path):
     loaded = MAML.load(tmp_path / "sgd.zip", env=Navigation2DVecEnv(4))
     assert loaded.learn_fast_lr and th.equal(loaded.policy.log_fast_lr, model.policy.log_fast_lr)
     # Test-time adaptation steps each parameter by its own learned size: theta - alpha * g.
-    from sb3_maml.adaptation import adaptation_path
+    from sb3_maml.common.adaptation import adaptation_path
 
     path = list(adaptation_path(loaded, loaded.get_env(), [task], 1, sample_last=False))
     (_, theta, episodes), (_, adapted, _) = path
@@ -427,14 +427,15 @@ def test_curvature_dtype_is_validated_saved_and_trains(tmp_path):
         MAML.load(tmp_path / "maml.zip", curvature_dtype="bf16")
 
 
-def test_freed_memory_is_released_after_every_meta_iteration(monkeypatch):
-    import sb3_maml.meta_algorithm as maml_module
-    from sb3_maml.malloc import release_freed_memory
+def test_freed_memory_is_released_once_every_meta_iteration_by_its_callback(monkeypatch):
+    import sb3_maml.common.memory as memory
 
-    assert isinstance(release_freed_memory(), bool)
+    assert isinstance(memory.release_freed_memory(), bool)
     calls = []
-    monkeypatch.setattr(maml_module, "release_freed_memory", lambda: calls.append(1))
+    monkeypatch.setattr(memory, "release_freed_memory", lambda: calls.append(1))
     tiny_model().learn(2 * STEPS_PER_ITERATION)
+    assert calls == []  # the core loop leaves the heap alone
+    tiny_model().learn(2 * STEPS_PER_ITERATION, callback=memory.ReleaseFreedMemory())
     assert len(calls) == 2
 
 
@@ -475,16 +476,16 @@ def test_torch_threads_is_validated_applied_during_learn_and_restored():
 
 
 def test_adaptation_and_its_evaluation_run_on_torch_threads(monkeypatch):
-    import sb3_maml.adaptation
+    import sb3_maml.common.adaptation
 
     seen: set[int] = set()
-    sample = sb3_maml.adaptation.TaskSampler.sample
+    sample = sb3_maml.common.adaptation.TaskSampler.sample
 
     def recording(self, *args, **kwargs):
         seen.add(th.get_num_threads())
         return sample(self, *args, **kwargs)
 
-    monkeypatch.setattr(sb3_maml.adaptation.TaskSampler, "sample", recording)
+    monkeypatch.setattr(sb3_maml.common.adaptation.TaskSampler, "sample", recording)
     before = th.get_num_threads()
     try:
         th.set_num_threads(2)
@@ -560,7 +561,7 @@ class NeverEndingEnv(Navigation2DEnv):
 
 
 def test_sampling_an_env_that_never_ends_raises_instead_of_hanging():
-    from sb3_maml.sampler import DEFAULT_MAX_EPISODE_STEPS, episode_step_limit
+    from sb3_maml.common.sampler import DEFAULT_MAX_EPISODE_STEPS, episode_step_limit
 
     assert episode_step_limit(Navigation2DVecEnv(2)) == DEFAULT_MAX_EPISODE_STEPS
     model = MAML("MlpPolicy", DummyVecEnv([NeverEndingEnv] * 2), seed=0, **TINY)
@@ -572,14 +573,14 @@ def test_sampling_an_env_that_never_ends_raises_instead_of_hanging():
 
 
 def test_all_non_finite_line_search_is_warned_and_logged(monkeypatch):
-    import sb3_maml.maml
+    import sb3_maml.maml.maml
 
-    real_trpo_step = sb3_maml.maml.trpo_step
+    real_trpo_step = sb3_maml.maml.maml.trpo_step
 
     def nan_trials(theta, loss, grad, hvp, loss_and_kl, **kwargs):
         return real_trpo_step(theta, loss, grad, hvp, lambda p: (float("nan"), float("nan")), **kwargs)
 
-    monkeypatch.setattr(sb3_maml.maml, "trpo_step", nan_trials)
+    monkeypatch.setattr(sb3_maml.maml.maml, "trpo_step", nan_trials)
     model = tiny_model()
     capture = capture_logs(model)
     params = model.policy.get_flat_actor_params()
@@ -672,7 +673,7 @@ def test_a_wrapper_that_adds_the_task_api_is_accepted_as_an_env_and_inside_a_vec
 
 def test_the_algorithm_core_imports_no_env_package_and_finds_carmlnav_through_its_entry_point():
     code = (
-        "import sys; import sb3_maml, sb3_maml.maml, sb3_maml.vec_envs; "
+        "import sys; import sb3_maml, sb3_maml.maml.maml, sb3_maml.common.env_util; "
         "assert 'carml_envs' not in sys.modules, 'sb3_maml imported carml_envs'; "
         "from sb3_maml import MAML; "
         "m = MAML('MlpPolicy', 'CarmlNav-v0', meta_batch_size=2, fast_batch_size=2); "
@@ -750,7 +751,7 @@ def test_subprocess_sampling_through_vec_env_cls_gives_the_same_run():
 
 
 def test_learn_takes_a_budget_in_meta_iterations_and_runs_the_papers_200_with_none(monkeypatch):
-    import sb3_maml.meta_algorithm as maml_module
+    import sb3_maml.common.meta_algorithm as maml_module
 
     model = tiny_model(fast_lr=lambda progress: 0.1 * progress)
     rows = capture_logs(model)  # one row per meta-iteration

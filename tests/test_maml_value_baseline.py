@@ -8,11 +8,11 @@ import pytest
 import torch as th
 from test_maml_processing import GAMMA, LAMBDA, random_episodes
 
+from meta_rl_envs.navigation import Navigation2DVecEnv
 from sb3_maml import MAML
-from sb3_maml.envs.navigation import Navigation2DVecEnv
-from sb3_maml.returns import process_episodes
-from sb3_maml.sampler import TaskSampler
-from sb3_maml.value_baseline import ValueBaseline
+from sb3_maml.common.batch import process_episodes
+from sb3_maml.common.sampler import TaskSampler
+from sb3_maml.common.value_baseline import ValueBaseline
 
 
 def fake_value(obs: th.Tensor) -> th.Tensor:

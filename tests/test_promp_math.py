@@ -10,11 +10,11 @@ import torch as th
 from objective_from_batches import objective_from_batches
 from test_maml_math import ALPHA, N_TASKS, central_difference, log_prob, random_batch, small_policy
 
-from sb3_maml.derivative_engines import derivatives_for
-from sb3_maml.inner_loop import InnerLoop, InnerStep
-from sb3_maml.objectives import StepLoss, inner_loss
-from sb3_maml.policies import MAMLPolicy, gaussian_kl
-from sb3_maml.promp_objective import ProMPObjective
+from sb3_maml.common.derivatives import derivatives_for
+from sb3_maml.common.inner_loop import InnerLoop, InnerStep
+from sb3_maml.common.losses import StepLoss, inner_loss
+from sb3_maml.common.policies import MAMLPolicy, gaussian_kl
+from sb3_maml.promp.objective import ProMPObjective
 
 CLIP = 0.2
 

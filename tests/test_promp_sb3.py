@@ -7,11 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch as th
-from log_capture import capture_logs
 
+from carml_tools.log_rows import capture_logs
+from meta_rl_envs.navigation import Navigation2DVecEnv
 from sb3_maml import AdaptedPolicy, ProMP, evaluate_adaptation
-from sb3_maml.envs.navigation import Navigation2DVecEnv
-from sb3_maml.promp_objective import ProMPObjective
+from sb3_maml.promp.objective import ProMPObjective
 
 TINY = dict(
     meta_batch_size=2, fast_batch_size=2, n_epochs=3, policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[]))

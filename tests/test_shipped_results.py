@@ -1,7 +1,7 @@
 """The shipped agents' documented results regenerate: ``carml_tools.evaluate`` on the first held-out layouts
-gives ``docs/evaluation_tasks.csv``'s per-layout outcomes for every row that involves no sampling (TD3, PPO,
-RL², the MAML meta-policies), and after adaptation per-layout rates consistent with the documented ones (the
-adapted policies depend on sampled episodes, so only intervals can be checked: the first layouts' Wilson
+gives ``tests/data/evaluation_tasks.csv``'s per-layout outcomes for every row that involves no sampling (TD3,
+PPO, RL², the MAML meta-policies), and after adaptation per-layout rates consistent with the documented ones
+(the adapted policies depend on sampled episodes, so only intervals can be checked: the first layouts' Wilson
 interval over this run's draws against the same layouts' documented draws, since their rate need not be the
 whole row's). An agent whose deterministic closed loop is chaotic in the float rounding
 (``ROUNDING_CHAOTIC``, measured) is compared by intervals in every row, since on another CPU its layouts'
@@ -19,7 +19,9 @@ from carml_tools.evaluate import cluster_interval, main, wilson_interval
 
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
-# Each env's shipped agents and the documented table their rows are in (docs/<table>.csv, <table>_tasks.csv).
+DATA = ROOT / "tests" / "data"
+# Each env's shipped agents and the documented table their rows are in (docs/<table>.csv; the per-task
+# outcomes in tests/data/<table>_tasks.csv).
 TABLES = {
     "CarmlNav-v0": "evaluation",
     "CarmlNavHiddenGoal-v0": "evaluation_hidden_goal",
@@ -46,7 +48,7 @@ RETURN_RTOL = 1e-2
 ROUNDING_CHAOTIC = {
     # 2 of 100 outcomes changed (success 9.0 -> 8.0 %) and 59 returns moved by more than 1 %, where every
     # other shipped agent changed at most 2 outcomes and moved at most 7 returns
-    # (python benchmarks/rounding_stability.py trained_agents/*/*/*.zip).
+    # (python investigations/rounding_stability.py trained_agents/*/*/*.zip).
     "trained_agents/pretrained/CarmlNavHiddenGoal-v0_1/CarmlNavHiddenGoal-v0.zip",
 }
 
@@ -66,7 +68,7 @@ def test_every_shipped_agent_has_documented_rows(env_id):
     assert len(shipped("CarmlNav-v0")) == 5 and shipped(env_id)
     documented = {r["model"] for r in _read(DOCS / f"{table}.csv")}
     assert documented == set(shipped(env_id))
-    tasks = _read(DOCS / f"{table}_tasks.csv")
+    tasks = _read(DATA / f"{table}_tasks.csv")
     for row in _read(DOCS / f"{table}.csv"):  # the per-layout file holds every row's layouts
         mine = [
             t for t in tasks if (t["model"], t["adaptation_steps"]) == (row["model"], row["adaptation_steps"])
@@ -88,7 +90,7 @@ def test_rounding_chaotic_agents_are_shipped():
 def test_a_shipped_agents_documented_rows_regenerate(model, table, tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
     documented = {r["adaptation_steps"]: r for r in _read(DOCS / f"{table}.csv") if r["model"] == model}
-    per_task = [t for t in _read(DOCS / f"{table}_tasks.csv") if t["model"] == model]
+    per_task = [t for t in _read(DATA / f"{table}_tasks.csv") if t["model"] == model]
     steps = sorted(k for k in documented if k.isdigit())  # MAML's documented adaptation steps
     threads = th.get_num_threads()
     try:

@@ -128,7 +128,7 @@ def test_a_benchmark_agent_adapts_on_a_test_task_in_a_fresh_process(zip_path):
     script = f"""
 import numpy as np
 from sb3_maml import MAML
-from sb3_maml.vec_envs import make_meta_vec_env
+from sb3_maml.common.env_util import make_meta_vec_env
 env = make_meta_vec_env("{env_id}", 1, 2)
 model = MAML.load("{zip_path}", env=env, device="cpu")
 task = env.env_method("sample_tasks", 1, "test", indices=[0])[0][0]
@@ -143,3 +143,36 @@ print("adapted")
     )
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().endswith("adapted")
+
+
+ZIPS = sorted([*AGENTS.glob("*/*-v0_*/*-v0.zip"), *(ROOT / "tests" / "data").glob("*.zip")])
+
+
+@pytest.mark.parametrize("zip_path", ZIPS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_every_shipped_zip_loads_in_this_layout(zip_path):
+    """Zips saved before the package's layout pickle ``sb3_maml.policies.MAMLPolicy``: the alias module must
+    keep them loading, and they load as the class of their folder's algorithm."""
+    from rl_zoo3.utils import ALGOS
+
+    from carml_tools.zoo import register_maml
+    from sb3_maml import MAMLPolicy
+
+    register_maml()
+    algo = zip_path.parts[-3] if zip_path.is_relative_to(AGENTS) else "maml"
+    model = ALGOS[algo].load(zip_path, device="cpu")
+    assert isinstance(model, ALGOS[algo])
+    if algo in ("maml", "pretrained", "promp"):
+        assert isinstance(model.policy, MAMLPolicy)
+
+
+def test_every_callback_a_recipe_or_config_names_is_exported():
+    """The zoo YAMLs and shipped configs name callbacks and wrappers as ``sb3_maml.<Name>``; each must be an
+    export of the package (rl_zoo3 imports the module before the last dot and takes the attribute)."""
+    import re
+
+    import sb3_maml
+
+    files = [*(ROOT / "zoo_hparams").glob("*.yml"), *AGENTS.glob("*/*/*/config.yml")]
+    names = {m for f in files for m in re.findall(r"\bsb3_maml\.(\w+)", f.read_text())}
+    assert {"StopAfterMetaIterations", "EpisodeReturnLogger", "TrialVecEnv"} <= names
+    assert sorted(n for n in names if not hasattr(sb3_maml, n)) == []

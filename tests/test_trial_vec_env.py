@@ -12,7 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from carml_envs import CarmlNavEnv, CarmlNavVecEnv
 from sb3_maml import TrialWrapper
-from sb3_maml.trial_vec_env import TrialVecEnv
+from sb3_maml.rl2.trial_vec_env import TrialVecEnv
 
 KWARGS = {"hide_goal": True, "blocking_prob": 0.0, "horizon": 7, "normalize_obs": True, "relative_goal": True}
 N, K, TRIALS = 3, 2, 4

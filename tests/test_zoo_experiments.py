@@ -47,7 +47,7 @@ TINY = {
         "meta_batch_size:2",
         "fast_batch_size:2",
         "n_envs:4",
-        "callback:[{'sb3_maml.callbacks.StopAfterMetaIterations':{'max_meta_iterations':2}}]",
+        "callback:[{'sb3_maml.common.callbacks.StopAfterMetaIterations':{'max_meta_iterations':2}}]",
     ],
     "ppo": ["-n", "64", "--hyperparams", "n_envs:4", "n_steps:8", "batch_size:16"],
 }
@@ -224,7 +224,7 @@ BENCHMARK_RECIPES = {
 
 @pytest.mark.parametrize("exp", sorted(BENCHMARK_RECIPES))
 def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
-    """``make reproduce EXP=...`` launches the YAML's env from sb3_maml.envs; the same command trains one
+    """``make reproduce EXP=...`` launches the YAML's env from meta_rl_envs; the same command trains one
     meta-iteration at a tiny budget with the YAML's other settings."""
     extra = BENCHMARK_RECIPES[exp]
     if extra is not None:
@@ -235,13 +235,13 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
         ["make", "-n", "reproduce", f"EXP={exp}"], cwd=ROOT, capture_output=True, text=True, check=True
     ).stdout
     algo = exp.split("_")[0]
-    assert f"--algo {algo} --env {env_id} --gym-packages sb3_maml.envs" in dry
+    assert f"--algo {algo} --env {env_id} --gym-packages meta_rl_envs" in dry
     command = [
         sys.executable, "-m", "carml_tools.zoo", "train", "--algo", algo, "--env", env_id,
-        "--gym-packages", "sb3_maml.envs", "--conf-file", str(ROOT / "zoo_hparams" / f"{exp}.yml"),
+        "--gym-packages", "meta_rl_envs", "--conf-file", str(ROOT / "zoo_hparams" / f"{exp}.yml"),
         "-f", "logs", "--seed", "0", "--eval-freq", "-1", "--num-threads", "1", "-n", "100000",
         "--hyperparams", "meta_batch_size:2", "fast_batch_size:1", "n_envs:2",
-        "callback:[{'sb3_maml.callbacks.StopAfterMetaIterations':{'max_meta_iterations':1}}]",
+        "callback:[{'sb3_maml.common.callbacks.StopAfterMetaIterations':{'max_meta_iterations':1}}]",
     ]  # fmt: skip
     out = subprocess.run(command, cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
@@ -260,7 +260,7 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
         )
     import gymnasium as gym
 
-    import sb3_maml.envs  # noqa: F401
+    import meta_rl_envs  # noqa: F401
 
     # One meta-iteration (two tasks, one episode each, inner and validation, each at most the horizon),
     # then the callback stops the second at its first vector step of 2 envs.
@@ -270,7 +270,7 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
 # The hidden-task families' recipes (issue 18): blind and oracle PPO, MAML, pretrained and RL² on each
 # family, Meta-SGD and two inner steps on the dynamics, ProMP on both: (env id, the observation the agent
 # sees, rl_zoo3's algo, tiny flags).
-STOP_AFTER_ONE = "callback:[{'sb3_maml.callbacks.StopAfterMetaIterations':{'max_meta_iterations':1}}]"
+STOP_AFTER_ONE = "callback:[{'sb3_maml.common.callbacks.StopAfterMetaIterations':{'max_meta_iterations':1}}]"
 PPO_TINY = ["-n", "1200", "--hyperparams", "n_envs:8", "n_steps:150", "batch_size:300"]
 META_TINY = [
     "-n", "100000", "--hyperparams", "n_envs:4", "meta_batch_size:2", "fast_batch_size:2", STOP_AFTER_ONE,

@@ -13,10 +13,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 import carml_envs
 from carml_tools.zoo import main, register_maml, sample_maml_params
+from meta_rl_envs.navigation import Navigation2DVecEnv
 from sb3_maml import MAML
-from sb3_maml.callbacks import StopAfterMetaIterations
-from sb3_maml.envs.navigation import Navigation2DVecEnv
-from sb3_maml.vec_envs import auto_vec_env
+from sb3_maml.common.callbacks import StopAfterMetaIterations
+from sb3_maml.common.env_util import auto_vec_env
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -21,7 +21,7 @@ ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 # 2 tasks x 2 episodes in 4 slots: 100 vectorized steps a phase, 200 a meta-iteration of 800 transitions.
 TINY = [
     "--hyperparams", "meta_batch_size:2", "fast_batch_size:2", "n_envs:4",
-    "callback:[{'sb3_maml.callbacks.StopAfterMetaIterations':{'max_meta_iterations':4}}]",
+    "callback:[{'sb3_maml.common.callbacks.StopAfterMetaIterations':{'max_meta_iterations':4}}]",
 ]  # fmt: skip
 
 
@@ -35,7 +35,7 @@ def train(
     algo = exp.split("_")[0]
     command = [
         sys.executable, *launcher, "-m", "carml_tools.zoo", "train", "--algo", algo,
-        "--env", "Navigation2D-v0", "--gym-packages", "sb3_maml.envs",
+        "--env", "Navigation2D-v0", "--gym-packages", "meta_rl_envs",
         "--conf-file", str(ROOT / "zoo_hparams" / f"{exp}.yml"),
         "-f", "logs", "-tb", "runs", "--seed", "3", "--eval-freq", "-1", "--num-threads", "1", *tiny, *extra,
     ]  # fmt: skip
@@ -133,7 +133,7 @@ def test_make_reproduce_runs_torchrun_for_ranks_and_refuses_what_it_cannot():
     assert "-m torch.distributed.run --standalone --nproc_per_node=2 -m carml_tools.zoo train" in dry
     assert "torch.distributed" not in make("EXP=maml_halfcheetah_vel").stdout
     for args, message in (
-        (["EXP=ppo", "RANKS=2"], "only maml, promp and pretrained recipes train data-parallel"),
+        (["EXP=ppo", "RANKS=2"], "only the meta-algorithms (maml promp pretrained) train data-parallel"),
         (["EXP=maml", "RANKS=two"], "RANKS must be a number of processes"),
     ):
         out = subprocess.run(["make", "check-exp", *args], cwd=ROOT, capture_output=True, text=True)

@@ -34,7 +34,7 @@ CarmlNav-v0:
   curvature_dtype: "bfloat16"
   # Ends the run at exactly 400 meta-iterations when episodes are shorter than the horizon.
   callback:
-    - sb3_maml.callbacks.StopAfterMetaIterations:
+    - sb3_maml.StopAfterMetaIterations:
         max_meta_iterations: 400
   # Goal in the robot's frame and fixed scaling: from world-frame coordinates an MLP must first learn the
   # bearing to the goal (TD3, no obstacles, 30k steps: 0% of goals reached without, 100% with).

@@ -21,5 +21,5 @@ AntDir-v0:
   ls_backtrack_ratio: 0.8
   first_order: false
   callback:
-    - sb3_maml.callbacks.StopAfterMetaIterations:
+    - sb3_maml.StopAfterMetaIterations:
         max_meta_iterations: 500

@@ -26,7 +26,7 @@ CarmlNav-v0:
   first_order: false
   # Ends the run at exactly 200 meta-iterations when episodes are shorter than the horizon.
   callback:
-    - sb3_maml.callbacks.StopAfterMetaIterations:
+    - sb3_maml.StopAfterMetaIterations:
         max_meta_iterations: 200
   env_kwargs:
     reward: "r1"

@@ -16,7 +16,7 @@ MetaWorldML1-v0:
   gae_lambda: 1.0
   max_kl: 0.01
   callback:
-    - sb3_maml.callbacks.StopAfterMetaIterations:
+    - sb3_maml.StopAfterMetaIterations:
         max_meta_iterations: 300
   env_kwargs:
     task_name: "reach-v3"

@@ -31,7 +31,7 @@ CarmlNav-v0:
   curvature_dtype: "bfloat16"
   # Ends the run at exactly 150 meta-iterations (n_timesteps = 150 x 240,000 is the most they can step).
   callback:
-    - sb3_maml.callbacks.StopAfterMetaIterations:
+    - sb3_maml.StopAfterMetaIterations:
         max_meta_iterations: 150
   # The pretrained run's env settings (maml.yml's).
   env_kwargs:

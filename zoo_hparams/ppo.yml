@@ -17,7 +17,7 @@ CarmlNav-v0:
   gae_lambda: 0.95
   clip_range: 0.2
   ent_coef: 0.0
-  callback: sb3_maml.callbacks.EpisodeReturnLogger
+  callback: sb3_maml.EpisodeReturnLogger
   env_kwargs:
     normalize_obs: true
     relative_goal: true

@@ -28,7 +28,7 @@ CarmlNav-v0:
   cg_subsample: 0.2
   curvature_dtype: "bfloat16"
   callback:
-    - sb3_maml.callbacks.StopAfterMetaIterations:
+    - sb3_maml.StopAfterMetaIterations:
         max_meta_iterations: 800
   env_kwargs:
     normalize_obs: true

@@ -21,7 +21,7 @@ CarmlNavDynamics-v0:
   ls_max_steps: 15
   ls_backtrack_ratio: 0.8
   callback:
-    - sb3_maml.callbacks.StopAfterMetaIterations:
+    - sb3_maml.StopAfterMetaIterations:
         max_meta_iterations: 300
   env_kwargs:
     normalize_obs: true

@@ -22,7 +22,7 @@ CarmlNavHiddenGoal-v0:
   ls_backtrack_ratio: 0.8
   cg_subsample: 0.2
   callback:
-    - sb3_maml.callbacks.StopAfterMetaIterations:
+    - sb3_maml.StopAfterMetaIterations:
         max_meta_iterations: 300
   env_kwargs:
     normalize_obs: true

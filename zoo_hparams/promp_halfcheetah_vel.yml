@@ -18,5 +18,5 @@ HalfCheetahVel-v0:
   clip_range: 0.3
   init_inner_kl_penalty: !!float 5e-4
   callback:
-    - sb3_maml.callbacks.StopAfterMetaIterations:
+    - sb3_maml.StopAfterMetaIterations:
         max_meta_iterations: 500

@@ -20,7 +20,7 @@ CarmlNav-v0:
   noise_type: "normal"
   noise_std: 0.1
   # Every episode's return to TensorBoard (SB3 logs only a running mean), for the per-episode figures.
-  callback: sb3_maml.callbacks.EpisodeReturnLogger
+  callback: sb3_maml.EpisodeReturnLogger
   # Goal in the robot's frame and fixed scaling: from world-frame coordinates an MLP must first learn the
   # bearing to the goal (TD3, no obstacles, 30k steps: 0% of goals reached without, 100% with).
   env_kwargs:

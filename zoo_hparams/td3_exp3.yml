@@ -18,7 +18,7 @@ CarmlNav-v0:
   noise_type: "normal"
   noise_std: 0.1
   # Every episode's return to TensorBoard (SB3 logs only a running mean), for the per-episode figures.
-  callback: sb3_maml.callbacks.EpisodeReturnLogger
+  callback: sb3_maml.EpisodeReturnLogger
   env_kwargs:
     reward: "r1"
     goal_bonus: 200.0

@@ -2,7 +2,7 @@
 - - - baseline
     - linear
   - - callback
-    - - sb3_maml.callbacks.StopAfterMetaIterations:
+    - - sb3_maml.StopAfterMetaIterations:
           max_meta_iterations: 150
   - - cg_damping
     - 1.0e-05

@@ -16,7 +16,7 @@
   - - eval_freq
     - -1
   - - gym_packages
-    - - sb3_maml.envs
+    - - meta_rl_envs
   - - hyperparams
     - null
   - - log_folder

@@ -1,6 +1,6 @@
 !!python/object/apply:collections.OrderedDict
 - - - callback
-    - - sb3_maml.callbacks.StopAfterMetaIterations:
+    - - sb3_maml.StopAfterMetaIterations:
           max_meta_iterations: 500
   - - cg_damping
     - 1.0e-05

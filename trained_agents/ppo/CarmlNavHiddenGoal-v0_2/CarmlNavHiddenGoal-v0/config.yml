@@ -2,7 +2,7 @@
 - - - batch_size
     - 6000
   - - callback
-    - sb3_maml.callbacks.EpisodeReturnLogger
+    - sb3_maml.EpisodeReturnLogger
   - - clip_range
     - 0.2
   - - ent_coef

@@ -2,7 +2,7 @@
 - - - baseline
     - linear
   - - callback
-    - - sb3_maml.callbacks.StopAfterMetaIterations:
+    - - sb3_maml.StopAfterMetaIterations:
           max_meta_iterations: 150
   - - clip_range
     - 0.3

@@ -4,7 +4,7 @@
   - - buffer_size
     - 350000
   - - callback
-    - sb3_maml.callbacks.EpisodeReturnLogger
+    - sb3_maml.EpisodeReturnLogger
   - - env_kwargs
     - normalize_obs: true
       relative_goal: true
