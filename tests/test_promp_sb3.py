@@ -1,6 +1,7 @@
-"""ProMP as an SB3 algorithm on MAML's parts: it learns and logs, adapts and evaluates, resumes exactly from a
-zip (Adam's moments and the penalty's coefficients included), is seeded, names bad input, adapts its KL
-penalty as the reference does, and restores its parameters when the objective goes non-finite."""
+"""ProMP's own part of the SB3 behaviour: it learns and logs its outer step, adapts and evaluates, names its
+own bad hyperparameters, adapts its KL penalty as the reference does, and restores its parameters when the
+objective goes non-finite. Save/load, exact resume (Adam's moments and the penalty's coefficients included),
+seeding and the shared checks run for every meta-algorithm in ``test_sb3_behaviour.py``."""
 
 from __future__ import annotations
 
@@ -47,27 +48,6 @@ def test_promp_learns_logs_its_outer_step_adapts_and_evaluates():
     assert len(results) == 2
 
 
-def test_two_iterations_saved_loaded_and_two_more_equal_four_straight(tmp_path):
-    straight = tiny_promp(adaptive_inner_kl_penalty=True)
-    straight.learn(n_meta_iterations=4)
-    first = tiny_promp(adaptive_inner_kl_penalty=True)
-    first.learn(n_meta_iterations=2)
-    first.save(tmp_path / "promp.zip")
-    resumed = ProMP.load(tmp_path / "promp.zip", env=Navigation2DVecEnv(4))
-    assert resumed.inner_kl_coef == first.inner_kl_coef
-    resumed.learn(n_meta_iterations=2, reset_num_timesteps=False)
-    assert th.equal(resumed.policy.get_flat_actor_params(), straight.policy.get_flat_actor_params())
-    assert resumed.inner_kl_coef == straight.inner_kl_coef
-
-
-def test_the_same_seed_trains_the_same_model_and_another_seed_another():
-    a, b, c = tiny_promp(0), tiny_promp(0), tiny_promp(1)
-    for model in (a, b, c):
-        model.learn(n_meta_iterations=1)
-    assert th.equal(a.policy.get_flat_actor_params(), b.policy.get_flat_actor_params())
-    assert not th.equal(a.policy.get_flat_actor_params(), c.policy.get_flat_actor_params())
-
-
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
@@ -76,7 +56,6 @@ def test_the_same_seed_trains_the_same_model_and_another_seed_another():
         (dict(learning_rate=-1.0), "learning_rate"),
         (dict(init_inner_kl_penalty=-1.0), "init_inner_kl_penalty"),
         (dict(target_inner_kl=0.0), "target_inner_kl"),
-        (dict(fast_lr=0.0), "fast_lr"),
     ],
 )
 def test_bad_hyperparameters_are_named(kwargs, match):
