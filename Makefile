@@ -5,10 +5,11 @@ PY := $(VENV)/bin/python
 # Installed first so the package's torch requirement is already met (a bare `torch` may pull a CUDA build).
 TORCH ?= torch==2.13.0
 STAMP := $(VENV)/.installed
-# One torch thread is fastest on this 2-core machine (see docs/misc/benchmarks.md).
+# One torch thread per process: fastest on 2 cores, where more threads fight numpy and each other
+# (measured in docs/misc/benchmarks.md).
 export OMP_NUM_THREADS ?= 1
 
-.PHONY: install test test-min train bench lint type tensorboard clean
+.PHONY: install test test-fast test-min train bench lint type tensorboard clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -19,11 +20,16 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# The whole suite (CI runs it); test-fast leaves out what is marked slow (subprocesses, torchrun, rl_zoo3
+# runs, stored-data reruns): the loop to run while working, under 2 minutes on 2 cores.
 test: $(STAMP)
 	$(PY) -m pytest tests
 
-# The suite on the lowest versions pyproject.toml declares (.ci/min_versions.py pins them), in its own venv,
-# with the same TORCH: the declared bounds are the tested ones.
+test-fast: $(STAMP)
+	$(PY) -m pytest tests -m "not slow"
+
+# The fast tier on the lowest versions pyproject.toml declares (.ci/min_versions.py pins them), in its own
+# venv, with the same TORCH: the declared bounds are the tested ones (the slow tier runs on the current ones).
 VENV_MIN ?= .venv-min
 test-min:
 	rm -rf $(VENV_MIN)
@@ -32,7 +38,7 @@ test-min:
 	$(VENV_MIN)/bin/python -m pip install "$(TORCH)"
 	$(PYTHON) .ci/min_versions.py > $(VENV_MIN)/constraints.txt
 	$(VENV_MIN)/bin/python -m pip install -e ".[dev,zoo,mujoco,metaworld]" -c $(VENV_MIN)/constraints.txt
-	$(VENV_MIN)/bin/python -m pytest tests
+	$(VENV_MIN)/bin/python -m pytest tests -m "not slow"
 
 train: $(STAMP)
 	$(PY) -m carml_tools.train

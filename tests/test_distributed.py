@@ -41,6 +41,7 @@ def test_ranks_split_tasks_into_balanced_contiguous_blocks():
         Ranks(0, 3).task_slice(2)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["maml", "promp"])
 def test_two_ranks_under_torchrun_give_one_ranks_run(tmp_path, algo):
     one, two = tmp_path / "one", tmp_path / "two"
@@ -67,6 +68,7 @@ def test_two_ranks_under_torchrun_give_one_ranks_run(tmp_path, algo):
     assert [(two / f"rank{r}.exit").read_text() for r in range(2)] == ["False", "False"]
 
 
+@pytest.mark.slow
 def test_a_crashed_rank_fails_the_other_instead_of_hanging(tmp_path):
     port = str(_free_port())
     common = dict(MASTER_ADDR="127.0.0.1", MASTER_PORT=port, WORLD_SIZE="2")

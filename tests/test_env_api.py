@@ -29,6 +29,7 @@ def test_gymnasium_and_sb3_check_env():
         sb3_check_env(CarmlNavEnv(normalize_obs=True), warn=True)
 
 
+@pytest.mark.slow
 def test_registration_without_prior_import():
     code = "import gymnasium as gym; e = gym.make('carml_envs:CarmlNav-v0'); print(e.spec.max_episode_steps)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

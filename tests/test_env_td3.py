@@ -17,6 +17,7 @@ def one_thread():
     torch.set_num_threads(before)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "kwargs",
     [{}, {"reward": "r1", "goal_bonus": 200, "critical_radius": 1.0, "safety_radius": 2.0}],

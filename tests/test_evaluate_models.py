@@ -162,6 +162,7 @@ def test_cli_rejects_missing_model_before_evaluating_any(models, tmp_path):
             main([good, flag, "0", "--out", str(tmp_path / "t")])
 
 
+@pytest.mark.slow
 def test_cli_exits_2_with_one_line_for_missing_or_corrupt_zips(models, tmp_path):
     good = models[0] / "td3.zip"
     corrupt = tmp_path / "corrupt.zip"

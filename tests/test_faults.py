@@ -49,6 +49,7 @@ model.learn(10**9, callback=CheckpointCallback(save_freq=7, save_path=sys.argv[1
 """
 
 
+@pytest.mark.slow
 def test_sigkill_inside_a_save_leaves_every_checkpoint_loadable(tmp_path):
     env = {**os.environ, "PYTHONPATH": str(TESTS.parent), "OMP_NUM_THREADS": "1"}
     process = subprocess.Popen([sys.executable, "-c", TRAIN_UNTIL_KILLED, str(tmp_path), str(TESTS)], env=env)

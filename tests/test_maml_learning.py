@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from carml_tools.log_rows import capture_logs
 from meta_rl_envs.navigation import Navigation2DVecEnv
@@ -10,6 +11,7 @@ from sb3_maml import MAML
 from sb3_maml.common.callbacks import StopAfterMetaIterations
 
 
+@pytest.mark.slow
 def test_adaptation_and_meta_training_improve_the_return():
     tasks, episodes, iterations = 10, 10, 6
     model = MAML(

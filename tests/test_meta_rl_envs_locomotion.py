@@ -105,6 +105,7 @@ def test_task_api_splits_and_errors(env_id):
         env.reset_task({"goal": 1.0})
 
 
+@pytest.mark.slow
 def test_maml_meta_trains_on_an_id_in_subprocesses():
     """An id of an env with no batched VecEnv becomes fast_batch_size envs in the vec_env_cls asked for."""
     from stable_baselines3.common.vec_env import SubprocVecEnv

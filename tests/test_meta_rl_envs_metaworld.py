@@ -94,6 +94,7 @@ def test_maml_meta_trains_on_ml1_reach():
     _one_meta_iteration("MetaWorldML1-v0", env_kwargs=dict(task_name="reach-v3"))
 
 
+@pytest.mark.slow
 def test_ml10_trains_on_ten_skills_and_tests_on_five_held_out_ones():
     from gymnasium.utils.env_checker import check_env
 
@@ -131,6 +132,7 @@ def test_ml10_trains_on_ten_skills_and_tests_on_five_held_out_ones():
         ml10.reset_task(ml10.benchmark)
 
 
+@pytest.mark.slow
 def test_maml_meta_trains_on_ml10_and_adapts_to_a_held_out_skill():
     from sb3_maml import evaluate_adaptation
 

@@ -38,6 +38,7 @@ def test_the_vec_env_offers_the_split_too():
     assert len(tasks) == 4
 
 
+@pytest.mark.slow
 def test_an_id_gets_the_batched_vec_env_in_a_fresh_process_through_the_entry_point():
     code = (
         "from sb3_maml import MAML; "

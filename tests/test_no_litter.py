@@ -8,6 +8,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.slow  # subprocesses, rl_zoo3 runs or stored-data reruns
+
 TESTS = Path(__file__).resolve().parent
 
 

@@ -17,6 +17,8 @@ import torch as th
 
 from carml_tools.evaluate import cluster_interval, main, wilson_interval
 
+pytestmark = pytest.mark.slow  # subprocesses, rl_zoo3 runs or stored-data reruns
+
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 DATA = ROOT / "tests" / "data"

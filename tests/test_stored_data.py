@@ -15,6 +15,8 @@ import numpy as np
 import pytest
 import torch as th
 
+pytestmark = pytest.mark.slow  # subprocesses, rl_zoo3 runs or stored-data reruns
+
 ROOT = Path(__file__).resolve().parents[1]
 OTHER_PATH = {"MKL_CBWR": "COMPATIBLE", "OMP_NUM_THREADS": "2"}
 EXTRAS = ("mujoco", "metaworld")  # the optional extras whose tests skip without them

@@ -35,6 +35,7 @@ def test_shipped_agent_has_rl_zoo3s_layout(algo, exp_id):
         assert (run / "CarmlNav-v0" / name).is_file()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("algo", "exp_id"), RUNS)
 def test_shipped_agent_enjoys_in_a_fresh_process(algo, exp_id):
     command = [sys.executable, *SHIPPED[algo], "--algo", algo, "--env", "CarmlNav-v0"]
@@ -45,6 +46,7 @@ def test_shipped_agent_enjoys_in_a_fresh_process(algo, exp_id):
     assert f"Loading {AGENTS / algo / f'CarmlNav-v0_{exp_id}' / 'CarmlNav-v0.zip'}" in out.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("exp_id", [1, 2])
 def test_shipped_maml_adapts_in_a_fresh_process(exp_id):
     # The adapted policy, the result the README reports: one inner step on a held-out layout, then acts.
@@ -84,6 +86,7 @@ def test_the_families_ship_their_agents():
     assert ("maml", "CarmlNavHiddenGoal-v0", 1) in FAMILY_RUNS
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("algo", "env_id", "exp_id"), FAMILY_RUNS)
 def test_a_family_agent_has_rl_zoo3s_layout_and_enjoys_in_a_fresh_process(algo, env_id, exp_id):
     run = AGENTS / algo / f"{env_id}_{exp_id}"
@@ -119,6 +122,7 @@ def test_a_shipped_curve_is_a_training_run_of_its_algorithm(curve):
 BENCHMARK_RUNS = sorted(p for p in AGENTS.glob("*/*-v0_*/*-v0.zip") if not p.stem.startswith("CarmlNav"))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("zip_path", BENCHMARK_RUNS, ids=lambda p: p.parent.name)
 def test_a_benchmark_agent_adapts_on_a_test_task_in_a_fresh_process(zip_path):
     env_id = zip_path.stem

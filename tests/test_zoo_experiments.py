@@ -21,6 +21,8 @@ import yaml
 from carml_tools.evaluate import main as main_evaluate
 from carml_tools.evaluate import saved_env_kwargs
 
+pytestmark = pytest.mark.slow  # subprocesses, rl_zoo3 runs or stored-data reruns
+
 ROOT = Path(__file__).resolve().parents[1]
 EXPERIMENTS = ("td3_exp1", "td3_exp2", "td3_exp3", "maml_exp1", "maml_exp2", "maml_exp3")
 # The recommended recipes of the README's results (the shipped agents were trained with these).

@@ -55,6 +55,7 @@ def test_optuna_sampler_gives_valid_maml_arguments():
     )
 
 
+@pytest.mark.slow
 def test_rl_zoo3_optimize_runs_maml_trials_scored_on_the_yamls_env(tmp_path):
     # rl_zoo3's own optuna path (-optimize) with the MAML sampler: two tiny trials, in this process. The
     # trials' evaluation env has the YAML's env_kwargs (horizon 5), which rl_zoo3 alone would drop.
@@ -140,6 +141,7 @@ def test_launcher_rejects_unknown_scripts(argv):
         main(argv)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("exp", "module"),
     [
@@ -156,6 +158,7 @@ def test_make_reproduce_runs_the_experiment_yaml(exp, module):
     assert f"--conf-file zoo_hparams/{exp}.yml -f logs/{exp} -tb runs/{exp}" in out.stdout
 
 
+@pytest.mark.slow
 def test_make_reproduce_names_the_valid_experiments():
     out = subprocess.run(["make", "reproduce", "EXP=td3_exp9"], cwd=ROOT, capture_output=True, text=True)
     assert out.returncode != 0
@@ -212,6 +215,7 @@ def recipe_block(exp: str) -> dict:
         return yaml.safe_load(f).get("recipe") or {}
 
 
+@pytest.mark.slow
 def test_a_recipe_declares_its_starting_agent_and_make_passes_it_or_the_override():
     assert recipe_block("maml_warm")["init"] == "trained_agents/pretrained/CarmlNav-v0_1/CarmlNav-v0.zip"
     assert (ROOT / recipe_block("maml_warm")["init"]).is_file()
@@ -226,6 +230,7 @@ def test_a_recipe_declares_its_starting_agent_and_make_passes_it_or_the_override
     assert " -i " not in dry("EXP=maml")  # no init declared: a fresh start
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("exp", sorted(p.stem for p in (ROOT / "zoo_hparams").glob("*.yml")))
 def test_a_declared_ship_folder_is_the_recipes_algo_and_env_and_make_ship_uses_it(exp):
     import yaml

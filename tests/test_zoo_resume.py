@@ -16,6 +16,8 @@ import torch as th
 from carml_tools import zoo
 from sb3_maml import MAML, ProMP
 
+pytestmark = pytest.mark.slow  # subprocesses, rl_zoo3 runs or stored-data reruns
+
 ROOT = Path(__file__).resolve().parents[1]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 # 2 tasks x 2 episodes in 4 slots: 100 vectorized steps a phase, 200 a meta-iteration of 800 transitions.

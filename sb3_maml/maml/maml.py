@@ -59,27 +59,11 @@ class MAML(MetaAlgorithm):
     (LVC) objective of Rothfuss et al. (2019), "ProMP: Proximal Meta-Policy Search",
     https://arxiv.org/abs/1810.06784. Reference code: pytorch-maml-rl (Deleu), ProMP.
 
-    Each meta-iteration samples ``meta_batch_size`` tasks from the env (``sample_tasks``), collects
-    ``fast_batch_size`` episodes per task, adapts per task with ``num_inner_steps`` policy-gradient
-    steps (linear feature baseline, GAE), collects validation episodes with the adapted policies and
-    takes a TRPO step on the mean surrogate loss of the adapted policies, differentiated through the
-    adaptation.
-
-    With the linear baseline, truncated episodes (time limit) are not bootstrapped: the value after an
-    episode's last step is 0 whether it terminated or was truncated, as in MAML and pytorch-maml-rl
-    (the baseline has the time step among its features, so it learns the horizon's effect instead);
-    ``baseline="value_net"`` bootstraps them from the observation they were cut at.
-
-    A seeded model is reproducible from its construction: the env's seeds apply at its next reset
-    (SB3's ``VecEnv.seed``), so ``learn`` resets it as SB3 does, and ``sample_tasks``, ``adapt`` and
-    ``evaluate_adaptation`` reset it once first if no reset has happened since seeding. Training's
-    draws (tasks, env seeds, action noise, curvature subsets) are keyed by (seed, meta-iteration, phase,
-    task, episode) (``sb3_maml.common.iteration_seeds``), so they do not depend on how the work is laid out.
-
-    Started by ``torchrun`` (or in a script that made a default process group), training is
-    data-parallel (``sb3_maml.common.distributed``): each rank samples and adapts a block of the meta-batch's
-    tasks, the TRPO step's sums are all-reduced so every rank takes the same step, ``num_timesteps``
-    counts all ranks' transitions, and rank 0 alone logs, saves and runs the callbacks.
+    Each meta-iteration samples ``meta_batch_size`` tasks, adapts to each with ``num_inner_steps``
+    policy-gradient steps on ``fast_batch_size`` episodes, samples validation episodes with the adapted
+    policies and takes a TRPO step on their mean surrogate loss, differentiated through the adaptation.
+    Seeded runs are bit-identical and, under ``torchrun``, the same at any world size; truncation,
+    seeding and data parallelism are described on the docs page (docs/modules/maml.md).
 
     :param policy: the policy model to use (``"MlpPolicy"`` or a ``MAMLPolicy`` subclass)
     :param env: an env id, env or VecEnv offering ``sample_tasks(n)`` and ``reset_task(task)`` (or
@@ -140,10 +124,8 @@ class MAML(MetaAlgorithm):
         still has KL <= max_kl. Needs the closed-form derivatives (an MLP of Linear and ReLU / Tanh /
         Identity layers, as ``MlpPolicy``)
     :param torch_threads: torch intra-op threads used by ``learn``, ``adapt`` and ``evaluate_adaptation``
-        (``th.set_num_threads``; the previous setting is restored when they return or raise); 1 by
-        default because one thread
-        was fastest on a 2-core machine (extra threads fight numpy and each other); None leaves torch's
-        setting alone
+        (``th.set_num_threads``; the previous setting is restored when they return or raise); None
+        leaves torch's setting alone (the default, 1, is measured in docs/misc/benchmarks.md)
     :param env_kwargs: keyword arguments of ``gym.make`` for an env id
     :param vec_env_cls: the VecEnv class for an env id (SB3's ``vec_env_cls``, e.g. ``SubprocVecEnv``);
         None: the env's declared batched VecEnv, else ``DummyVecEnv``
