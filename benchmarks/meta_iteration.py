@@ -12,11 +12,12 @@ The sampling part is split further into the env's own step time inside the sampl
 sampler's overhead around it ("collect", policy forward and bookkeeping) and "process" (linear
 baseline fit, GAE, packing). Every case runs with exact curvature and with ``cg_subsample=0.2``
 (curvature of the conjugate gradient on 20% of each task's episodes; gradient and line search on all of
-them), each with the products in float32 and in bfloat16 (``curvature_dtype``). Process CPU seconds
-are printed too: on a shared machine they are less disturbed by other load than wall-clock seconds.
+them), each with the products in float32, in bfloat16 and in what ``curvature_dtype="auto"`` (MAML's
+default) chooses on this machine, printed as ``auto -> float32`` or ``auto -> bfloat16``. Process CPU
+seconds are printed too: on a shared machine they are less disturbed by other load than wall-clock seconds.
 Each run is its own process so that its peak RSS is its own.
 Usage: ``OMP_NUM_THREADS=1 python benchmarks/meta_iteration.py [--case point|carml] [--cg-subsample F]
-[--curvature-dtype float32|bfloat16] [--iterations N] [--no-malloc-tuning] [--device cuda]`` (by default
+[--curvature-dtype float32|bfloat16|auto] [--iterations N] [--no-malloc-tuning] [--device cuda]`` (by default
 the benchmark calls ``sb3_maml.common.memory.keep_freed_memory``; ``--device cuda`` keeps the envs on the CPU
 and puts the policy, the inner and the outer step on the GPU).
 """
@@ -116,7 +117,11 @@ def run_case(
     line_search = ", ".join(str(r["train/line_search_steps"]) for r in rows)
     collect_s = split["sample"] - env_s - process_s
     label = "exact curvature" if cg_subsample == 1.0 else f"cg_subsample={cg_subsample}"
-    label += f", curvature_dtype={curvature_dtype}" if curvature_dtype else ""
+    if curvature_dtype == "auto":  # what it chose on this machine (None: the policy's dtype)
+        chosen = model.resolved_curvature_dtype or str(model.policy.get_flat_actor_params().dtype)
+        label += f", curvature_dtype=auto -> {chosen.removeprefix('torch.')}"
+    elif curvature_dtype:
+        label += f", curvature_dtype={curvature_dtype}"
     print(
         f"{case:5s} [{label}] device={model.device} threads={threads} malloc_tuning={tuned} "
         f"iterations={iterations} "
@@ -144,7 +149,7 @@ def main() -> None:
         "--cg-subsample", type=float, help="run only this cg_subsample (default: 1.0 and 0.2)"
     )
     parser.add_argument(
-        "--curvature-dtype", help="run only this curvature_dtype (default: float32 and bfloat16)"
+        "--curvature-dtype", help="run only this curvature_dtype (default: float32, bfloat16 and auto)"
     )
     parser.add_argument(
         "--no-malloc-tuning",
@@ -169,7 +174,7 @@ def main() -> None:
         return
     cases = [args.case] if args.case else ["point", "carml"]
     fractions = [args.cg_subsample] if args.cg_subsample is not None else [1.0, 0.2]
-    dtypes = [args.curvature_dtype] if args.curvature_dtype is not None else ["float32", "bfloat16"]
+    dtypes = [args.curvature_dtype] if args.curvature_dtype is not None else ["float32", "bfloat16", "auto"]
     for case in cases:
         for fraction in fractions:
             for name in dtypes:

@@ -208,12 +208,8 @@ def test_cg_subsample_is_validated_saved_and_trains(tmp_path):
     assert MAML.load(tmp_path / "maml.zip").cg_subsample == 0.5
 
 
-def test_curvature_dtype_is_validated_saved_and_trains(tmp_path):
-    for bad in ("int32", "no_such_dtype", 3):
-        with pytest.raises(ValueError, match="curvature_dtype"):
-            tiny_model(curvature_dtype=bad)
-    with pytest.raises(ValueError, match="closed-form derivatives"):
-        tiny_model(curvature_dtype="bfloat16", policy_kwargs=dict(activation_fn=th.nn.ELU))
+def test_an_explicit_curvature_dtype_is_saved_and_trains(tmp_path):
+    """Bad values and "auto" are tests/test_curvature_dtype.py's."""
     model = tiny_model(curvature_dtype=th.bfloat16)
     assert model.curvature_dtype == "bfloat16"
     params = model.policy.get_flat_actor_params()
@@ -223,8 +219,6 @@ def test_curvature_dtype_is_validated_saved_and_trains(tmp_path):
     assert MAML.load(tmp_path / "maml.zip").curvature_dtype == "bfloat16"
     # Keyword overrides at load time are validated and normalized too (SB3 sets them directly).
     assert MAML.load(tmp_path / "maml.zip", curvature_dtype=th.float32).curvature_dtype == "float32"
-    with pytest.raises(ValueError, match="curvature_dtype"):
-        MAML.load(tmp_path / "maml.zip", curvature_dtype="bf16")
 
 
 class ThreadsSeen(BaseCallback):

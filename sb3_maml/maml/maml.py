@@ -16,6 +16,13 @@ from sb3_maml.common.inner_loop import InnerLoop, InnerStep
 from sb3_maml.common.iteration_seeds import IterationSeeds
 from sb3_maml.common.meta_algorithm import PAPER_META_ITERATIONS, MetaAlgorithm
 from sb3_maml.common.policies import MAMLPolicy
+from sb3_maml.maml.curvature_dtype import (
+    AUTO,
+    as_dtype,
+    auto_choice_line,
+    curvature_dtype_name,
+    resolve_curvature_dtype,
+)
 from sb3_maml.maml.objective import MetaObjective
 from sb3_maml.maml.trpo import trpo_step
 
@@ -31,22 +38,6 @@ TRPO_RULES: dict[str, Rule] = {
     "ls_backtrack_ratio": in_range(lambda v: 0 < v < 1),
     "cg_subsample": in_range(lambda v: 0 < v <= 1),
 }
-
-
-def dtype_name(dtype: str | th.dtype | None) -> str | None:
-    """The name of a floating torch dtype ("bfloat16"), kept as a string so that it saves as one."""
-    if dtype is None:
-        return None
-    candidate = getattr(th, dtype, None) if isinstance(dtype, str) else dtype
-    if not isinstance(candidate, th.dtype) or not candidate.is_floating_point:
-        raise ValueError(
-            f"curvature_dtype must be None or a floating torch dtype (or its name), got {dtype!r}"
-        )
-    return str(candidate).removeprefix("torch.")
-
-
-def as_dtype(name: str | None) -> th.dtype | None:
-    return None if name is None else getattr(th, name)
 
 
 class MAML(MetaAlgorithm):
@@ -117,12 +108,14 @@ class MAML(MetaAlgorithm):
         implementations do for the Fisher; 1.0 (default) is exact. The gradient, the surrogate and the
         line search's KL always use all episodes, so an accepted step still has KL <= max_kl; smaller
         values make the outer step about proportionally cheaper and the search direction noisier
-    :param curvature_dtype: floating dtype (name or ``torch.dtype``) in which the KL-Hessian-vector
-        products run, e.g. ``"bfloat16"``, which CPUs with AMX multiply several times faster; None
-        (default) is the policy's dtype. Only the conjugate gradient's direction is affected: the
-        gradient, the surrogate and the line search's KL stay in the policy's dtype, so an accepted step
-        still has KL <= max_kl. Needs the closed-form derivatives (an MLP of Linear and ReLU / Tanh /
-        Identity layers, as ``MlpPolicy``)
+    :param curvature_dtype: dtype in which the KL-Hessian-vector products run: ``"auto"`` (default)
+        bfloat16 where the device multiplies it natively and the closed-form derivatives are used, else
+        the policy's dtype (``sb3_maml.maml.curvature_dtype``; resolved at setup, again on load, into
+        ``resolved_curvature_dtype``, while a zip keeps ``"auto"``); a floating dtype (name or
+        ``torch.dtype``, e.g. ``"bfloat16"``), which needs the closed-form derivatives (an MLP of Linear
+        and ReLU / Tanh / Identity layers, as ``MlpPolicy``); None: the policy's dtype. Only the conjugate
+        gradient's direction is affected: the gradient, the surrogate and the line search's KL stay in
+        the policy's dtype, so an accepted step still has KL <= max_kl
     :param torch_threads: torch intra-op threads used by ``learn``, ``adapt`` and ``evaluate_adaptation``
         (``th.set_num_threads``; the previous setting is restored when they return or raise); None
         leaves torch's setting alone (the default, 1, is measured in docs/misc/benchmarks.md)
@@ -165,7 +158,7 @@ class MAML(MetaAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         cg_subsample: float = 1.0,
-        curvature_dtype: str | th.dtype | None = None,
+        curvature_dtype: str | th.dtype | None = AUTO,
         torch_threads: int | None = 1,
         env_kwargs: dict[str, Any] | None = None,
         vec_env_cls: VecEnvClass | None = None,
@@ -181,7 +174,7 @@ class MAML(MetaAlgorithm):
         )
         self.cg_iters, self.ls_max_steps = cg_iters, ls_max_steps
         self.first_order = first_order
-        self.curvature_dtype = dtype_name(curvature_dtype)
+        self.curvature_dtype = curvature_dtype_name(curvature_dtype)
         super().__init__(
             policy,
             env,
@@ -212,15 +205,20 @@ class MAML(MetaAlgorithm):
         )
 
     def _setup_model(self) -> None:
-        self.curvature_dtype = dtype_name(self.curvature_dtype)
+        self.curvature_dtype = curvature_dtype_name(self.curvature_dtype)
         super()._setup_model()
         if self.learn_fast_lr:  # Meta-SGD: the outer step moves the step sizes with theta (``train``)
             self.fast_lr_optimizer = th.optim.Adam([self.policy.log_fast_lr], lr=self.fast_lr_learning_rate)
-        if self.curvature_dtype is not None and not self.derivatives.closed_form:
-            raise ValueError(
-                f"curvature_dtype={self.curvature_dtype!r} needs the closed-form derivatives: an actor "
-                "MLP of Linear and ReLU / Tanh / Identity layers"
-            )
+        # Resolved here, not saved: a zip keeps the user's choice and a loading machine resolves its own.
+        self.resolved_curvature_dtype = resolve_curvature_dtype(
+            self.curvature_dtype, self.device, self.derivatives.closed_form
+        )
+        if self.curvature_dtype == AUTO and self.verbose >= 1 and self._ranks.is_main:
+            policy_dtype = next(self.policy.parameters()).dtype
+            print(auto_choice_line(self.resolved_curvature_dtype, self.device, policy_dtype))
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "resolved_curvature_dtype"]
 
     def train(self, objective: MetaObjective) -> None:
         """One TRPO step on ``objective``, the current meta-iteration's meta-objective."""
@@ -298,7 +296,7 @@ class MAML(MetaAlgorithm):
             valid_batch,
             self.first_order,
             self.cg_subsample,
-            as_dtype(self.curvature_dtype),
+            as_dtype(self.resolved_curvature_dtype),
             self._ranks,
             curvature_keys,
         )
