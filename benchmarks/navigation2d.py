@@ -7,8 +7,8 @@ episodes, fast_lr 0.1, max_kl 0.01, second order), for ``--iterations`` meta-ite
 ``evaluate_adaptation`` on ``--test-tasks`` goals of the test split (``--episodes`` episodes each).
 
 ``--algo promp`` trains ``ProMP`` instead, at its defaults but for the same 20 goals x 20 episodes, for the
-side-by-side of issue 22; ``--every N`` prints the training curve (``meta/return_before|after``) with the
-transitions and seconds so far, so learning per transition and per hour can be read from two runs.
+side-by-side on the ProMP page; ``--every N`` prints the training curve (``meta/return_before|after``) with
+the transitions and seconds so far, so learning per transition and per hour can be read from two runs.
 
 Usage: ``python benchmarks/navigation2d.py [--algo maml|promp] [--iterations 300] [--seed 0] [--every 25]
 [--cg-subsample 0.2 --curvature-dtype bfloat16]`` (one torch thread; the two levers, MAML only, make the

@@ -1,13 +1,13 @@
 """Seconds per meta-iteration of ProMP against MAML-TRPO on the same batches' shape, split into sampling /
-inner / outer (issue 22's target: ProMP at <= 0.5x MAML-TRPO at CarmlNav's paper scale).
+inner / outer (the target: ProMP at <= 0.5x MAML-TRPO at CarmlNav's paper scale).
 
 Cases: ``carml``, the CARML paper's scale on CarmlNav-v0 (20 tasks x 20 episodes x up to 300 steps in one
 ``CarmlNavVecEnv(400)``, 2x100 ReLU, fast_lr 0.05, log_std_init -0.5, maml.yml's env settings) and
-``point``, the MAML paper's 2-D navigation (20 x 20 x 100, fast_lr 0.1). Rows: MAML-TRPO exact (the
-library default), MAML-TRPO with maml.yml's curvature levers (``cg_subsample=0.2``, bfloat16), and ProMP
-at its defaults (5 Adam epochs). Each row is its own process, seeded alike, one warm-up iteration, then
-``--iterations`` timed ones. Usage: ``OMP_NUM_THREADS=1 python benchmarks/promp_iteration.py [--case
-carml|point] [--iterations N]``.
+``point``, the MAML paper's 2-D navigation (20 x 20 x 100, fast_lr 0.1). Rows: MAML-TRPO exact in
+float32 (the paper's products), MAML-TRPO with the curvature levers maml.yml set before 0.5.0
+(``cg_subsample=0.2``, bfloat16; it now says ``"auto"``), and ProMP at its defaults (5 Adam epochs). Each
+row is its own process, seeded alike, one warm-up iteration, then ``--iterations`` timed ones.
+Usage: ``OMP_NUM_THREADS=1 python benchmarks/promp_iteration.py [--case carml|point] [--iterations N]``.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from carml_tools.log_rows import capture_logs
 
 ROOT = Path(__file__).resolve().parents[1]
 ROWS = {
-    "maml_exact": ("maml", {}),
+    "maml_exact": ("maml", {"curvature_dtype": None}),
     "maml_levers": ("maml", {"cg_subsample": 0.2, "curvature_dtype": "bfloat16"}),
     "promp": ("promp", {}),
 }
