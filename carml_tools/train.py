@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--logdir", default="runs", help="TensorBoard log folder")
     parser.add_argument("--out", default=None, help="checkpoint path (default: LOGDIR/maml_<env>.zip)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (1: see docs/misc/benchmarks.md)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (1: docs/misc/benchmarks.md)")
     args = parser.parse_args(argv)
     if args.iterations < 1:
         parser.error("--iterations must be >= 1")

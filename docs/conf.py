@@ -15,7 +15,8 @@ project = "CARML"
 author = "the CARML team"
 copyright = "2026, the CARML team"
 # The version is sb3_maml.__version__ (pyproject.toml reads it from there), read without importing torch.
-release = re.search(r'^__version__ = "([^"]+)"', (ROOT / "sb3_maml" / "__init__.py").read_text(), re.M).group(1)
+_init = (ROOT / "sb3_maml" / "__init__.py").read_text()
+release = re.search(r'^__version__ = "([^"]+)"', _init, re.M).group(1)
 version = release
 
 extensions = [

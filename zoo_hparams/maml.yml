@@ -6,7 +6,11 @@
 # - log_std_init -0.5 (action std 0.61, not SB3's 1 on actions in [-1, 1]); fast_lr 0.05, since the
 #   inner gradient of a Gaussian mean scales with 1 / std^2 (0.05 / 0.61^2 ~ 0.1 / 1^2: the same step);
 # - max_kl 0.05 and GAE lambda 0.95 (lower-variance advantages over a 300-step horizon);
-# - the conjugate gradient's curvature on 20 % of the episodes, in bfloat16 (2x faster, same curves).
+# - the conjugate gradient's curvature on 20 % of the episodes, in bfloat16 where the CPU multiplies it
+#   natively (2x faster there, same curves), else float32.
+# Wall time, estimated from benchmarks/meta_iteration.py's meta-iteration at initialization (400 x its
+# seconds): about 45 min on an Intel CPU with AMX (bfloat16), about 1 h on an AMD EPYC with AVX2 (float32,
+# where bfloat16 would take 3.3 h); the shipped run's own time is in docs/misc/results.md.
 # python -m carml_tools.zoo train --algo maml --env CarmlNav-v0 --conf-file zoo_hparams/maml.yml
 CarmlNav-v0:
   n_timesteps: !!float 9.6e7
@@ -31,7 +35,9 @@ CarmlNav-v0:
   ls_backtrack_ratio: 0.8
   first_order: false
   cg_subsample: 0.2
-  curvature_dtype: "bfloat16"
+  # The products in bfloat16 where the CPU multiplies it natively (AMX-BF16, AVX-512 BF16) and in float32
+  # elsewhere, where bfloat16 is 3-5x slower (sb3_maml.maml.curvature_dtype; docs/misc/benchmarks.md).
+  curvature_dtype: "auto"
   # Ends the run at exactly 400 meta-iterations when episodes are shorter than the horizon.
   callback:
     - sb3_maml.StopAfterMetaIterations:

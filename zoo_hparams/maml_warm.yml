@@ -2,6 +2,9 @@
 # with Meta-SGD's per-parameter inner step sizes, starting small (fast_lr 0.002, the size that cost the
 # pretrained agent least: docs/misc/results.md), for 150 meta-iterations. Otherwise maml.yml's settings. It asks
 # whether MAML, given a policy that already crosses the layouts, learns an adaptation that adds to it.
+# Wall time, estimated as 150 x benchmarks/meta_iteration.py's meta-iteration: about 16 min on an Intel
+# CPU with AMX (bfloat16), about 25 min on an AMD EPYC with AVX2 (float32); longer episodes than a fresh
+# policy's make it more (the shipped run's time: docs/misc/results.md).
 # make reproduce EXP=maml_warm   (adds -i with the recipe's init below; INIT=... overrides it)
 CarmlNav-v0:
   n_timesteps: !!float 3.6e7
@@ -28,7 +31,9 @@ CarmlNav-v0:
   ls_backtrack_ratio: 0.8
   first_order: false
   cg_subsample: 0.2
-  curvature_dtype: "bfloat16"
+  # The products in bfloat16 where the CPU multiplies it natively (AMX-BF16, AVX-512 BF16) and in float32
+  # elsewhere, where bfloat16 is 3-5x slower (sb3_maml.maml.curvature_dtype; docs/misc/benchmarks.md).
+  curvature_dtype: "auto"
   # Ends the run at exactly 150 meta-iterations (n_timesteps = 150 x 240,000 is the most they can step).
   callback:
     - sb3_maml.StopAfterMetaIterations:

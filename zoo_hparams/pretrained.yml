@@ -26,7 +26,9 @@ CarmlNav-v0:
   ls_max_steps: 15
   ls_backtrack_ratio: 0.8
   cg_subsample: 0.2
-  curvature_dtype: "bfloat16"
+  # The products in bfloat16 where the CPU multiplies it natively (AMX-BF16, AVX-512 BF16) and in float32
+  # elsewhere, where bfloat16 is 3-5x slower (sb3_maml.maml.curvature_dtype; docs/misc/benchmarks.md).
+  curvature_dtype: "auto"
   callback:
     - sb3_maml.StopAfterMetaIterations:
         max_meta_iterations: 800
