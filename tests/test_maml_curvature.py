@@ -22,7 +22,8 @@ from sb3_maml.common.policies import MAMLPolicy, gaussian_log_prob
 OBS_DIM, ACT_DIM, N_TASKS, N = 4, 2, 3, 30
 
 
-def policy_with(activation: type[nn.Module], seed: int = 0) -> MAMLPolicy:
+def policy_with(activation: type[nn.Module], seed: int = 0, context_size: int = 0) -> MAMLPolicy:
+    """A small float64 policy; with ``context_size``, CAVIA's context (set away from 0, as after a step)."""
     th.manual_seed(seed)
     policy = MAMLPolicy(
         spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32),
@@ -31,8 +32,16 @@ def policy_with(activation: type[nn.Module], seed: int = 0) -> MAMLPolicy:
         net_arch=dict(pi=[7, 5], vf=[]),
         activation_fn=activation,
         log_std_init=-0.4,
-    )
-    return policy.double()
+        context_size=context_size,
+    ).double()
+    if context_size:
+        with th.no_grad():
+            policy.features_extractor.context.copy_(th.linspace(-0.5, 0.7, context_size))
+    return policy
+
+
+# Without and with CAVIA's context joined to the input (its own op in the closed form).
+CONTEXT_SIZES = pytest.mark.parametrize("context_size", [0, 3], ids=["no-context", "context"])
 
 
 def random_batch(seed: int) -> Batch:
@@ -80,10 +89,11 @@ def chunking(request, monkeypatch):
         monkeypatch.setattr(curvature, "CHUNK_ROWS", 1)
 
 
+@CONTEXT_SIZES
 @pytest.mark.parametrize("activation", ACTIVATIONS)
 @pytest.mark.parametrize("kind", ["lvc", "reinforce"])
-def test_inner_gradient_and_hvp_match_autograd(activation, kind, chunking):
-    policy = policy_with(activation)
+def test_inner_gradient_and_hvp_match_autograd(activation, kind, chunking, context_size):
+    policy = policy_with(activation, context_size=context_size)
     derivatives = MLPDerivatives.for_policy(policy)
     assert derivatives is not None
     params, batch = perturbed_params(policy), random_batch(1)
@@ -100,9 +110,10 @@ def test_inner_gradient_and_hvp_match_autograd(activation, kind, chunking):
         th.testing.assert_close(result.curvature(v), hv_reference, rtol=1e-9, atol=1e-11)
 
 
+@CONTEXT_SIZES
 @pytest.mark.parametrize("activation", ACTIVATIONS)
-def test_fisher_vp_is_the_kl_hessian(activation, chunking):
-    policy = policy_with(activation)
+def test_fisher_vp_is_the_kl_hessian(activation, chunking, context_size):
+    policy = policy_with(activation, context_size=context_size)
     derivatives = MLPDerivatives.for_policy(policy)
     params, batch = perturbed_params(policy), random_batch(2)
     weight = batch.mask / batch.mask.sum(1, keepdim=True)
@@ -129,8 +140,11 @@ def test_fisher_vp_is_the_kl_hessian(activation, chunking):
     ("kind", "n_steps", "first_order"),
     [("lvc", 1, False), ("lvc", 2, False), ("reinforce", 1, False), ("lvc", 2, True)],
 )
-def test_meta_objective_is_the_same_either_way(activation, kind, n_steps, first_order, chunking):
-    policy = policy_with(activation)
+@CONTEXT_SIZES
+def test_meta_objective_is_the_same_either_way(
+    activation, kind, n_steps, first_order, chunking, context_size
+):
+    policy = policy_with(activation, context_size=context_size)
     theta = policy.get_flat_actor_params()
     objectives = []
     for closed_form in (True, False):

@@ -4,7 +4,8 @@ seeding, learning twice, bad input and non-finite data, each test run once per a
 A new algorithm joins by its registry entry and a row of ``CASES`` (its tiny, fast constructor kwargs, the
 settings whose state a resumed run must carry, and that state); ``test_every_registered_algorithm_has_a_case``
 fails until it has one. What only one algorithm has (TRPO's line search, Meta-SGD, the curvature dtype,
-ProMP's clipping and KL penalty) is tested in its own file."""
+ProMP's clipping and KL penalty) is tested in its own file, the adapted parameters' maths in
+tests/test_adapted_parameters.py."""
 
 from __future__ import annotations
 
@@ -49,10 +50,13 @@ def _meta_sgd_step_sizes(model: MetaAlgorithm) -> list[float] | None:
     return model.policy.log_fast_lr.tolist() if model.learn_fast_lr else None
 
 
-# Every algorithm's resume also runs with both baselines (value net: its Adam moments travel in the zip).
-BASELINE_RESUMES = {
+# Every algorithm's resume also runs with both baselines (value net: its Adam moments travel in the zip) and
+# with each choice of what adapts (ANIL's head, CAVIA's context).
+SHARED_RESUMES = {
     "linear": dict(baseline="linear", **WIDE_NET),
     "value_net": dict(baseline="value_net", **WIDE_NET),
+    "anil": dict(adapted_params="head"),
+    "cavia": dict(adapted_params="context", context_size=2),
 }
 
 CASES: dict[str, Case] = {
@@ -71,7 +75,7 @@ ALGORITHMS = list(META_ALGORITHMS)
 RESUMES = [
     pytest.param(name, kwargs, id=f"{name}-{variant}")
     for name in ALGORITHMS
-    for variant, kwargs in {**BASELINE_RESUMES, **(CASES[name].resume if name in CASES else {})}.items()
+    for variant, kwargs in {**SHARED_RESUMES, **(CASES[name].resume if name in CASES else {})}.items()
 ]
 
 

@@ -14,6 +14,8 @@ import numpy as np
 from sb3_maml.common.losses import INNER_LOSSES
 
 BASELINES = ("linear", "value_net")
+# What the inner loop adapts: every actor parameter (MAML), the head (ANIL) or a context (CAVIA).
+ADAPTED = ("all", "head", "context")
 
 # A rule raises ValueError/TypeError naming the argument (its first parameter) when the value is invalid.
 Rule = Callable[[str, Any], None]
@@ -103,6 +105,8 @@ SHARED_RULES: dict[str, Rule] = {
     "baseline": one_of(BASELINES),
     "valid_baseline": one_of(BASELINES, optional=True),
     "inner_loss": one_of(INNER_LOSSES),
+    "adapted_params": one_of(ADAPTED),
+    "context_size": count(0),
 }
 
 
@@ -115,6 +119,13 @@ def check_hyperparameters(args: Mapping[str, Any], rules: Mapping[str, Rule]) ->
         raise ValueError("learn_fast_lr needs a float fast_lr (the step sizes' start), not a schedule")
     if args.get("learn_fast_lr") and args.get("num_inner_steps") == 0:
         raise ValueError("learn_fast_lr needs num_inner_steps >= 1: with no inner step there is no step size")
+    if args.get("adapted_params") == "context" and not args.get("context_size"):
+        raise ValueError("adapted_params='context' needs context_size >= 1 (CAVIA's context vector)")
+    if args.get("adapted_params", "context") != "context" and args.get("context_size"):
+        raise ValueError(
+            f"context_size={args['context_size']!r} needs adapted_params='context', got "
+            f"adapted_params={args['adapted_params']!r}"
+        )
 
 
 def check_budget(total_timesteps: Any, n_meta_iterations: Any, most_per_iteration: int | None) -> int:

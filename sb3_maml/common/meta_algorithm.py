@@ -21,6 +21,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_maml.common.adaptation import AdaptedPolicy, adaptation_path
 from sb3_maml.common.batch import Batch, kept_tasks
+from sb3_maml.common.context import CONTEXT
 from sb3_maml.common.derivatives import derivatives_for
 from sb3_maml.common.distributed import Ranks, from_environment
 from sb3_maml.common.env_util import VecEnvClass, check_meta_env, make_meta_vec_env
@@ -28,7 +29,7 @@ from sb3_maml.common.hyperparameters import SHARED_RULES, Rule, check_budget, ch
 from sb3_maml.common.inner_loop import InnerLoop, InnerStep
 from sb3_maml.common.iteration_seeds import IterationSeeds
 from sb3_maml.common.meta_sampling import MetaSamplingMixin
-from sb3_maml.common.policies import MAMLPolicy
+from sb3_maml.common.policies import HEAD, MAMLPolicy
 from sb3_maml.common.sampler import TaskSampler, episode_step_limit
 from sb3_maml.common.saving import SavingMixin
 from sb3_maml.common.value_baseline import ValueBaseline
@@ -46,6 +47,7 @@ class MetaAlgorithm(SavingMixin, MetaSamplingMixin):
     # The rules of the constructor's arguments (also the model's attributes): a subclass adds its own.
     _hyperparameter_rules: ClassVar[dict[str, Rule]] = SHARED_RULES
     first_order: bool = False
+    _adapted: th.Tensor | None = None  # what the inner loop adapts (``_adapted_mask``)
 
     def __init__(
         self,
@@ -74,10 +76,13 @@ class MetaAlgorithm(SavingMixin, MetaSamplingMixin):
         vec_env_cls: VecEnvClass | None,
         learn_fast_lr: bool = False,
         fast_lr_learning_rate: float = 0.01,
+        adapted_params: str = "all",
+        context_size: int = 0,
         _init_setup_model: bool = True,
     ) -> None:
         shared = {
             "fast_lr": fast_lr, "learn_fast_lr": learn_fast_lr,
+            "adapted_params": adapted_params, "context_size": context_size,
             "fast_lr_learning_rate": fast_lr_learning_rate, "num_inner_steps": num_inner_steps,
             "meta_batch_size": meta_batch_size,
             "fast_batch_size": fast_batch_size, "gamma": gamma, "gae_lambda": gae_lambda,
@@ -120,6 +125,8 @@ class MetaAlgorithm(SavingMixin, MetaSamplingMixin):
         self.learn_fast_lr = learn_fast_lr
         self.fast_lr_learning_rate = float(fast_lr_learning_rate)
         self.fast_lr_optimizer: th.optim.Adam | None = None
+        self.adapted_params = adapted_params
+        self.context_size = int(context_size)
         self.num_inner_steps = num_inner_steps
         self.meta_batch_size = meta_batch_size
         self.fast_batch_size = fast_batch_size
@@ -156,14 +163,18 @@ class MetaAlgorithm(SavingMixin, MetaSamplingMixin):
         if self._episode_seed is None:  # a loaded model keeps the one it saved
             seed = self.seed if self.seed is not None else np.random.SeedSequence().generate_state(1)[0]
             self._episode_seed = int(seed)
+        if "context_size" in self.policy_kwargs:
+            raise ValueError(f"pass context_size to {type(self).__name__}, not in policy_kwargs")
+        context: dict[str, Any] = {"context_size": self.context_size} if self.context_size else {}
         self.policy = self.policy_class(  # type: ignore[assignment]
-            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs
+            self.observation_space, self.action_space, self.lr_schedule, **self.policy_kwargs, **context
         )
         if not isinstance(self.policy, MAMLPolicy):
             raise TypeError(
                 f"{type(self).__name__} needs a MAMLPolicy (or subclass), got {type(self.policy).__name__}"
             )
         self.policy = self.policy.to(self.device)
+        self._adapted = self._adapted_mask()
         # The derivative engine, chosen once: closed form for a plain MLP, autograd otherwise.
         self.derivatives = derivatives_for(self.policy)
         self.fast_lr_optimizer = None  # an algorithm that learns the step sizes makes their optimizer
@@ -193,7 +204,30 @@ class MetaAlgorithm(SavingMixin, MetaSamplingMixin):
             step_size = self.policy.log_fast_lr.detach().exp()
         else:
             step_size = float(self.lr_schedule(self._current_progress_remaining))
+        if self._adapted is not None:  # ANIL / CAVIA: a step size of 0 on what does not adapt
+            step_size = step_size * self._adapted
         return InnerLoop(self.derivatives, step_size, self.inner_loss)
+
+    def _adapted_mask(self) -> th.Tensor | None:
+        """1 on the flat actor parameters the inner loop adapts, 0 elsewhere [P]; None: all of them."""
+        if self.adapted_params == "all":
+            return None
+        prefixes = HEAD if self.adapted_params == "head" else (CONTEXT,)
+        mask = self.policy.actor_mask(prefixes)
+        if not bool(mask.any()):
+            raise ValueError(
+                f"adapted_params={self.adapted_params!r}: the policy {type(self.policy).__name__} has no "
+                f"actor parameters named {' or '.join(prefixes)}*"
+            )
+        return mask
+
+    def meta_trained(self, direction: th.Tensor) -> th.Tensor:
+        """``direction`` [P] without its context entries: the outer step moves the network only, so the
+        meta-policy's context stays 0 (CAVIA); unchanged otherwise."""
+        if self.adapted_params != "context":
+            return direction
+        assert self._adapted is not None  # set for adapted_params="context" by _setup_model
+        return direction * (1 - self._adapted).to(direction.dtype)
 
     def _outer_step(
         self,

@@ -17,6 +17,8 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from torch import nn
 
+from sb3_maml.common.context import CONTEXT, ContextFeatures
+
 # Stateless elementwise activations, applied to a [tasks, rows, units] tensor as they are.
 ELEMENTWISE = (
     nn.ReLU,
@@ -39,16 +41,27 @@ class LinearStep:
     bias: int
 
 
-PlanStep = LinearStep | nn.Module
+@dataclass(frozen=True)
+class ContextStep:
+    """x -> [x, phi], with the context phi the ``context``-th actor parameter (CAVIA's input)."""
+
+    context: int
+
+
+PlanStep = LinearStep | ContextStep | nn.Module
 
 
 def layer_plan(policy: ActorCriticPolicy, actor_names: Sequence[str]) -> list[PlanStep] | None:
     """The actor (policy MLP then action head) of an SB3 actor-critic policy as steps, its parameters
     found by name in ``actor_names`` (the flat layout's order), or None if some module is not a biased
     ``Linear`` or one of ``ELEMENTWISE``, or the features extractor is not a plain flatten."""
-    if type(policy.pi_features_extractor) is not FlattenExtractor:
-        return None
+    extractor = policy.pi_features_extractor
     plan: list[PlanStep] = []
+    if isinstance(extractor, ContextFeatures):
+        plan.append(ContextStep(list(actor_names).index(CONTEXT)))
+        extractor = extractor.features
+    if type(extractor) is not FlattenExtractor:
+        return None
     for prefix, net in (
         ("mlp_extractor.policy_net.", policy.mlp_extractor.policy_net),
         ("action_net.", policy.action_net),
@@ -74,11 +87,13 @@ def batched_mean(
     once for repeated calls."""
     n_tasks = flat.shape[0]
     parts = flat.split([s.numel() for s in shapes], dim=1)
-    layers: list[tuple[th.Tensor, th.Tensor] | nn.Module] = []
+    layers: list[tuple[th.Tensor, th.Tensor] | th.Tensor | nn.Module] = []
     for step in plan:
         if isinstance(step, LinearStep):
             weight = parts[step.weight].view(n_tasks, *shapes[step.weight])  # [M, out, in]
             layers.append((parts[step.bias].unsqueeze(1), weight.transpose(1, 2)))
+        elif isinstance(step, ContextStep):
+            layers.append(parts[step.context].unsqueeze(1))  # [M, 1, C]
         else:
             layers.append(step)
 
@@ -86,7 +101,12 @@ def batched_mean(
         single = obs.dim() - 1 == obs_dims  # one observation per task
         x = obs.reshape(n_tasks, 1 if single else obs.shape[1], -1).to(flat.dtype)
         for layer in layers:
-            x = th.baddbmm(layer[0], x, layer[1]) if isinstance(layer, tuple) else layer(x)
+            if isinstance(layer, tuple):
+                x = th.baddbmm(layer[0], x, layer[1])
+            elif isinstance(layer, th.Tensor):
+                x = th.cat([x, layer.expand(-1, x.shape[1], -1)], dim=-1)
+            else:
+                x = layer(x)
         return x.squeeze(1) if single else x
 
     return mean

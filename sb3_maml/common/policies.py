@@ -21,10 +21,14 @@ from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 from torch.func import functional_call, vmap
 
+from sb3_maml.common.context import CONTEXT, ContextFeatures
 from sb3_maml.common.mlp_plan import batched_mean, layer_plan
 
-# The modules (and log_std) that define the action distribution; the value net is not adapted.
-_ACTOR_MODULES = ("mlp_extractor.policy_net.", "action_net.", "log_std")
+# The modules (and log_std, and CAVIA's context) that define the action distribution; the value net is not
+# adapted.
+_ACTOR_MODULES = ("mlp_extractor.policy_net.", "action_net.", "log_std", CONTEXT)
+# ANIL's head: the last linear layer of the mean and the log-stds (the output distribution's own parameters).
+HEAD = ("action_net.", "log_std")
 
 
 class NoOptimizer:
@@ -52,6 +56,9 @@ class MAMLPolicy(ActorCriticPolicy):
     :param net_arch: SB3 ``net_arch``; default ``dict(pi=[100, 100], vf=[])``
     :param activation_fn: hidden activation; default ``nn.ReLU``
     :param log_std_init: initial log standard deviation (0: std 1, as in pytorch-maml-rl)
+    :param context_size: CAVIA's context vector, appended to the features (``ContextFeatures``); 0: none.
+        Set by ``MetaAlgorithm(adapted_params="context", context_size=...)``; needs
+        ``share_features_extractor``
     :param optimizer_class: never stepped by MAML; default ``NoOptimizer``
     :param kwargs: passed to ``ActorCriticPolicy``
     """
@@ -67,11 +74,15 @@ class MAMLPolicy(ActorCriticPolicy):
         net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
         log_std_init: float = 0.0,
+        context_size: int = 0,
         optimizer_class: type = NoOptimizer,
         **kwargs: Any,
     ) -> None:
         if not isinstance(action_space, spaces.Box):
             raise TypeError(f"MAMLPolicy needs a Box action space, got {action_space}")
+        if context_size and not kwargs.get("share_features_extractor", True):
+            raise ValueError("a context (context_size > 0) needs share_features_extractor=True")
+        self.context_size = int(context_size)
         if net_arch is None:
             net_arch = dict(pi=[100, 100], vf=[])
         super().__init__(
@@ -86,6 +97,10 @@ class MAMLPolicy(ActorCriticPolicy):
         )
 
     def _build(self, lr_schedule: Schedule) -> None:
+        if self.context_size:  # the context joins the features that both MLPs read
+            self.features_extractor = ContextFeatures(self.features_extractor, self.context_size)
+            self.pi_features_extractor = self.vf_features_extractor = self.features_extractor
+            self.features_dim = self.features_extractor.features_dim
         super()._build(lr_schedule)
         # tanh on the action mean (the paper's output layer); the Linear keeps its parameters.
         self.action_net = nn.Sequential(self.action_net, nn.Tanh())
@@ -103,6 +118,14 @@ class MAMLPolicy(ActorCriticPolicy):
         index = self.actor_names.index("log_std")
         start = sum(self.actor_sizes[:index])
         return slice(start, start + self.actor_sizes[index])
+
+    def actor_mask(self, prefixes: tuple[str, ...]) -> th.Tensor:
+        """1 on the flat actor parameters whose names start with one of ``prefixes``, else 0 [P]."""
+        parts = [
+            th.full((size,), float(name.startswith(prefixes)))
+            for name, size in zip(self.actor_names, self.actor_sizes, strict=True)
+        ]
+        return th.cat(parts).to(self.device)
 
     def get_flat_actor_params(self) -> th.Tensor:
         """A detached copy of the actor parameters as one vector (the theta of MAML)."""
@@ -123,7 +146,11 @@ class MAMLPolicy(ActorCriticPolicy):
     # --- the action distribution under given parameters ------------------------------------------
     def _mean_log_std(self, flat: th.Tensor, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         params = self.unflatten(flat)
-        features = self.pi_features_extractor(obs)
+        if self.context_size:
+            extractor = {"context": params[CONTEXT]}
+            features = functional_call(self.pi_features_extractor, extractor, (obs,))
+        else:
+            features = self.pi_features_extractor(obs)
         pi_net = {k[len("mlp_extractor.policy_net.") :]: v for k, v in params.items() if k.startswith("mlp_")}
         head = {k[len("action_net.") :]: v for k, v in params.items() if k.startswith("action_net.")}
         latent = functional_call(self.mlp_extractor.policy_net, pi_net, (features,))

@@ -188,6 +188,7 @@ class SavingMixin(SeedingMixin):
             "value_baseline",
             "derivatives",
             "_ranks",
+            "_adapted",  # made again from adapt by _setup_model
         )
         excluded += ("_warned_task_generator",)
         return [*super()._excluded_save_params(), *excluded]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import numpy as np
@@ -122,6 +123,13 @@ class MAML(MetaAlgorithm):
     :param env_kwargs: keyword arguments of ``gym.make`` for an env id
     :param vec_env_cls: the VecEnv class for an env id (SB3's ``vec_env_cls``, e.g. ``SubprocVecEnv``);
         None: the env's declared batched VecEnv, else ``DummyVecEnv``
+    :param adapted_params: what the inner loop adapts: ``"all"`` actor parameters (MAML, the default),
+        ``"head"`` (ANIL, Raghu et al. 2020: the last linear layer of the action mean and the log-stds) or
+        ``"context"`` (CAVIA, Zintgraf et al. 2019: a context vector of ``context_size`` entries joined to
+        the policy's input, 0 for every task before its inner step; the outer step moves the network
+        only). The outer step differentiates through that step as through MAML's; Meta-SGD's step sizes
+        apply to the adapted parameters
+    :param context_size: the context's size with ``adapted_params="context"`` (else 0)
     :param _init_setup_model: whether or not to build the network at the creation of the instance
     """
 
@@ -162,6 +170,8 @@ class MAML(MetaAlgorithm):
         torch_threads: int | None = 1,
         env_kwargs: dict[str, Any] | None = None,
         vec_env_cls: VecEnvClass | None = None,
+        adapted_params: str = "all",
+        context_size: int = 0,
         _init_setup_model: bool = True,
     ) -> None:
         trpo = {
@@ -201,6 +211,8 @@ class MAML(MetaAlgorithm):
             vec_env_cls=vec_env_cls,
             learn_fast_lr=learn_fast_lr,
             fast_lr_learning_rate=fast_lr_learning_rate,
+            adapted_params=adapted_params,
+            context_size=context_size,
             _init_setup_model=_init_setup_model,
         )
 
@@ -224,12 +236,15 @@ class MAML(MetaAlgorithm):
         """One TRPO step on ``objective``, the current meta-iteration's meta-objective."""
         theta = objective.theta_old
         loss_before = objective.loss_old
-        gradient = objective.gradient()
+        gradient = self.meta_trained(objective.gradient())
+        kl_hvp: Callable[[th.Tensor], th.Tensor] = objective.kl_hvp
+        if self.adapted_params == "context":
+            kl_hvp = self._network_block(objective.kl_hvp)
         result = trpo_step(
             theta,
             loss_before,
             gradient,
-            objective.kl_hvp,
+            kl_hvp,
             objective.loss_and_kl,
             max_kl=self.max_kl,
             cg_iters=self.cg_iters,
@@ -255,10 +270,22 @@ class MAML(MetaAlgorithm):
         if not result.accepted:
             self.logger.record("train/rejected_because", result.reason, exclude="tensorboard")
 
+    def _network_block(self, product: Callable[[th.Tensor], th.Tensor]) -> Callable[[th.Tensor], th.Tensor]:
+        """v -> P A P v + (I - P) v, for P the projection on the network's parameters (``meta_trained``): the
+        conjugate gradient on a gradient without context entries then finds a step without them too."""
+
+        def projected(v: th.Tensor) -> th.Tensor:
+            network = self.meta_trained(v)
+            return self.meta_trained(product(network)) + (v - network)
+
+        return projected
+
     def _step_fast_lr(self, gradient: th.Tensor) -> None:
         """Meta-SGD's step: Adam on log alpha along d surrogate / d log alpha = alpha * d surrogate / d alpha
         (skipped, with a warning, if that is not finite)."""
         log_fast_lr = self.policy.log_fast_lr
+        if self._adapted is not None:  # a step size that multiplies no adapted parameter has no gradient
+            gradient = gradient * self._adapted
         grad = (gradient * log_fast_lr.detach().exp()).to(log_fast_lr.dtype)
         if not bool(th.isfinite(grad).all()):
             warnings.warn("MAML: non-finite step-size gradient; step sizes left unchanged", stacklevel=3)
@@ -268,6 +295,8 @@ class MAML(MetaAlgorithm):
         self.fast_lr_optimizer.step()
         log_fast_lr.grad = None
         alpha = log_fast_lr.detach().exp()
+        if self._adapted is not None:
+            alpha = alpha[self._adapted.bool()]
         self.logger.record("train/fast_lr_mean", float(alpha.mean()))
         self.logger.record("train/fast_lr_min", float(alpha.min()))
         self.logger.record("train/fast_lr_max", float(alpha.max()))

@@ -89,6 +89,12 @@ class ProMP(MetaAlgorithm):
     :param torch_threads: torch intra-op threads used by ``learn``, ``adapt`` and the evaluation
     :param env_kwargs: keyword arguments of ``gym.make`` for an env id
     :param vec_env_cls: the VecEnv class for an env id
+    :param adapted_params: what the inner loop adapts: ``"all"`` actor parameters (MAML, the default),
+        ``"head"`` (ANIL, Raghu et al. 2020: the last linear layer of the action mean and the log-stds) or
+        ``"context"`` (CAVIA, Zintgraf et al. 2019: a context vector of ``context_size`` entries joined to
+        the policy's input, 0 for every task before its inner step; the outer step moves the network
+        only). The outer step differentiates through that step as through MAML's
+    :param context_size: the context's size with ``adapted_params="context"`` (else 0)
     :param _init_setup_model: whether or not to build the network at the creation of the instance
     """
 
@@ -131,6 +137,8 @@ class ProMP(MetaAlgorithm):
         torch_threads: int | None = 1,
         env_kwargs: dict[str, Any] | None = None,
         vec_env_cls: VecEnvClass | None = None,
+        adapted_params: str = "all",
+        context_size: int = 0,
         _init_setup_model: bool = True,
     ) -> None:
         promp = {
@@ -171,6 +179,8 @@ class ProMP(MetaAlgorithm):
             torch_threads=torch_threads,
             env_kwargs=env_kwargs,
             vec_env_cls=vec_env_cls,
+            adapted_params=adapted_params,
+            context_size=context_size,
             _init_setup_model=_init_setup_model,
         )
 
@@ -229,8 +239,8 @@ class ProMP(MetaAlgorithm):
         for _ in range(self.n_epochs):
             evaluation = objective.evaluate(self.policy.get_flat_actor_params())
             first = evaluation if first is None else first
-            gradient = evaluation.gradient
-            assert gradient is not None  # asked for
+            assert evaluation.gradient is not None  # asked for
+            gradient = self.meta_trained(evaluation.gradient)
             if not bool(th.isfinite(gradient).all()):
                 nonfinite = True
                 break

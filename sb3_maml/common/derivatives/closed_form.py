@@ -33,7 +33,7 @@ from torch import nn
 from sb3_maml.common.batch import Batch
 from sb3_maml.common.derivatives.interface import Gradient
 from sb3_maml.common.losses import StepLoss
-from sb3_maml.common.mlp_plan import LinearStep, layer_plan
+from sb3_maml.common.mlp_plan import ContextStep, LinearStep, layer_plan
 from sb3_maml.common.policies import MAMLPolicy, gaussian_log_prob
 
 # The activations of the closed form: their first and second derivatives are functions of their output.
@@ -53,8 +53,8 @@ def _slope(kind: str, x: th.Tensor, slope: th.Tensor) -> th.Tensor:
 
 @dataclass
 class _Op:
-    kind: str  # "linear" or an activation name
-    weight: int = -1  # indices of a linear op's parameters in the flat layout
+    kind: str  # "linear", "context" or an activation name
+    weight: int = -1  # indices of a linear op's parameters (a context op's: weight) in the flat layout
     bias: int = -1
 
 
@@ -127,13 +127,20 @@ class MLPDerivatives:
         for step in plan:
             if isinstance(step, LinearStep):
                 ops.append(_Op("linear", step.weight, step.bias))
+            elif isinstance(step, ContextStep):
+                ops.append(_Op("context", step.context))
             elif type(step) in _ACTIVATIONS:
                 ops.append(_Op(_ACTIVATIONS[type(step)]))
             else:
                 return None
-        if not ops or ops[0].kind != "linear":
+        first = 1 if ops and ops[0].kind == "context" else 0
+        if len(ops) <= first or ops[first].kind != "linear" or any(op.kind == "context" for op in ops[1:]):
             return None
         return cls(policy, ops)
+
+    def _after_context(self, j: int) -> bool:
+        """Whether linear op j reads the context: its input's last columns are phi (CAVIA)."""
+        return j == 1 and self.ops[0].kind == "context"
 
     # --- layout ----------------------------------------------------------------------------------
     def _split(self, flat: th.Tensor) -> list[th.Tensor]:
@@ -164,6 +171,9 @@ class MLPDerivatives:
             if op.kind == "linear":
                 inputs[j] = x
                 x = th.baddbmm(params[op.bias].unsqueeze(1), x, params[op.weight].transpose(1, 2))
+            elif op.kind == "context":
+                phi = params[op.weight].unsqueeze(1)  # [m, 1, C]
+                x = th.cat([x, phi.expand(-1, x.shape[1], -1)], dim=-1)
             elif op.kind == "relu":
                 x = th.relu(x)
                 slopes[j] = x  # phi' = [x > 0], applied by _slope; x is the next op's input anyway
@@ -194,8 +204,12 @@ class MLPDerivatives:
                     lin.deltas[j] = delta
                 out[op.weight] = th.bmm(delta.transpose(1, 2), x)
                 out[op.bias] = delta.sum(1)
-                if j > 0:
+                if self._after_context(j):  # only the context's columns: the observations are no parameter
+                    delta = th.bmm(delta, lin.params[op.weight][:, :, -self._context_size(lin) :])
+                elif j > 0:
                     delta = th.bmm(delta, lin.params[op.weight])
+            elif op.kind == "context":
+                out[op.weight] = delta.sum(1)
             elif (slope := lin.slopes[j]) is not None:
                 if second is not None and (bend := second[j]) is not None:
                     assert lin.bends is not None  # with ``second``, a Hessian linearization (gradient)
@@ -210,13 +224,20 @@ class MLPDerivatives:
         kept: list[th.Tensor | None] = [None] * len(self.ops)
         r: th.Tensor | None = None
         for j, op in enumerate(self.ops):
-            if op.kind == "linear":
+            if op.kind == "context":  # R of the input is [0, R{phi}]: kept as R{phi} [m, 1, C]
+                r = direction[op.weight].unsqueeze(1)
+            elif op.kind == "linear":
                 if keep:
                     kept[j] = r
                 x = lin.inputs[j]
                 assert x is not None  # _forward keeps the input of every linear op
                 out = th.baddbmm(direction[op.bias].unsqueeze(1), x, direction[op.weight].transpose(1, 2))
-                r = out if r is None else out.baddbmm_(r, lin.params[op.weight].transpose(1, 2))
+                if self._after_context(j):
+                    assert r is not None  # R{phi}, set by the context op
+                    w_phi = lin.params[op.weight][:, :, -r.shape[-1] :]
+                    r = out.add_(th.bmm(r, w_phi.transpose(1, 2)))  # + R{phi} W_phi^T on every row
+                else:
+                    r = out if r is None else out.baddbmm_(r, lin.params[op.weight].transpose(1, 2))
             elif (slope := lin.slopes[j]) is not None:
                 assert r is not None  # the first op is linear (for_policy)
                 if keep and op.kind == "tanh":
@@ -243,7 +264,18 @@ class MLPDerivatives:
                 assert x is not None  # _forward keeps the input of every linear op
                 grad_w = th.bmm(r_delta.transpose(1, 2), x)
                 out[op.bias] = r_delta.sum(1)
-                if j > 0:
+                if self._after_context(j):
+                    # R{x} = [0, R{phi}]: delta^T R{x} only on the context's columns, and R of the signal
+                    # reaching phi, R{delta} W_phi + delta R{W_phi}.
+                    assert lin.deltas is not None
+                    delta, r_phi = lin.deltas[j], r_inputs[j]
+                    assert delta is not None and r_phi is not None
+                    c = r_phi.shape[-1]
+                    grad_w[:, :, -c:].baddbmm_(delta.sum(1, keepdim=True).transpose(1, 2), r_phi)
+                    out[op.weight] = grad_w
+                    w_phi, r_w_phi = lin.params[op.weight][:, :, -c:], direction[op.weight][:, :, -c:]
+                    r_delta = th.bmm(delta, r_w_phi).baddbmm_(r_delta, w_phi)
+                elif j > 0:
                     # Kept for the linear ops after the first: deltas by gradient, R inputs by _r_forward.
                     assert lin.deltas is not None
                     delta, r_x = lin.deltas[j], r_inputs[j]
@@ -252,6 +284,8 @@ class MLPDerivatives:
                     r_delta = th.bmm(delta, direction[op.weight]).baddbmm_(r_delta, lin.params[op.weight])
                 else:
                     out[op.weight] = grad_w
+            elif op.kind == "context":
+                out[op.weight] = r_delta.sum(1)
             elif (slope := lin.slopes[j]) is not None:
                 r_delta = _slope(op.kind, r_delta, slope)
                 assert lin.bends is not None  # a Hessian linearization (gradient with keep)
@@ -260,6 +294,9 @@ class MLPDerivatives:
                     assert r_x is not None  # _r_forward keeps R of every tanh's input (the bent ones)
                     r_delta = r_delta.addcmul_(bend, r_x)
         return out
+
+    def _context_size(self, lin: Linearization) -> int:
+        return lin.params[self.ops[0].weight].shape[-1]
 
     def _log_std(self, params: list[th.Tensor]) -> th.Tensor:
         return params[self.log_std].unsqueeze(1)  # [m, 1, A]
