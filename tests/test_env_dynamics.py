@@ -10,6 +10,7 @@ import pytest
 from shapely.geometry import box
 
 from carml_envs import CarmlNavEnv, NavConfig, NavTask
+from carml_envs.tasks import VehicleDynamics
 from carml_envs.vehicle import bicycle_step
 
 
@@ -107,3 +108,49 @@ def test_short_horizon_kwarg():
 def test_step_shorter_than_radius_is_enforced():
     with pytest.raises(ValueError, match="max_speed \\* dt"):
         NavConfig(max_speed=3.0, dt=0.1)
+
+
+def _mirrored(task: NavTask, size: float) -> NavTask:
+    """The task reflected in y = size / 2, with the car of gain |g| and offset -o."""
+    from shapely.affinity import scale
+
+    flip = [scale(p, yfact=-1, origin=(0, size / 2)) for p in task.obstacles]
+    d = task.dynamics
+    dynamics = VehicleDynamics(-d.steer_offset, abs(d.steer_gain), d.speed_gain)
+    (sx, sy, st), (gx, gy, gt) = task.start, task.goal
+    return NavTask(tuple(flip), (sx, size - sy, -st), (gx, size - gy, -gt), dynamics=dynamics)
+
+
+def test_the_oracles_mirror_shows_a_reversed_car_as_the_normal_car_of_the_mirrored_task():
+    """carml_envs.mirrored_car: a car with a reversed linkage, driven by some actions, sees (through the
+    mirror) what the normal car of the mirrored task sees driven by the same actions; its rewards are
+    the same too. The reference is the env itself on the reflected layout, not the mirror's formulas."""
+    import torch as th
+
+    from carml_envs.mirrored_car import MirroredCarFeatures
+
+    kwargs = dict(normalize_obs=True, relative_goal=True, observe_task=True)
+    reversed_env = gym.make("CarmlNavDynamics-v0", **kwargs).unwrapped
+    task = next(t for t in reversed_env.sample_tasks(20) if t.dynamics.steer_gain < 0)
+    mirrored_env = gym.make("CarmlNavDynamics-v0", **kwargs).unwrapped
+    features = MirroredCarFeatures(reversed_env.observation_space)
+    reversed_env.reset_task(task)
+    mirrored_env.reset_task(_mirrored(task, reversed_env.config.arena_size))
+    obs, _ = reversed_env.reset(seed=0)
+    reference, _ = mirrored_env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (60, 2)).astype(np.float32)
+    driven = 0
+    for action in actions:
+        driven += 1
+        seen = features(th.as_tensor(obs[None]))[0].numpy()
+        np.testing.assert_allclose(seen, reference, rtol=0, atol=1e-5)
+        obs, reward, terminated, truncated, _ = reversed_env.step(action)
+        reference, mirrored_reward, *ends, _ = mirrored_env.step(action)
+        assert reward == pytest.approx(mirrored_reward, abs=1e-6) and [terminated, truncated] == ends
+        if terminated or truncated:
+            break
+    assert driven >= 10  # the comparison covered some driving
+    normal = next(t for t in reversed_env.sample_tasks(20) if t.dynamics.steer_gain > 0)
+    reversed_env.reset_task(normal)
+    obs, _ = reversed_env.reset(seed=0)
+    np.testing.assert_array_equal(features(th.as_tensor(obs[None]))[0].numpy(), obs)  # a normal car as is

@@ -283,6 +283,7 @@ FAMILY_RECIPES = {
     "ppo_hidden_goal_oracle": ("CarmlNavHiddenGoal-v0", 138, "ppo", PPO_TINY),
     "ppo_dynamics": ("CarmlNavDynamics-v0", 135, "ppo", PPO_TINY),
     "ppo_dynamics_oracle": ("CarmlNavDynamics-v0", 138, "ppo", PPO_TINY),
+    "ppo_dynamics_oracle_mirrored": ("CarmlNavDynamics-v0", 138, "ppo", PPO_TINY),
     "maml_hidden_goal": ("CarmlNavHiddenGoal-v0", 135, "maml", META_TINY),
     "promp_hidden_goal": ("CarmlNavHiddenGoal-v0", 135, "promp", META_TINY),
     "pretrained_hidden_goal": ("CarmlNavHiddenGoal-v0", 135, "pretrained", META_TINY),
