@@ -213,6 +213,8 @@ def test_enjoy_replays_the_model(trained, exp, launcher):
 # The standard meta-RL benchmarks' recipes, each with the extra its env needs (None: none).
 BENCHMARK_RECIPES = {
     "maml_navigation2d": None,
+    "maml_navigation2d_anil": None,
+    "maml_navigation2d_cavia": None,
     "maml_halfcheetah_vel": "mujoco",
     "maml_halfcheetah_dir": "mujoco",
     "maml_ant_vel": "mujoco",
@@ -252,6 +254,8 @@ def test_benchmark_recipe_reproduces_through_make_and_trains(tmp_path, exp):
     model = {"maml": MAML, "promp": ProMP}[algo].load(
         tmp_path / "logs" / algo / f"{env_id}_1" / f"{env_id}.zip", device="cpu"
     )
+    adapted = (settings.get("adapted_params", "all"), settings.get("context_size", 0))
+    assert (model.adapted_params, model.context_size) == adapted
     if algo == "maml":
         assert (model.fast_lr, model.max_kl) == (settings["fast_lr"], settings["max_kl"])
     else:

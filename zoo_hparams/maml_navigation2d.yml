@@ -5,6 +5,8 @@
 # where benchmarks/navigation2d.py's run took 3.7 min; float32 on an AMD EPYC with AVX2, about 7 min there
 # (300 x 1.4 s, benchmarks/meta_iteration.py --case point; bfloat16 would take 36 min).
 # make reproduce EXP=maml_navigation2d
+recipe:
+  ship: maml/Navigation2D-v0_1
 Navigation2D-v0:
   n_timesteps: !!float 2.4e7
   policy: "MlpPolicy"
