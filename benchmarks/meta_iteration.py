@@ -17,9 +17,11 @@ default) chooses on this machine, printed as ``auto -> float32`` or ``auto -> bf
 seconds are printed too: on a shared machine they are less disturbed by other load than wall-clock seconds.
 Each run is its own process so that its peak RSS is its own.
 Usage: ``OMP_NUM_THREADS=1 python benchmarks/meta_iteration.py [--case point|carml] [--cg-subsample F]
-[--curvature-dtype float32|bfloat16|auto] [--iterations N] [--no-malloc-tuning] [--device cuda]`` (by default
-the benchmark calls ``sb3_maml.common.memory.keep_freed_memory``; ``--device cuda`` keeps the envs on the CPU
-and puts the policy, the inner and the outer step on the GPU).
+[--curvature-dtype float32|bfloat16|auto] [--adapted-params all|head|context --context-size C]
+[--iterations N] [--no-malloc-tuning] [--device cuda]`` (by default the benchmark calls
+``sb3_maml.common.memory.keep_freed_memory``; ``--device cuda`` keeps the envs on the CPU and puts the
+policy, the inner and the outer step on the GPU; ``--adapted-params`` times ANIL's or CAVIA's inner step
+in place of MAML's).
 """
 
 from __future__ import annotations
@@ -47,6 +49,8 @@ def run_case(
     cg_subsample: float,
     curvature_dtype: str | None,
     device: str = "cpu",
+    adapted_params: str = "all",
+    context_size: int = 0,
 ) -> None:
     import torch as th
 
@@ -72,6 +76,8 @@ def run_case(
         curvature_dtype=curvature_dtype,
         torch_threads=threads,
         device=device,
+        adapted_params=adapted_params,
+        context_size=context_size,
     )
     capture = capture_logs(model)
     start = time.perf_counter()
@@ -122,6 +128,8 @@ def run_case(
         label += f", curvature_dtype=auto -> {chosen.removeprefix('torch.')}"
     elif curvature_dtype:
         label += f", curvature_dtype={curvature_dtype}"
+    if adapted_params != "all":
+        label += f", adapted_params={adapted_params}" + (f" ({context_size})" if context_size else "")
     print(
         f"{case:5s} [{label}] device={model.device} threads={threads} malloc_tuning={tuned} "
         f"iterations={iterations} "
@@ -157,6 +165,12 @@ def main() -> None:
         help="leave glibc's thresholds (see sb3_maml.common.memory)",
     )
     parser.add_argument(
+        "--adapted-params", default="all", help="what the inner step adapts: all (MAML), head (ANIL), context"
+    )
+    parser.add_argument(
+        "--context-size", type=int, default=0, help="CAVIA's context size (--adapted-params context)"
+    )
+    parser.add_argument(
         "--device", default="cpu", help="the policy's device (cuda: envs on the CPU, the rest on the GPU)"
     )
     args = parser.parse_args()
@@ -170,6 +184,8 @@ def main() -> None:
             args.cg_subsample,
             dtype,
             args.device,
+            args.adapted_params,
+            args.context_size,
         )
         return
     cases = [args.case] if args.case else ["point", "carml"]
@@ -188,7 +204,8 @@ def main() -> None:
                     name,
                 ]
                 cmd += ["--no-malloc-tuning"] if args.no_malloc_tuning else []
-                cmd += ["--device", args.device]
+                cmd += ["--device", args.device, "--adapted-params", args.adapted_params]
+                cmd += ["--context-size", str(args.context_size)]
                 subprocess.run(cmd, check=True, cwd=ROOT)
 
 

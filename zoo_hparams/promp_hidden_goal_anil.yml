@@ -1,0 +1,30 @@
+# ANIL on CarmlNavHiddenGoal-v0: promp_hidden_goal.yml (see promp_hidden_goal_cavia.yml) with the inner step
+# on the head only (the last linear layer of the action mean and the log-stds) at ProMP's step size there.
+# make reproduce EXP=promp_hidden_goal_anil
+CarmlNavHiddenGoal-v0:
+  n_timesteps: !!float 3.6e7
+  policy: "MlpPolicy"
+  policy_kwargs: "dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU, log_std_init=-0.5)"
+  n_envs: 400
+  meta_batch_size: 20
+  fast_batch_size: 20
+  num_inner_steps: 1
+  fast_lr: 0.05
+  adapted_params: "head"
+  gamma: 0.99
+  gae_lambda: 0.95
+  baseline: "linear"
+  learning_rate: !!float 1e-3
+  n_epochs: 5
+  clip_range: 0.3
+  init_inner_kl_penalty: !!float 5e-4
+  callback:
+    - sb3_maml.StopAfterMetaIterations:
+        max_meta_iterations: 150
+  env_kwargs:
+    normalize_obs: true
+    relative_goal: true
+    collision_penalty: 100.0
+# What make reads of this recipe (rl_zoo3 reads only the env's key): where make ship puts the run.
+recipe:
+  ship: promp/CarmlNavHiddenGoal-v0_3
