@@ -149,13 +149,40 @@ def summarize(
     bad = {e.outcome for e in episodes} - set(OUTCOMES)
     if bad:
         raise ValueError(f"unknown outcomes {sorted(bad)}; valid: {OUTCOMES}")
-    per_task = task_records(episodes)
+    return summarize_tasks(task_records(episodes), model, algo, adaptation_steps, n_draws)
+
+
+def summarize_tasks(
+    per_task: Sequence[TaskRecord], model: str, algo: str, adaptation_steps: str, n_draws: int = 1
+) -> Row:
+    """A table row of some tasks' records (``summarize``'s intervals, the task the unit of sampling)."""
+    n_episodes = sum(t.n_episodes for t in per_task)
     rates = {
-        outcome: cluster_interval([t.counts[outcome] / t.n_episodes for t in per_task], len(episodes))
+        outcome: cluster_interval([t.counts[outcome] / t.n_episodes for t in per_task], n_episodes)
         for outcome in OUTCOMES
     }
     returns = mean_interval([t.mean_return for t in per_task])
-    return Row(model, algo, adaptation_steps, len(per_task), len(episodes), rates, returns, n_draws, per_task)
+    return Row(
+        model, algo, adaptation_steps, len(per_task), n_episodes, rates, returns, n_draws, tuple(per_task)
+    )
+
+
+def split_by_steering_gain(rows: Sequence[Row], tasks: Sequence[Any]) -> list[tuple[str, Row]]:
+    """Each row again on the tasks whose car steers normally (gain > 0) and on those with a reversed linkage
+    (gain < 0), for ``CarmlNavDynamics-v0``: what a car's sign does to a policy; [] for tasks without
+    random dynamics (every gain 1)."""
+    gains = [task.dynamics.steer_gain for task in tasks]
+    if all(g == 1.0 for g in gains):
+        return []
+    split = []
+    for row in rows:
+        for label, keep in (("gain > 0", lambda g: g > 0), ("gain < 0", lambda g: g < 0)):
+            records = [t for t in row.per_task if keep(gains[t.task])]
+            if records:
+                split.append(
+                    (label, summarize_tasks(records, row.model, row.algo, row.adaptation_steps, row.n_draws))
+                )
+    return split
 
 
 def rollout(venv: VecEnv, predictor: Predictor, task_ids: Sequence[int]) -> list[Episode]:
@@ -497,9 +524,11 @@ def format_row(row: Row) -> dict[str, str]:
     }
 
 
-def markdown_table(rows: Sequence[Row]) -> str:
-    """The rows as a GitHub markdown table."""
+def markdown_table(rows: Sequence[Row], groups: Sequence[str] | None = None) -> str:
+    """The rows as a GitHub markdown table (with ``groups``, a first column naming each row's tasks)."""
     cells = [format_row(r) for r in rows]
+    if groups is not None:
+        cells = [{"tasks of": group, **c} for group, c in zip(groups, cells, strict=True)]
     header = list(cells[0])
     lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(c[h] for h in header) + " |" for c in cells]
@@ -652,6 +681,7 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     from tqdm.auto import tqdm
 
     rows: list[Row] = []
+    by_gain: list[tuple[str, Row]] = []  # the dynamics family's rows split by the sign of the steering gain
     # A progress bar on a terminal (tqdm leaves it out when stderr is not one), one line per model anyway.
     bar = tqdm(args.models, desc="models", unit="model", file=sys.stderr, disable=not sys.stderr.isatty())
     for model_path in bar:
@@ -660,7 +690,9 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
         env_kwargs = {**saved_env_kwargs(model_path), **parse_kwargs(args.env_kwargs)}
         tasks = held_out_tasks(args.n_tasks, env_kwargs, args.seed, args.split)
         model = load_model(model_path, algo)
-        rows += evaluate_model(model, algo, str(model_path), tasks, env_kwargs, args)
+        model_rows = evaluate_model(model, algo, str(model_path), tasks, env_kwargs, args)
+        rows += model_rows
+        by_gain += split_by_steering_gain(model_rows, tasks)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     # Appended, not with_suffix: a dotted stem such as results/lr0.05 must not lose its ".05".
@@ -669,6 +701,9 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
         tasks_csv = Path(args.tasks_out)
         tasks_csv.parent.mkdir(parents=True, exist_ok=True)
     table = markdown_table(rows)
+    if by_gain:  # after the main table, which stays the same for every family
+        split = markdown_table([row for _, row in by_gain], [group for group, _ in by_gain])
+        table += "\nSplit by the sign of the steering gain (a reversed linkage: gain < 0):\n\n" + split
     md.write_text(table)
     write_csv(rows, csv)
     write_task_csv(rows, tasks_csv)

@@ -195,3 +195,27 @@ def test_episode_records_are_the_sampler_episodes_one_by_one_without_dropped_one
         assert record.length == episodes.lengths[m, b] == len(record.path)
         np.testing.assert_array_equal(record.path, episodes.obs[m, : record.length, b, 1:3])
     assert all(r.path is None for r in episode_records(episodes))
+
+
+def test_rows_split_by_the_sign_of_the_steering_gain():
+    """The dynamics family's rows again on the normal and on the reversed cars: each part is summarized
+    from its own tasks' records; a family without random dynamics has no split."""
+    from types import SimpleNamespace
+
+    from carml_tools.evaluate import TaskRecord, split_by_steering_gain, summarize_tasks
+
+    outcomes = [("success", 1.0), ("collision", 2.0), ("success", 3.0), ("timeout", 4.0)]
+    records = [
+        TaskRecord(i, 1, {o: int(o == outcome) for o in ("success", "collision", "timeout")}, ret)
+        for i, (outcome, ret) in enumerate(outcomes)
+    ]
+    row = summarize_tasks(records, "m.zip", "ppo", "-")
+    cars = [SimpleNamespace(dynamics=SimpleNamespace(steer_gain=g)) for g in (0.8, -0.6, 1.0, -0.9)]
+    split = split_by_steering_gain([row], cars)
+    assert [label for label, _ in split] == ["gain > 0", "gain < 0"]
+    normal, reversed_ = (r for _, r in split)
+    assert [t.task for t in normal.per_task] == [0, 2] and [t.task for t in reversed_.per_task] == [1, 3]
+    assert normal.rates["success"][0] == 1.0 and reversed_.rates["success"][0] == 0.0
+    assert (normal.mean_return[0], reversed_.mean_return[0]) == (2.0, 3.0)
+    nominal = [SimpleNamespace(dynamics=SimpleNamespace(steer_gain=1.0))] * 4
+    assert split_by_steering_gain([row], nominal) == []
