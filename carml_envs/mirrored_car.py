@@ -3,9 +3,9 @@ image of a normal one.
 
 Why: steering is ``clip(a_1 * max_steer * g + o, +-max_steer)`` and the reward never sees the action, so a
 car of gain g < 0 and offset o, driven by an action, moves as the mirror image (y -> arena_size - y) of a
-car of gain |g| and offset -o driven by the same action in the mirrored layout. An oracle MLP told g must
-otherwise learn steering = sign(g) x f(observation), a product its ReLU units learn slowly: the shipped
-oracle drove 69 % of the normal cars to the goal and 9 % of the reversed ones. Mirroring its observation of
+car of gain ``|g|`` and offset -o driven by the same action in the mirrored layout. An oracle MLP told g must
+otherwise learn steering = sign(g) x f(observation), a product its ReLU units learn slowly: the plain
+oracle drives few reversed cars to the goal (docs/misc/hidden_tasks.md). Mirroring its observation of
 every reversed car (beams reversed; y, heading, the goal's lateral offset and bearing, the steering offset
 negated; the gain's magnitude kept) shows it only normal cars, which it learns once for both signs.
 
