@@ -111,10 +111,11 @@ def test_bad_values_are_a_clear_value_error(bad, tmp_path):
 
 
 @pytest.mark.parametrize(("native", "line"), [(True, "bfloat16 on cpu"), (False, "float32 on cpu")])
-def test_verbose_model_says_once_what_auto_chose(monkeypatch, capsys, native, line):
+def test_verbose_model_says_once_per_learn_what_auto_chose(monkeypatch, capsys, native, line):
     force_native_bf16(monkeypatch, native)
     tiny_model(verbose=1).learn(n_meta_iterations=1)
     printed = [row for row in capsys.readouterr().out.splitlines() if "curvature_dtype=" in row]
     assert printed == [f"curvature_dtype='auto': {line} ({'' if native else 'no '}native bfloat16 matmuls)"]
-    tiny_model(verbose=0, curvature_dtype="bfloat16")
+    tiny_model(verbose=1)  # a model that does not learn (a loaded zip, say) prints nothing
+    tiny_model(verbose=0, curvature_dtype="bfloat16").learn(n_meta_iterations=1)
     assert "curvature_dtype" not in capsys.readouterr().out

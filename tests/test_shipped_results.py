@@ -22,12 +22,13 @@ pytestmark = pytest.mark.slow  # subprocesses, rl_zoo3 runs or stored-data rerun
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 DATA = ROOT / "tests" / "data"
-# Each env's shipped agents and the documented table their rows are in (docs/<table>.csv; the per-task
-# outcomes in tests/data/<table>_tasks.csv).
+# Each env's shipped agents and the documented tables their rows are in (docs/<table>.csv; the per-task
+# outcomes in tests/data/<table>_tasks.csv): a family's later agents in a table of their own, scored by the
+# same command on the same held-out tasks.
 TABLES = {
-    "CarmlNav-v0": "evaluation",
-    "CarmlNavHiddenGoal-v0": "evaluation_hidden_goal",
-    "CarmlNavDynamics-v0": "evaluation_dynamics",
+    "CarmlNav-v0": ("evaluation",),
+    "CarmlNavHiddenGoal-v0": ("evaluation_hidden_goal", "evaluation_hidden_goal_adapted"),
+    "CarmlNavDynamics-v0": ("evaluation_dynamics", "evaluation_dynamics_adapted"),
 }
 
 
@@ -37,7 +38,20 @@ def shipped(env_id: str) -> list[str]:
     )
 
 
-SHIPPED = [(model, table) for env_id, table in TABLES.items() for model in shipped(env_id)]
+def _read(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def table_of(model: str, env_id: str) -> str:
+    """The documented table that holds ``model``'s rows (the first, for a model in none: the test fails)."""
+    for table in TABLES[env_id]:
+        if (DOCS / f"{table}.csv").exists() and model in {r["model"] for r in _read(DOCS / f"{table}.csv")}:
+            return table
+    return TABLES[env_id][0]
+
+
+SHIPPED = [(model, table_of(model, env_id)) for env_id in TABLES for model in shipped(env_id)]
 N_TASKS = 3  # the first layouts of the documented 100 (sample_tasks draws them first)
 # Returns are sums of up to 300 rewards along a closed-loop path whose actions round differently on other
 # CPUs and other batch sizes (float_tolerance.py), and the loop amplifies that: on the machine that wrote the
@@ -55,20 +69,16 @@ ROUNDING_CHAOTIC = {
 }
 
 
-def _read(path: Path) -> list[dict[str, str]]:
-    with path.open() as f:
-        return list(csv.DictReader(f))
-
-
 def _overlap(a: tuple[float, float], b: tuple[float, float]) -> bool:
     return a[0] <= b[1] and b[0] <= a[1]
 
 
-@pytest.mark.parametrize("env_id", sorted(TABLES))
-def test_every_shipped_agent_has_documented_rows(env_id):
-    table = TABLES[env_id]
+@pytest.mark.parametrize(
+    ("env_id", "table"), [(env, table) for env, tables in TABLES.items() for table in tables]
+)
+def test_every_shipped_agent_has_documented_rows(env_id, table):
     assert len(shipped("CarmlNav-v0")) == 5 and shipped(env_id)
-    documented = {r["model"] for r in _read(DOCS / f"{table}.csv")}
+    documented = {r["model"] for t in TABLES[env_id] for r in _read(DOCS / f"{t}.csv")}
     assert documented == set(shipped(env_id))
     tasks = _read(DATA / f"{table}_tasks.csv")
     for row in _read(DOCS / f"{table}.csv"):  # the per-layout file holds every row's layouts

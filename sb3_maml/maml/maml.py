@@ -225,9 +225,15 @@ class MAML(MetaAlgorithm):
         self.resolved_curvature_dtype = resolve_curvature_dtype(
             self.curvature_dtype, self.device, self.derivatives.closed_form
         )
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> Any:
+        """SB3's, then (``verbose=1``, rank 0) the dtype ``"auto"`` chose, once per ``learn``: where training
+        starts, not at every load of a zip."""
+        result = super()._setup_learn(*args, **kwargs)
         if self.curvature_dtype == AUTO and self.verbose >= 1 and self._ranks.is_main:
             policy_dtype = next(self.policy.parameters()).dtype
             print(auto_choice_line(self.resolved_curvature_dtype, self.device, policy_dtype))
+        return result
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "resolved_curvature_dtype"]
