@@ -1,0 +1,28 @@
+!!python/object/apply:collections.OrderedDict
+- - - adapted_params
+    - context
+  - - callback
+    - - sb3_maml.StopAfterMetaIterations:
+          max_meta_iterations: 300
+  - - cg_subsample
+    - 0.2
+  - - context_size
+    - 5
+  - - curvature_dtype
+    - auto
+  - - fast_batch_size
+    - 20
+  - - fast_lr
+    - 1.0
+  - - max_kl
+    - 0.01
+  - - meta_batch_size
+    - 20
+  - - n_envs
+    - 400
+  - - n_timesteps
+    - 24000000.0
+  - - policy
+    - MlpPolicy
+  - - policy_kwargs
+    - dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU)
