@@ -18,10 +18,10 @@ from test_maml_math import (
     ALPHA,
     OBS_DIM,
     central_difference,
-    masked_mean_kl,
+    kl_hessian_by_finite_differences,
     random_batch,
-    reference_adapt,
 )
+from test_promp_math import assert_gradient_matches_finite_differences
 from torch import nn
 
 from meta_rl_envs.navigation import Navigation2DVecEnv
@@ -74,14 +74,7 @@ def test_maml_derivatives_through_a_partial_inner_step_match_finite_differences(
     v = th.randn(theta.shape, generator=g, dtype=th.float64)
     fd = central_difference(lambda p: closed.loss_and_kl(p)[0], theta, v, eps=1e-6)
     assert float(closed.gradient() @ v) == pytest.approx(float(fd), rel=1e-6)
-
-    def grad_kl(point: th.Tensor) -> th.Tensor:
-        point = point.clone().requires_grad_()
-        old = reference_adapt(policy, closed, theta, False)
-        new = reference_adapt(policy, closed, point, True)
-        return th.autograd.grad(masked_mean_kl(policy, old, new, closed.valid_batch), point)[0]
-
-    fd_hvp = central_difference(grad_kl, theta, v)
+    fd_hvp = kl_hessian_by_finite_differences(policy, closed, theta, v)
     assert th.linalg.norm(closed.kl_hvp(v) - fd_hvp) / th.linalg.norm(fd_hvp) < 1e-4
     th.testing.assert_close(closed.gradient(), auto.gradient(), rtol=1e-9, atol=1e-12)
     th.testing.assert_close(closed.kl_hvp(v), auto.kl_hvp(v), rtol=1e-9, atol=1e-12)
@@ -112,16 +105,7 @@ def test_promps_gradient_through_a_partial_inner_step_matches_finite_differences
     point = theta + 0.25 * th.randn(theta.shape, generator=th.Generator().manual_seed(3), dtype=th.float64)
     result = closed.evaluate(point)
     th.testing.assert_close(result.gradient, auto.evaluate(point).gradient, rtol=1e-9, atol=1e-12)
-    g = th.Generator().manual_seed(5)
-    for _ in range(3):
-        direction = th.randn(theta.shape, generator=g, dtype=th.float64)
-        fd = central_difference(
-            lambda x: th.tensor(closed.evaluate(x, need_gradient=False).loss, dtype=th.float64),
-            point,
-            direction,
-            1e-6,
-        )
-        assert float(result.gradient @ direction) == pytest.approx(float(fd), rel=1e-5, abs=1e-8)
+    assert_gradient_matches_finite_differences(closed, point, result.gradient)
 
 
 def tiny(algo: str, **kwargs) -> MAML | ProMP:

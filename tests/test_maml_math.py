@@ -125,6 +125,21 @@ def central_difference(fn, x: th.Tensor, v: th.Tensor, eps: float = 1e-5) -> th.
     return (fn(x + eps * v) - fn(x - eps * v)) / (2 * eps)
 
 
+def kl_hessian_by_finite_differences(
+    policy: MAMLPolicy, objective: MetaObjective, theta_old: th.Tensor, v: th.Tensor
+) -> th.Tensor:
+    """The mean KL's Hessian through the adaptation times v, as central differences of its gradient (the
+    KL relative to the adapted policy at theta_old, as a function of theta, written out by autograd)."""
+
+    def grad_kl(point: th.Tensor) -> th.Tensor:
+        point = point.clone().requires_grad_()
+        old = reference_adapt(policy, objective, theta_old, False)
+        new = reference_adapt(policy, objective, point, True)
+        return th.autograd.grad(masked_mean_kl(policy, old, new, objective.valid_batch), point)[0]
+
+    return central_difference(grad_kl, theta_old, v)
+
+
 @pytest.mark.parametrize(
     ("kind", "n_steps", "per_parameter"),
     [("reinforce", 1, False), ("lvc", 1, False), ("lvc", 2, False), ("lvc", 2, True)],
@@ -133,16 +148,7 @@ def test_kl_hvp_matches_finite_difference_of_the_gradient(kind, n_steps, per_par
     policy, theta, objective = build_objective(kind, False, n_steps, per_parameter=per_parameter)
     g = th.Generator().manual_seed(1)
     v = th.randn(theta.shape, generator=g, dtype=th.float64)
-    theta_old = theta.detach()
-
-    def grad_kl(point: th.Tensor) -> th.Tensor:
-        # KL relative to the adapted policy at theta_old, as a function of theta.
-        point = point.clone().requires_grad_()
-        old = reference_adapt(policy, objective, theta_old, False)
-        new = reference_adapt(policy, objective, point, True)
-        return th.autograd.grad(masked_mean_kl(policy, old, new, objective.valid_batch), point)[0]
-
-    fd = central_difference(grad_kl, theta_old, v)
+    fd = kl_hessian_by_finite_differences(policy, objective, theta.detach(), v)
     hvp = objective.kl_hvp(v)
     assert th.linalg.norm(hvp - fd) / th.linalg.norm(fd) < 1e-4
     # The second-order term matters: the Fisher alone (first-order curvature) is measurably different.

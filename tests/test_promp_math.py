@@ -84,16 +84,23 @@ def test_value_and_gradient_match_the_direct_computation_and_finite_differences(
     assert result.loss == pytest.approx(reference.item(), rel=1e-10, abs=1e-12)
     (autograd,) = th.autograd.grad(reference, point)
     th.testing.assert_close(result.gradient, autograd, rtol=1e-7, atol=1e-10)
+    assert_gradient_matches_finite_differences(objective, theta, result.gradient)
+
+
+def assert_gradient_matches_finite_differences(
+    objective: ProMPObjective, point: th.Tensor, gradient: th.Tensor
+) -> None:
+    """The gradient along 3 random directions against central differences of the objective's value."""
     g = th.Generator().manual_seed(5)
     for _ in range(3):
-        direction = th.randn(theta.shape, generator=g, dtype=th.float64)
+        direction = th.randn(point.shape, generator=g, dtype=th.float64)
         fd = central_difference(
             lambda x: th.tensor(objective.evaluate(x, need_gradient=False).loss, dtype=th.float64),
-            theta,
+            point,
             direction,
             1e-6,
         )
-        assert float(result.gradient @ direction) == pytest.approx(float(fd), rel=1e-5, abs=1e-8)
+        assert float(gradient @ direction) == pytest.approx(float(fd), rel=1e-5, abs=1e-8)
 
 
 def test_the_clipped_surrogate_is_the_lvc_surrogate_inside_the_clip_range_and_flat_outside():

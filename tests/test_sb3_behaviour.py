@@ -77,6 +77,8 @@ RESUMES = [
     for name in ALGORITHMS
     for variant, kwargs in {**SHARED_RESUMES, **(CASES[name].resume if name in CASES else {})}.items()
 ]
+# Out of process, ANIL's head is MAML's state under another mask; CAVIA's context is new state: it runs.
+FRESH_RESUMES = [p for p in RESUMES if not p.id.endswith("-anil")]
 
 
 @pytest.fixture(params=ALGORITHMS)
@@ -211,7 +213,7 @@ np.save(sys.argv[2], model.policy.get_flat_actor_params().numpy())
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("algo", "kwargs"), RESUMES)
+@pytest.mark.parametrize(("algo", "kwargs"), FRESH_RESUMES)
 def test_resume_in_a_fresh_process_is_exact(tmp_path, algo, kwargs):
     """4 meta-iterations straight == 2, save, load in a fresh process, 2 more (reset_num_timesteps=False):
     the zip carries the generators (global and the env's), the value net's optimizer and the algorithm's
