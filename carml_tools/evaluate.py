@@ -291,6 +291,8 @@ def evaluate_model(
     """Table rows of one model: one for a plain policy, one per adaptation step count for MAML."""
     if algo == "maml":
         return evaluate_maml(model, name, tasks, env_kwargs, args)
+    if algo == "pearl":
+        return evaluate_pearl(model, name, tasks, env_kwargs, args)
     if algo == "ppo_lstm":  # RL²: one trial of K episodes per task, its last episode scored
         from carml_tools.trial_evaluation import evaluate_trials, saved_episodes_per_trial
 
@@ -356,6 +358,54 @@ def evaluate_maml(
     return [summarize(pooled[k], name, label, str(k), draws[k]) for k in steps]
 
 
+def evaluate_pearl(
+    model: Any, name: str, tasks: Sequence[Any], env_kwargs: dict[str, Any], args: argparse.Namespace
+) -> list[Row]:
+    """PEARL's test protocol, one row per requested number k of context episodes (``--num-steps``). Per
+    task, context episodes are collected by posterior sampling (the first with z from the prior, each next
+    one with z from the posterior of those before, sampled actions: ``PEARL.posterior_path``); row k scores
+    the posterior after k of them: with deterministic actions (the default) one episode per task on its
+    mean, with ``--stochastic`` context episode k + 1 itself (z sampled, actions sampled). Repeated
+    ``--adaptation-draws`` times as MAML's rows (the deterministic prior row, k = 0, once)."""
+    import torch as th
+
+    steps = sorted(set(args.num_steps))
+    if not steps or steps[0] < 0:
+        raise ValueError(f"--num-steps must be integers >= 0, got {args.num_steps}")
+    venv = make_eval_env(len(tasks), env_kwargs, args.seed)
+    th.manual_seed(args.seed)
+    n_draws = getattr(args, "adaptation_draws", 1)
+    draws = {k: n_draws if (k > 0 or args.stochastic) else 1 for k in steps}
+    pooled: dict[int, list[Episode]] = {k: [] for k in steps}
+    for draw in range(n_draws if steps[-1] > 0 or args.stochastic else 1):
+        for k, mu, _, episodes in model.posterior_path(list(tasks), steps[-1], 1, env=venv):
+            if k not in steps or draw >= draws[k]:
+                continue
+            if args.stochastic:
+                pooled[k] += episode_records(episodes, venv.config.position_slice)
+            else:
+                pooled[k] += episodes_on_tasks(
+                    latent_predictor(model.policy, mu), tasks, env_kwargs, args.seed
+                )
+    venv.close()
+    return [summarize(pooled[k], name, "pearl", str(k), draws[k]) for k in steps]  # k: context episodes
+
+
+def latent_predictor(policy: Any, z: Any) -> Predictor:
+    """obs [M, D] -> PEARL's deterministic action on sub-env m's observation with task m's z ``z[m]``."""
+    import torch as th
+
+    def predict(obs: np.ndarray) -> np.ndarray:
+        if len(obs) != z.shape[0]:
+            raise ValueError(f"latent_predictor acts on all {z.shape[0]} tasks at once, got {len(obs)}")
+        obs_t = th.as_tensor(np.asarray(obs, dtype=np.float32))
+        with th.no_grad():
+            scaled = policy.actor(th.cat([obs_t, z.to(obs_t.dtype)], dim=1), deterministic=True)
+        return policy.unscale_action(scaled.cpu().numpy())
+
+    return predict
+
+
 def per_task_predictor(policy: Any, params: Any) -> Predictor:
     """obs [M, D] -> the deterministic action of task m's parameters ``params[m]`` on ``obs[m]``, in one
     batched forward (sub-env m of the evaluation env holds task m)."""
@@ -407,6 +457,8 @@ def task_predictor(
 # Stock SB3 algorithms the table can score with their own ``predict``; MAML is the one that adapts, and
 # ppo_lstm (sb3-contrib's RecurrentPPO on sb3_maml.TrialWrapper, RL²) adapts in its memory over a trial.
 SB3_ALGOS = ("td3", "ppo", "trpo", "ppo_lstm")
+# sb3_maml's: the gradient-based meta-learners ("maml", MAML or ProMP) and PEARL, which infers z.
+META_ALGOS = ("maml", "pearl")
 
 
 def detect_algo(model_path: str | Path) -> str:
@@ -421,6 +473,8 @@ def detect_algo(model_path: str | Path) -> str:
     policy_class = data.get("policy_class") if data else None
     if not isinstance(policy_class, type):
         raise ValueError(f"{model_path}: no policy class in the zip; pass --algo (td3, ppo or maml)")
+    if policy_class.__module__.startswith("sb3_maml.pearl"):
+        return "pearl"
     if policy_class.__module__.startswith("sb3_maml"):
         return "maml"
     if issubclass(policy_class, TD3Policy):
@@ -457,7 +511,11 @@ def load_model(model_path: str | Path, algo: str) -> BaseAlgorithm:
 
         promp = "outer_learning_rate" in read_checkpoint_data(model_path)
         return (ProMP if promp else MAML).load(model_path, device="cpu")
-    raise ValueError(f"unknown algo {algo!r}; valid: {', '.join((*SB3_ALGOS, 'maml'))}")
+    if algo == "pearl":
+        from sb3_maml import PEARL
+
+        return PEARL.load(model_path, device="cpu")
+    raise ValueError(f"unknown algo {algo!r}; valid: {', '.join((*SB3_ALGOS, *META_ALGOS))}")
 
 
 def run_env_id(model_path: str | Path) -> str:
@@ -582,7 +640,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="python -m carml_tools.evaluate", description=__doc__.split("\n")[0]
     )
     parser.add_argument("models", nargs="+", help="model zips (rl_zoo3's logs/<algo>/<env>_<n>/<env>.zip)")
-    parser.add_argument("--algo", choices=["auto", *SB3_ALGOS, "maml"], default="auto")
+    parser.add_argument("--algo", choices=["auto", *SB3_ALGOS, *META_ALGOS], default="auto")
     parser.add_argument("--n-tasks", type=int, default=100, help="held-out test tasks (default 100)")
     parser.add_argument(
         "--episodes-per-task",
@@ -591,7 +649,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="TD3/PPO: episodes per task (default 1; more only differ with --stochastic). MAML scores one "
         "deterministic episode per task, or with --stochastic its adaptation episodes",
     )
-    parser.add_argument("--num-steps", type=int, nargs="+", default=[0, 1], help="MAML adaptation steps")
+    parser.add_argument(
+        "--num-steps",
+        type=int,
+        nargs="+",
+        default=[0, 1],
+        help="MAML: adaptation steps; PEARL: context episodes",
+    )
     parser.add_argument(
         "--episodes-per-trial",
         type=int,

@@ -61,14 +61,16 @@ def register_maml() -> None:
     from rl_zoo3.utils import ALGOS
 
     import carml_envs  # noqa: F401  (registers CarmlNav-v0, so --gym-packages is optional)
-    from sb3_maml import META_ALGORITHMS
+    from sb3_maml import META_ALGORITHMS, OFF_POLICY_META_ALGORITHMS
 
     samplers = {
         "maml": (sample_maml_params, convert_maml_params),
         "promp": (sample_promp_params, convert_promp_params),
+        "pearl": (sample_pearl_params, convert_pearl_params),
     }
-    for name, algorithm in zoo_algorithms().items():
-        ALGOS[name] = META_ALGORITHMS[algorithm]
+    algorithms: dict[str, Any] = {**META_ALGORITHMS, **OFF_POLICY_META_ALGORITHMS}
+    for name, algorithm in {**zoo_algorithms(), **{n: n for n in OFF_POLICY_META_ALGORITHMS}}.items():
+        ALGOS[name] = algorithms[algorithm]
         if algorithm in samplers:
             HYPERPARAMS_SAMPLER[name], converter = samplers[algorithm]
             # rl_zoo3 types its table by its converters' parameter name (sampled_params); calls by position.
@@ -150,6 +152,33 @@ def convert_promp_params(sampled: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def sample_pearl_params(trial: Any, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """rl_zoo3's optuna sampler for PEARL (``-optimize``): the latent's size, the KL weight, the reward
+    scale (SAC's exploration against reward), the step size and the networks' width."""
+    del n_actions, n_envs, additional_args
+    return convert_pearl_params(
+        {
+            "latent_dim": trial.suggest_categorical("latent_dim", [2, 5, 8]),
+            "kl_lambda": trial.suggest_float("kl_lambda", 0.01, 1.0, log=True),
+            "reward_scale": trial.suggest_float("reward_scale", 1.0, 10.0, log=True),
+            "learning_rate": trial.suggest_float("learning_rate", 1e-4, 1e-3, log=True),
+            "width": trial.suggest_categorical("width", [64, 128, 256]),
+        }
+    )
+
+
+def convert_pearl_params(sampled: dict[str, Any]) -> dict[str, Any]:
+    """A trial's sampled values as PEARL keyword arguments (rl_zoo3's converter table)."""
+    width = int(sampled["width"])
+    return {
+        "latent_dim": int(sampled["latent_dim"]),
+        "kl_lambda": sampled["kl_lambda"],
+        "reward_scale": sampled["reward_scale"],
+        "learning_rate": sampled["learning_rate"],
+        "policy_kwargs": {"net_arch": [width, width], "encoder_arch": [width, width]},
+    }
+
+
 def strip_for_acting(algo: str, src: str, dst: str) -> None:
     """Save a copy of an rl_zoo3 checkpoint that acts exactly as ``src`` and weighs little. For an
     off-policy algorithm (TD3, SAC, ...) the critics and target networks are zeroed and the optimizers'
@@ -181,6 +210,9 @@ def strip_for_acting(algo: str, src: str, dst: str) -> None:
                     param.zero_()
         for net in (model.policy.actor, model.policy.critic):  # an off-policy policy's: each has an optimizer
             cast(BaseModel, net).optimizer.state.clear()
+        encoder = getattr(model.policy, "encoder", None)  # PEARL's: kept (it infers z), its moments dropped
+        if encoder is not None:
+            encoder.optimizer.state.clear()
     with tempfile.TemporaryDirectory() as tmp:
         plain = Path(tmp) / "model.zip"
         model.save(plain)

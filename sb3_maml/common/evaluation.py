@@ -4,9 +4,9 @@ one per-episode record (``Episode``) that evaluations report, made from the samp
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from stable_baselines3.common.type_aliases import GymEnv
@@ -69,8 +69,17 @@ def _rate(flags: np.ndarray) -> float:
     return float(np.nanmean(flags)) if not np.isnan(flags).all() else float("nan")
 
 
+@runtime_checkable
+class InfersContext(Protocol):
+    """A meta-learner that adapts by inferring a task variable from context episodes (``PEARL``)."""
+
+    def posterior_path(
+        self, tasks: list[Any], max_episodes: int, n_episodes: int, env: GymEnv | None = None
+    ) -> Iterable[tuple[int, Any, Any, Episodes | None]]: ...
+
+
 def evaluate_adaptation(
-    model: MetaLearner,
+    model: MetaLearner | InfersContext,
     tasks: Sequence[Any],
     num_steps: Sequence[int] = (0, 1),
     n_episodes: int | None = None,
@@ -79,9 +88,11 @@ def evaluate_adaptation(
 ) -> dict[int, dict[str, float]]:
     """Adapt to every task at once and report, for each number of inner steps k in ``num_steps``, the
     episodes of the policy adapted with k steps (MAML's test protocol: the episodes sampled with
-    theta^k are also the data of step k + 1).
+    theta^k are also the data of step k + 1). For ``PEARL`` k counts context episodes: stage k's
+    episodes act on z drawn from the posterior of the first k (``PEARL.posterior_path``), and
+    ``n_episodes`` defaults to 1.
 
-    :param model: a trained ``MAML`` model
+    :param model: a trained ``MAML``, ``ProMP`` or ``PEARL`` model
     :param tasks: tasks to adapt to (e.g. the env's ``sample_tasks(n, split="test")``)
     :param num_steps: the step counts to report (0 is the meta-policy)
     :param n_episodes: episodes per task and per step (default ``model.fast_batch_size``)
@@ -100,9 +111,15 @@ def evaluate_adaptation(
     if not steps or steps[0] < 0:
         raise ValueError(f"num_steps must be non-negative integers, got {num_steps!r}")
     results: dict[int, dict[str, float]] = {}
-    vec_env = model.evaluation_env(env)
-    with model.using_torch_threads():
-        path = list(adaptation_path(model, vec_env, list(tasks), steps[-1], n_episodes, fast_lr))
+    if isinstance(model, InfersContext):  # PEARL: k counts context episodes, not inner steps
+        if fast_lr is not None:
+            raise ValueError(f"{type(model).__name__} takes no gradient step: fast_lr does not apply")
+        stages = model.posterior_path(list(tasks), steps[-1], n_episodes or 1, env)
+        path = [(k, None, episodes) for k, _, _, episodes in stages]
+    else:
+        vec_env = model.evaluation_env(env)
+        with model.using_torch_threads():
+            path = list(adaptation_path(model, vec_env, list(tasks), steps[-1], n_episodes, fast_lr))
     for k, _, episodes in path:
         if k in steps:
             assert episodes is not None  # adaptation_path samples at every step (sample_last)

@@ -202,6 +202,8 @@ class TaskSampler:
         self._step_subset = callable(getattr(type(env), "step_subset", None))
         self._capacity = 128  # rows of the step buffers: the longest round seen so far
         self.max_episode_steps = episode_step_limit(env) if max_episode_steps is None else max_episode_steps
+        # final_obs for every ended episode, not only the cut ones (an off-policy learner's last s').
+        self.keep_terminal_obs = False
 
     def sample(
         self,
@@ -289,9 +291,11 @@ class TaskSampler:
                 for i in np.flatnonzero(finished).tolist():
                     success[i] = _flag(infos[i], "is_success")
                     collision[i] = _flag(infos[i], "collision")
-                    if infos[i].get("TimeLimit.truncated", False) and "terminal_observation" in infos[i]:
-                        truncated[i] = True
-                        final_obs[i] = np.reshape(infos[i]["terminal_observation"], -1)
+                    if "terminal_observation" in infos[i]:
+                        cut = bool(infos[i].get("TimeLimit.truncated", False))
+                        truncated[i] = cut
+                        if cut or self.keep_terminal_obs:
+                            final_obs[i] = np.reshape(infos[i]["terminal_observation"], -1)
                 active &= ~dones
             t += 1
             if on_step is not None and on_step(n_real, locals()) is False:

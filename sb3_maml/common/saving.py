@@ -8,7 +8,7 @@ import io
 import warnings
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import torch as th
 from stable_baselines3.common.save_util import load_from_zip_file
@@ -16,7 +16,6 @@ from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_maml.common.distributed import Ranks
-from sb3_maml.common.policies import MAMLPolicy
 from sb3_maml.common.seeding import SeedingMixin
 from sb3_maml.common.value_baseline import ValueBaseline
 from sb3_maml.common.zip_checks import (
@@ -26,18 +25,134 @@ from sb3_maml.common.zip_checks import (
     read_checkpoint_data,
 )
 
-SelfAlgorithm = TypeVar("SelfAlgorithm", bound="SavingMixin")
+SelfAlgorithm = TypeVar("SelfAlgorithm", bound="CheckpointMixin")
 
 
-class SavingMixin(SeedingMixin):
+class CheckpointMixin(SeedingMixin):
+    """SB3's save and load with the generators' state in the zip's data (a resumed run continues exactly),
+    an atomic write (an interrupted save keeps the previous checkpoint) and errors that name the file: what
+    every algorithm of this package saves with."""
+
+    # The constructor argument behind SB3's ``learning_rate`` (a plain float replaces a schedule in
+    # ``load_untrusted``).
+    SCHEDULED_ARG: ClassVar[str] = "learning_rate"
+
+    def save(
+        self,
+        path: str | Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """SB3's zip save, atomic for paths: written beside the target, then renamed over it, so an
+        interrupted save (a full disk, a killed process) never destroys the previous checkpoint. In a
+        data-parallel run only rank 0 writes (all ranks hold the same model); the others return."""
+        if not self._writes_checkpoints():
+            return
+        # The generators go into the zip's data, so that a run resumed from it continues exactly (a
+        # loaded model that has not trained yet saves the ones it loaded, still to be restored).
+        pending = self._rng_state
+        self._rng_state = pending if pending is not None else self._capture_rng_state()
+        try:
+            self._save(path, exclude, include)
+        finally:
+            self._rng_state = pending
+
+    def _save(
+        self,
+        path: str | Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None,
+        include: Iterable[str] | None,
+    ) -> None:
+        if isinstance(path, io.BufferedIOBase):
+            super().save(path, exclude, include)
+            return
+        target = Path(path)
+        target = target if target.suffix else target.with_suffix(".zip")  # SB3's naming
+        atomic_write(target, lambda f: super(CheckpointMixin, self).save(f, exclude, include))
+
+    @classmethod
+    def load(  # type: ignore[override]
+        cls: type[SelfAlgorithm], path: str | Path | io.BufferedIOBase, *args: Any, **kwargs: Any
+    ) -> SelfAlgorithm:
+        """SB3's ``load``, with errors that name the file (``check_checkpoint``): a missing path is
+        reported as given (SB3 says ``<path>.zip`` when the path already ends in .zip), a corrupt or
+        truncated zip or one without SB3's data is a ValueError. A ``seed`` other than the zip's starts
+        fresh generators from it (as rl_zoo3's ``-i`` with ``--seed`` expects); without one, or with the
+        zip's own, learning resumes the saved generators exactly."""
+        saved_seed = None
+        if isinstance(path, (str, Path)):
+            path = check_checkpoint(path)
+            if kwargs.get("seed") is not None:
+                saved_seed = read_checkpoint_data(path).get("seed")
+        model = super().load(path, *args, **kwargs)
+        seed = kwargs.get("seed")
+        if seed is not None and seed != saved_seed:
+            model.set_random_seed(seed)
+        return model
+
+    @classmethod
+    def load_untrusted(
+        cls: type[SelfAlgorithm],
+        path: str | Path,
+        env: GymEnv,
+        policy_kwargs: dict[str, Any] | None = None,
+        device: th.device | str = "auto",
+        **kwargs: Any,
+    ) -> SelfAlgorithm:
+        """Load a zip from someone you do not trust without unpickling anything: an SB3 zip stores
+        some fields as pickles, and unpickling runs whatever code the pickle names. Every pickled field
+        is replaced (SB3's ``custom_objects``): the policy class by the algorithm's ``MlpPolicy``, the
+        spaces by ``env``'s, ``policy_kwargs`` by the given ones or a rebuild from the zip's readable text
+        (Python literals and the activations of ``torch.nn``), the learning-rate schedule by the zip's
+        plain step size (``SCHEDULED_ARG``: MAML's ``fast_lr``), and the rest (last observations, episode
+        buffers, saved generators, PEARL's training tasks) by None. Weights are read with
+        ``torch.load(weights_only=True)``. A zip whose step size is a schedule needs it as a float among
+        ``kwargs``.
+        """
+        fields = read_checkpoint_data(path)
+        custom: dict[str, Any] = {}
+        for key, value in fields.items():
+            if isinstance(value, dict) and ":serialized:" in value:
+                custom[key] = None
+        vec_env = cls._wrap_env(env) if not isinstance(env, VecEnv) else env
+        custom.update(
+            policy_class=cls.policy_aliases["MlpPolicy"],
+            observation_space=vec_env.observation_space,
+            action_space=vec_env.action_space,
+            policy_kwargs=literal_policy_kwargs(fields.get("policy_kwargs"))
+            if policy_kwargs is None
+            else policy_kwargs,
+        )
+        arg = cls.SCHEDULED_ARG
+        for name in {arg, "learning_rate"}:
+            if name in custom and arg not in kwargs:
+                raise ValueError(
+                    f"{path}: {arg} is a schedule, which cannot be loaded without unpickling; pass {arg}="
+                )
+        if arg in kwargs:
+            custom["learning_rate"] = kwargs[arg]
+        custom.update(kwargs)
+        return cls.load(path, env=vec_env, device=device, custom_objects=custom, **kwargs)
+
+    def _writes_checkpoints(self) -> bool:
+        """Whether this process writes the zip (every rank but rank 0 of a data-parallel run does not)."""
+        return True
+
+
+class SavingMixin(CheckpointMixin):
     """SB3's save and load for MAML-style algorithms: the value baseline's and the step sizes' Adam
     state travel with the policy, the generators with the data, and rank 0 alone writes."""
+
+    SCHEDULED_ARG: ClassVar[str] = "fast_lr"
 
     _ranks: Ranks
     value_baseline: ValueBaseline | None
     fast_lr_optimizer: th.optim.Adam | None
     vf_learning_rate: float
     fast_lr_learning_rate: float
+
+    def _writes_checkpoints(self) -> bool:
+        return self._ranks.is_main
 
     def set_parameters(
         self,
@@ -85,101 +200,6 @@ class SavingMixin(SeedingMixin):
         if self.fast_lr_optimizer is not None:
             state_dicts = [*state_dicts, "fast_lr_optimizer"]
         return state_dicts, variables
-
-    def save(
-        self,
-        path: str | Path | io.BufferedIOBase,
-        exclude: Iterable[str] | None = None,
-        include: Iterable[str] | None = None,
-    ) -> None:
-        """SB3's zip save, atomic for paths: written beside the target, then renamed over it, so an
-        interrupted save (a full disk, a killed process) never destroys the previous checkpoint. In a
-        data-parallel run only rank 0 writes (all ranks hold the same model); the others return."""
-        if not self._ranks.is_main:
-            return
-        # The generators go into the zip's data, so that a run resumed from it continues exactly (a
-        # loaded model that has not trained yet saves the ones it loaded, still to be restored).
-        pending = self._rng_state
-        self._rng_state = pending if pending is not None else self._capture_rng_state()
-        try:
-            self._save(path, exclude, include)
-        finally:
-            self._rng_state = pending
-
-    def _save(
-        self,
-        path: str | Path | io.BufferedIOBase,
-        exclude: Iterable[str] | None,
-        include: Iterable[str] | None,
-    ) -> None:
-        if isinstance(path, io.BufferedIOBase):
-            super().save(path, exclude, include)
-            return
-        target = Path(path)
-        target = target if target.suffix else target.with_suffix(".zip")  # SB3's naming
-        atomic_write(target, lambda f: super(SavingMixin, self).save(f, exclude, include))
-
-    @classmethod
-    def load(  # type: ignore[override]
-        cls: type[SelfAlgorithm], path: str | Path | io.BufferedIOBase, *args: Any, **kwargs: Any
-    ) -> SelfAlgorithm:
-        """SB3's ``load``, with errors that name the file (``check_checkpoint``): a missing path is
-        reported as given (SB3 says ``<path>.zip`` when the path already ends in .zip), a corrupt or
-        truncated zip or one without SB3's data is a ValueError. A ``seed`` other than the zip's starts
-        fresh generators from it (as rl_zoo3's ``-i`` with ``--seed`` expects); without one, or with the
-        zip's own, learning resumes the saved generators exactly."""
-        saved_seed = None
-        if isinstance(path, (str, Path)):
-            path = check_checkpoint(path)
-            if kwargs.get("seed") is not None:
-                saved_seed = read_checkpoint_data(path).get("seed")
-        model = super().load(path, *args, **kwargs)
-        seed = kwargs.get("seed")
-        if seed is not None and seed != saved_seed:
-            model.set_random_seed(seed)
-        return model
-
-    @classmethod
-    def load_untrusted(
-        cls: type[SelfAlgorithm],
-        path: str | Path,
-        env: GymEnv,
-        policy_kwargs: dict[str, Any] | None = None,
-        device: th.device | str = "auto",
-        **kwargs: Any,
-    ) -> SelfAlgorithm:
-        """Load a zip from someone you do not trust without unpickling anything: an SB3 zip stores
-        some fields as pickles, and unpickling runs whatever code the pickle names. Every pickled field
-        is replaced (SB3's ``custom_objects``): the policy class by ``MAMLPolicy``, the spaces by
-        ``env``'s, ``policy_kwargs`` by the given ones or a rebuild from the zip's readable text
-        (Python literals and the activations of ``torch.nn``), the learning-rate schedule by the zip's
-        plain ``fast_lr``, and the rest (last observations, episode buffers, saved generators) by None.
-        Weights are read with ``torch.load(weights_only=True)``. A zip whose ``fast_lr`` is a schedule
-        needs ``fast_lr=<float>`` among ``kwargs``.
-        """
-        fields = read_checkpoint_data(path)
-        custom: dict[str, Any] = {}
-        for key, value in fields.items():
-            if isinstance(value, dict) and ":serialized:" in value:
-                custom[key] = None
-        vec_env = cls._wrap_env(env) if not isinstance(env, VecEnv) else env
-        custom.update(
-            policy_class=MAMLPolicy,
-            observation_space=vec_env.observation_space,
-            action_space=vec_env.action_space,
-            policy_kwargs=literal_policy_kwargs(fields.get("policy_kwargs"))
-            if policy_kwargs is None
-            else policy_kwargs,
-        )
-        for name in ("fast_lr", "learning_rate"):
-            if name in custom and "fast_lr" not in kwargs:
-                raise ValueError(
-                    f"{path}: fast_lr is a schedule, which cannot be loaded without unpickling; pass fast_lr="
-                )
-        if "fast_lr" in kwargs:
-            custom["learning_rate"] = kwargs["fast_lr"]
-        custom.update(kwargs)
-        return cls.load(path, env=vec_env, device=device, custom_objects=custom, **kwargs)
 
     def _excluded_save_params(self) -> list[str]:
         excluded: tuple[str, ...] = (

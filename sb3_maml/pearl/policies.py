@@ -1,0 +1,104 @@
+"""PEARL's policy: SB3's SAC actor and twin critics conditioned on the task variable z (each reads the
+observation with z appended), and the context encoder that infers z."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from stable_baselines3.sac.policies import SACPolicy
+
+from sb3_maml.pearl.encoder import ContextEncoder
+
+
+class PEARLPolicy(SACPolicy):
+    """SAC's policy on the observation joined with z, plus ``encoder`` (with its own Adam).
+
+    ``task_z`` is the z that ``predict`` acts on: the prior's mean (0) until ``set_task_z``; an adapted
+    policy (``PEARL.adapt``) carries its own.
+
+    :param latent_dim: the size of z (PEARL's default: 5)
+    :param encoder_arch: the encoder's hidden layers (PEARL's: [200, 200, 200])
+    :param use_next_obs_in_context: whether a transition's context vector includes s' (the paper's
+        c = (s, a, r, s'))
+    :param context_lr: the encoder's Adam step size (PEARL's: 3e-4)
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        latent_dim: int = 5,
+        encoder_arch: list[int] | None = None,
+        use_next_obs_in_context: bool = True,
+        context_lr: float = 3e-4,
+        **kwargs: Any,
+    ) -> None:
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise TypeError(f"PEARL needs a flat Box observation space, got {observation_space}")
+        self.latent_dim = int(latent_dim)
+        self.encoder_arch = [200, 200, 200] if encoder_arch is None else list(encoder_arch)
+        self.use_next_obs_in_context = bool(use_next_obs_in_context)
+        self.context_lr = float(context_lr)
+        obs_dim = int(observation_space.shape[0])
+        self.conditioned_space = spaces.Box(-np.inf, np.inf, (obs_dim + self.latent_dim,), np.float32)
+        super().__init__(observation_space, action_space, lr_schedule, **kwargs)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        self.encoder = ContextEncoder(self.context_dim, self.latent_dim, self.encoder_arch).to(self.device)
+        self.encoder.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+            self.encoder.parameters(), lr=self.context_lr, **self.optimizer_kwargs
+        )
+        self.task_z = th.zeros(self.latent_dim)  # not a weight: no state_dict entry
+
+    @property
+    def context_dim(self) -> int:
+        """The size of one transition's context vector: s, a, r (and s')."""
+        obs_dim = int(self.observation_space.shape[0])  # type: ignore[index]
+        act_dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+        return obs_dim * (2 if self.use_next_obs_in_context else 1) + act_dim + 1
+
+    def make_features_extractor(self) -> BaseFeaturesExtractor:
+        """The actor's and critics' extractor flattens the observation joined with z."""
+        return FlattenExtractor(self.conditioned_space)
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> Any:
+        return super().make_actor(features_extractor or self.make_features_extractor())
+
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> Any:
+        return super().make_critic(features_extractor or self.make_features_extractor())
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            latent_dim=self.latent_dim,
+            encoder_arch=self.encoder_arch,
+            use_next_obs_in_context=self.use_next_obs_in_context,
+            context_lr=self.context_lr,
+        )
+        return data
+
+    def set_task_z(self, z: th.Tensor | np.ndarray) -> None:
+        """The z that ``predict`` acts on: one [latent_dim] for every observation, or [n, latent_dim] per
+        observation of a batch of n."""
+        z_t = th.as_tensor(z, dtype=th.float32)
+        if z_t.shape[-1] != self.latent_dim or z_t.dim() > 2:
+            raise ValueError(
+                f"z must be [{self.latent_dim}] or [n, {self.latent_dim}], got {tuple(z_t.shape)}"
+            )
+        self.task_z = z_t.clone()
+
+    @staticmethod
+    def condition(obs: th.Tensor, z: th.Tensor) -> th.Tensor:
+        """obs [..., D] joined with z ([d], or one row per observation [..., d])."""
+        return th.cat([obs, z.to(obs.dtype).expand(*obs.shape[:-1], z.shape[-1])], dim=-1)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        obs = th.as_tensor(observation).float().flatten(1)  # a flat Box (checked in __init__)
+        return self.actor(self.condition(obs, self.task_z.to(obs.device)), deterministic)
