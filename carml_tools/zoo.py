@@ -210,9 +210,9 @@ def strip_for_acting(algo: str, src: str, dst: str) -> None:
                     param.zero_()
         for net in (model.policy.actor, model.policy.critic):  # an off-policy policy's: each has an optimizer
             cast(BaseModel, net).optimizer.state.clear()
-        encoder = getattr(model.policy, "encoder", None)  # PEARL's: kept (it infers z), its moments dropped
-        if encoder is not None:
-            encoder.optimizer.state.clear()
+        encoder_optimizer = getattr(model.policy, "encoder_optimizer", None)  # PEARL's encoder is kept
+        if encoder_optimizer is not None:
+            encoder_optimizer.state.clear()
     with tempfile.TemporaryDirectory() as tmp:
         plain = Path(tmp) / "model.zip"
         model.save(plain)

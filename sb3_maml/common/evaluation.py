@@ -115,7 +115,7 @@ def evaluate_adaptation(
         if fast_lr is not None:
             raise ValueError(f"{type(model).__name__} takes no gradient step: fast_lr does not apply")
         stages = model.posterior_path(list(tasks), steps[-1], n_episodes or 1, env)
-        path = [(k, None, episodes) for k, _, _, episodes in stages]
+        path: list[tuple[int, Any, Episodes | None]] = [(k, mu, eps) for k, mu, _, eps in stages]
     else:
         vec_env = model.evaluation_env(env)
         with model.using_torch_threads():

@@ -7,7 +7,7 @@ import pickle
 import time
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
 import gymnasium as gym
 import numpy as np
@@ -108,6 +108,7 @@ class PEARL(CheckpointMixin, SAC):
 
     policy_aliases: ClassVar[dict[str, type[PEARLPolicy]]] = {"MlpPolicy": PEARLPolicy}  # type: ignore[assignment]
     policy: PEARLPolicy
+    replay_buffer: TaskReplayBuffers | None  # type: ignore[assignment]
 
     def __init__(
         self,
@@ -178,8 +179,19 @@ class PEARL(CheckpointMixin, SAC):
             device=device,
             _init_setup_model=False,
         )
-        for name, value in own.items():
-            setattr(self, name, value)
+        self.latent_dim = int(latent_dim)
+        self.n_train_tasks = int(n_train_tasks)
+        self.meta_batch_size = int(meta_batch_size)
+        self.embedding_batch_size = int(embedding_batch_size)
+        self.n_initial_steps = int(n_initial_steps)
+        self.n_tasks_sample = int(n_tasks_sample)
+        self.n_steps_prior = int(n_steps_prior)
+        self.n_steps_posterior = int(n_steps_posterior)
+        self.n_extra_rl_steps_posterior = int(n_extra_rl_steps_posterior)
+        self.kl_lambda = float(kl_lambda)
+        self.reward_scale = float(reward_scale)
+        self.context_lr = float(context_lr)
+        self.use_next_obs_in_context = bool(use_next_obs_in_context)
         self.train_tasks: list[Any] | None = None
         self.context_buffer: TaskReplayBuffers | None = None
         self._initial_collected = False
@@ -197,7 +209,8 @@ class PEARL(CheckpointMixin, SAC):
         check_hyperparameters({name: getattr(self, name) for name in PEARL_RULES}, PEARL_RULES)
         if self.n_initial_steps + self.n_steps_prior + self.n_steps_posterior == 0:
             raise ValueError(
-                "the encoder's buffers get no data: n_initial_steps, n_steps_prior and n_steps_posterior are all 0"
+                "the encoder's buffers get no data: n_initial_steps, n_steps_prior and n_steps_posterior "
+                "are all 0"
             )
         clash = [name for name in OWN_POLICY_ARGS if name in self.policy_kwargs]
         if clash:
@@ -207,7 +220,7 @@ class PEARL(CheckpointMixin, SAC):
         obs_dim = int(self.observation_space.shape[0])
         act_dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
         if self.replay_buffer is None:  # SB3's setup then builds no buffer of its own
-            self.replay_buffer = TaskReplayBuffers(self.n_train_tasks, self.buffer_size, obs_dim, act_dim)  # type: ignore[assignment]
+            self.replay_buffer = TaskReplayBuffers(self.n_train_tasks, self.buffer_size, obs_dim, act_dim)
         if self.context_buffer is None:
             # The encoder's buffer holds one collection: the initial steps, or an iteration's phases.
             longest = max(self.n_initial_steps, self.n_steps_prior + self.n_steps_posterior)
@@ -229,7 +242,7 @@ class PEARL(CheckpointMixin, SAC):
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts, variables = super()._get_torch_save_params()
-        return [*state_dicts, "policy.encoder.optimizer"], variables
+        return [*state_dicts, "policy.encoder_optimizer"], variables
 
     @property
     def sampler(self) -> LatentSampler:
@@ -261,7 +274,7 @@ class PEARL(CheckpointMixin, SAC):
         )
         if len(buffers) != 2 or not all(isinstance(b, TaskReplayBuffers) for b in buffers):
             raise ValueError(f"{path}: not a PEARL replay buffer file (saved by PEARL.save_replay_buffer)")
-        rl, context = buffers
+        rl, context = cast(list[TaskReplayBuffers], buffers)
         assert isinstance(self.replay_buffer, TaskReplayBuffers)
         if (rl.n_tasks, rl.obs_dim, rl.act_dim) != (
             self.n_train_tasks,
@@ -269,10 +282,11 @@ class PEARL(CheckpointMixin, SAC):
             self.replay_buffer.act_dim,
         ):
             raise ValueError(
-                f"{path}: buffers of {rl.n_tasks} tasks with obs/action sizes {rl.obs_dim}/{rl.act_dim}; this "
-                f"model has {self.n_train_tasks} tasks, {self.replay_buffer.obs_dim}/{self.replay_buffer.act_dim}"
+                f"{path}: buffers of {rl.n_tasks} tasks with obs/action sizes {rl.obs_dim}/{rl.act_dim}; "
+                f"this model has {self.n_train_tasks} tasks, "
+                f"{self.replay_buffer.obs_dim}/{self.replay_buffer.act_dim}"
             )
-        self.replay_buffer, self.context_buffer = rl, context  # type: ignore[assignment]
+        self.replay_buffer, self.context_buffer = rl, context
 
     # -- collection ------------------------------------------------------------------------------------
 
@@ -289,7 +303,11 @@ class PEARL(CheckpointMixin, SAC):
         """Collect whole episodes on each task until it has ``n_steps`` new steps (z from the prior for its
         first episode, then, with ``posterior``, from the posterior of its encoder buffer), into the RL
         buffer (and the encoder's). False if a callback stopped training."""
-        assert self.train_tasks is not None and self.context_buffer is not None
+        assert (
+            self.train_tasks is not None
+            and self.replay_buffer is not None
+            and self.context_buffer is not None
+        )
         steps = np.zeros(len(task_ids), dtype=np.int64)
         first = True
         while n_steps > 0 and (steps < n_steps).any():
@@ -307,7 +325,7 @@ class PEARL(CheckpointMixin, SAC):
                 return False
             for j, task in enumerate(ids.tolist()):
                 rows = self.sampler.transitions(episodes, j, 0)
-                self.replay_buffer.add(task, **rows)  # type: ignore[union-attr]
+                self.replay_buffer.add(task, **rows)
                 if to_context:
                     self.context_buffer.add(task, **rows)
                 steps[live[j]] += len(rows["rewards"])
@@ -394,11 +412,11 @@ class PEARL(CheckpointMixin, SAC):
             current_q = self.critic(obs_z, actions)
             critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
             assert isinstance(critic_loss, th.Tensor)
-            encoder.optimizer.zero_grad()
+            self.policy.encoder_optimizer.zero_grad()
             self.critic.optimizer.zero_grad()
             (critic_loss + self.kl_lambda * kl).backward()
             self.critic.optimizer.step()
-            encoder.optimizer.step()
+            self.policy.encoder_optimizer.step()
 
             q_pi = th.cat(self.critic(obs_zd, actions_pi), dim=1)
             actor_loss = (ent_coef * log_prob - th.min(q_pi, dim=1, keepdim=True)[0]).mean()

@@ -52,7 +52,7 @@ class PEARLPolicy(SACPolicy):
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
         self.encoder = ContextEncoder(self.context_dim, self.latent_dim, self.encoder_arch).to(self.device)
-        self.encoder.optimizer = self.optimizer_class(  # type: ignore[call-arg]
+        self.encoder_optimizer = self.optimizer_class(  # type: ignore[call-arg]
             self.encoder.parameters(), lr=self.context_lr, **self.optimizer_kwargs
         )
         self.task_z = th.zeros(self.latent_dim)  # not a weight: no state_dict entry
