@@ -36,6 +36,8 @@ class CheckpointMixin(SeedingMixin):
     # The constructor argument behind SB3's ``learning_rate`` (a plain float replaces a schedule in
     # ``load_untrusted``).
     SCHEDULED_ARG: ClassVar[str] = "learning_rate"
+    # Plain values that replace pickled fields in ``load_untrusted`` where None would not do.
+    UNTRUSTED_DEFAULTS: ClassVar[dict[str, Any]] = {}
 
     def save(
         self,
@@ -113,7 +115,7 @@ class CheckpointMixin(SeedingMixin):
         custom: dict[str, Any] = {}
         for key, value in fields.items():
             if isinstance(value, dict) and ":serialized:" in value:
-                custom[key] = None
+                custom[key] = cls.UNTRUSTED_DEFAULTS.get(key)
         vec_env = cls._wrap_env(env) if not isinstance(env, VecEnv) else env
         custom.update(
             policy_class=cls.policy_aliases["MlpPolicy"],

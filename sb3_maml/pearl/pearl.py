@@ -16,7 +16,7 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import load_from_pkl, save_to_pkl
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.common.utils import polyak_update, set_random_seed
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.sac import SAC
 from torch.nn import functional as F
@@ -25,6 +25,7 @@ from sb3_maml.common.env_util import check_meta_env, make_meta_vec_env
 from sb3_maml.common.hyperparameters import Rule, check_hyperparameters, count, flag, in_range, positive
 from sb3_maml.common.sampler import Episodes
 from sb3_maml.common.saving import CheckpointMixin
+from sb3_maml.common.zip_checks import check_checkpoint, read_checkpoint_data
 from sb3_maml.pearl.adaptation import LatentSampler, PosteriorPolicy, context_rows, posterior_path
 from sb3_maml.pearl.buffers import TaskReplayBuffers
 from sb3_maml.pearl.encoder import kl_to_unit_prior
@@ -107,6 +108,8 @@ class PEARL(CheckpointMixin, SAC):
     """
 
     policy_aliases: ClassVar[dict[str, type[PEARLPolicy]]] = {"MlpPolicy": PEARLPolicy}  # type: ignore[assignment]
+    # SAC's train_freq (a pickled TrainFreq) is not read by PEARL's loop.
+    UNTRUSTED_DEFAULTS: ClassVar[dict[str, Any]] = {"train_freq": 1}
     policy: PEARLPolicy
     replay_buffer: TaskReplayBuffers | None  # type: ignore[assignment]
 
@@ -200,6 +203,9 @@ class PEARL(CheckpointMixin, SAC):
         self._seed_reset_pending = None
         self._episode_seed: int | None = None
         self._sampler: LatentSampler | None = None
+        # A seeded model's first learn seeds the global generators again, so that the same seed gives the
+        # same run whatever drew from them between construction and learn (another model, say).
+        self._seed_at_learn: int | None = seed
         if _init_setup_model:
             self._setup_model()
 
@@ -236,6 +242,22 @@ class PEARL(CheckpointMixin, SAC):
         if self._episode_seed is None:
             self._episode_seed = self.seed
         self._sampler = None
+
+    @classmethod
+    def load(
+        cls: type[SelfPEARL], path: str | Path | io.BufferedIOBase, *args: Any, **kwargs: Any
+    ) -> SelfPEARL:  # type: ignore[override]
+        """``CheckpointMixin.load``, refusing a zip of another algorithm with a ValueError that names it."""
+        if isinstance(path, (str, Path)):
+            data = read_checkpoint_data(check_checkpoint(path))
+            if not {"n_train_tasks", "latent_dim", "kl_lambda"} <= set(data):
+                raise ValueError(f"{path}: not a PEARL zip (no PEARL hyperparameters in its data)")
+        return super().load(path, *args, **kwargs)
+
+    def set_random_seed(self, seed: int | None = None) -> None:
+        """SB3's, and the first ``learn`` seeds again (``_seed_at_learn``)."""
+        super().set_random_seed(seed)
+        self._seed_at_learn = seed
 
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "context_buffer", "_sampler", "_seed_reset_pending"]
@@ -464,6 +486,9 @@ class PEARL(CheckpointMixin, SAC):
         """
         if self.env is None:
             raise ValueError("this PEARL model has no env: pass one to load(..., env=) or set_env()")
+        if self._seed_at_learn is not None:
+            set_random_seed(self._seed_at_learn)
+            self._seed_at_learn = None
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )

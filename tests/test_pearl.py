@@ -1,0 +1,248 @@
+"""PEARL: the encoder's maths against closed forms, its buffers and collection, test-time adaptation from
+fresh episodes only, save/load and exact resume, seeding, and the errors bad input gets."""
+
+from __future__ import annotations
+
+import pickle
+import zipfile
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+from meta_rl_envs.navigation import Navigation2DVecEnv
+from sb3_maml import PEARL, evaluate_adaptation
+from sb3_maml.pearl.adaptation import LatentSampler
+from sb3_maml.pearl.buffers import TaskReplayBuffers
+from sb3_maml.pearl.encoder import ContextEncoder, kl_to_unit_prior, product_of_gaussians
+
+TINY = dict(
+    n_train_tasks=4, n_initial_steps=50, n_steps_prior=60, n_extra_rl_steps_posterior=60, gradient_steps=3,
+    batch_size=16, embedding_batch_size=8, meta_batch_size=3, n_tasks_sample=2, buffer_size=2000,
+    policy_kwargs=dict(net_arch=[16, 16], encoder_arch=[16]),
+)  # fmt: skip
+
+
+def make(seed: int = 0, **kwargs: object) -> PEARL:
+    return PEARL("MlpPolicy", Navigation2DVecEnv(2), seed=seed, **{**TINY, **kwargs})  # type: ignore[arg-type]
+
+
+def flat_params(model: PEARL) -> th.Tensor:
+    return th.cat([p.detach().flatten() for p in model.policy.parameters()])
+
+
+def test_product_of_two_gaussians_matches_the_closed_form() -> None:
+    mu = th.tensor([[1.0, -2.0], [3.0, 0.5]], dtype=th.float64)  # [N=2, d=2]
+    var = th.tensor([[0.5, 2.0], [1.5, 0.25]], dtype=th.float64)
+    mu_p, var_p = product_of_gaussians(mu, var)
+    # N(a, s) N(b, t) is proportional to N((a t + b s) / (s + t), s t / (s + t))
+    s, t = var[0], var[1]
+    th.testing.assert_close(var_p, s * t / (s + t))
+    th.testing.assert_close(mu_p, (mu[0] * t + mu[1] * s) / (s + t))
+
+
+def test_kl_to_the_unit_prior_matches_torch_distributions() -> None:
+    mu = th.tensor([0.3, -1.2, 2.0], dtype=th.float64)
+    var = th.tensor([0.2, 1.0, 3.0], dtype=th.float64)
+    q = th.distributions.Normal(mu, var.sqrt())
+    p = th.distributions.Normal(th.zeros(3, dtype=th.float64), th.ones(3, dtype=th.float64))
+    th.testing.assert_close(kl_to_unit_prior(mu, var), th.distributions.kl_divergence(q, p).sum())
+
+
+def test_the_posterior_ignores_the_order_of_transitions_and_narrows_as_context_grows() -> None:
+    th.manual_seed(0)
+    encoder = ContextEncoder(context_dim=7, latent_dim=3, net_arch=[16, 16]).double()
+    context = th.randn(2, 20, 7, dtype=th.float64)  # two tasks, 20 transitions each
+    mu, var = encoder.posterior(context)
+    shuffled = context[:, th.randperm(20)]
+    mu_s, var_s = encoder.posterior(shuffled)
+    th.testing.assert_close(mu_s, mu)
+    th.testing.assert_close(var_s, var)
+    _, var_few = encoder.posterior(context[:, :5])
+    assert (var < var_few).all()  # every added factor adds precision
+    with pytest.raises(ValueError, match="at least one transition"):
+        encoder.posterior(context[:, :0])
+
+
+def test_task_buffers_sample_within_each_task_and_round_trip_through_pickle() -> None:
+    buffers = TaskReplayBuffers(n_tasks=3, capacity=5, obs_dim=2, act_dim=1)
+    for task in range(3):
+        n = 7 if task == 1 else 2  # task 1 wraps around its capacity
+        obs = np.full((n, 2), task, np.float32) + np.arange(n, dtype=np.float32)[:, None]
+        buffers.add(task, observations=obs, actions=np.zeros((n, 1)), rewards=np.arange(n),
+                    next_observations=obs + 1, dones=np.zeros(n))  # fmt: skip
+    assert buffers.sizes.tolist() == [2, 5, 2]
+    np.random.seed(0)
+    batch = buffers.sample(np.array([0, 1, 2]), 50)
+    rewards = batch.rewards[..., 0].numpy()
+    assert set(rewards[0]) <= {0, 1} and set(rewards[1]) == {2, 3, 4, 5, 6} and set(rewards[2]) <= {0, 1}
+    th.testing.assert_close(batch.next_observations, batch.observations + 1)
+    restored = pickle.loads(pickle.dumps(buffers))
+    for name, array in buffers.arrays.items():
+        np.testing.assert_array_equal(restored.arrays[name], array)
+    buffers.clear(0)
+    with pytest.raises(ValueError, match="empty buffers of tasks \\[0\\]"):
+        buffers.sample(np.array([0, 1]), 1)
+
+
+def test_collected_transitions_chain_and_end_in_the_final_observation() -> None:
+    model = make()
+    sampler = LatentSampler(model.env, model.policy)  # type: ignore[arg-type]
+    tasks = model.env.env_method("sample_tasks", 2, split="train", indices=[0])[0]
+    episodes = sampler.sample(tasks, th.zeros(2, model.latent_dim), 1)
+    for m in range(2):
+        rows = sampler.transitions(episodes, m, 0)
+        n = int(episodes.lengths[m, 0])
+        np.testing.assert_array_equal(rows["next_observations"][:-1], rows["observations"][1:])
+        assert np.abs(rows["next_observations"][-1]).sum() > 0  # the terminal observation, kept
+        assert (
+            rows["dones"][-1] == (0.0 if episodes.truncated[m, 0] else 1.0) and not rows["dones"][:-1].any()
+        )
+        assert len(rows["rewards"]) == n and (np.abs(rows["actions"]) <= 1).all()
+
+
+def test_z_enters_the_actor_and_both_critics() -> None:
+    model = make()
+    obs = th.randn(4, 2)
+    z1, z2 = th.zeros(4, model.latent_dim), th.ones(4, model.latent_dim)
+    a1 = model.actor(th.cat([obs, z1], 1), deterministic=True)
+    a2 = model.actor(th.cat([obs, z2], 1), deterministic=True)
+    assert not th.allclose(a1, a2)
+    for q1, q2 in zip(
+        model.critic(th.cat([obs, z1], 1), a1), model.critic(th.cat([obs, z2], 1), a1), strict=True
+    ):
+        assert not th.allclose(q1, q2)
+
+
+class CountingNav(Navigation2DVecEnv):
+    """Counts the transitions stepped in it."""
+
+    steps = 0
+
+    def step_wait(self):  # type: ignore[no-untyped-def]
+        self.steps += self.num_envs
+        return super().step_wait()
+
+
+def test_adapt_reads_fresh_episodes_of_the_given_env_and_never_the_training_buffers() -> None:
+    model = make()
+    model.learn(400)
+    before = {name: array.copy() for name, array in model.replay_buffer.arrays.items()}
+    sizes, context_sizes = model.replay_buffer.sizes.copy(), model.context_buffer.sizes.copy()
+    env = CountingNav(1)
+    env.env_method("reset_task", {"goal": np.array([0.3, -0.2])})
+    adapted = model.adapt(env, n_episodes=2)
+    assert 2 <= env.steps <= 2 * 100  # two episodes of at most the horizon
+    np.testing.assert_array_equal(model.replay_buffer.sizes, sizes)
+    np.testing.assert_array_equal(model.context_buffer.sizes, context_sizes)
+    for name, array in before.items():
+        np.testing.assert_array_equal(model.replay_buffer.arrays[name], array)
+    assert (adapted.var < 1).all()  # a posterior, not the prior
+    prior = model.adapt(env, n_episodes=0)
+    th.testing.assert_close(prior.mu, th.zeros(model.latent_dim))
+    action, _ = adapted.predict(np.zeros(2, np.float32), deterministic=True)
+    assert action.shape == (2,) and (np.abs(action) <= 1).all()
+
+
+def test_evaluate_adaptation_scores_context_episodes() -> None:
+    model = make()
+    model.learn(400)
+    tasks = model.env.env_method("sample_tasks", 3, split="test", indices=[0])[0]
+    results = evaluate_adaptation(model, tasks, num_steps=(0, 2), n_episodes=2)
+    assert set(results) == {0, 2} and all(r["n_episodes"] == 6 for r in results.values())
+    with pytest.raises(ValueError, match="fast_lr does not apply"):
+        evaluate_adaptation(model, tasks, num_steps=(0, 1), fast_lr=0.1)
+
+
+def test_same_seed_same_training() -> None:
+    a, b = make(seed=3), make(seed=3)
+    a.learn(900)
+    b.learn(900)
+    assert a.num_timesteps == b.num_timesteps
+    th.testing.assert_close(flat_params(a), flat_params(b), rtol=0, atol=0)
+    c = make(seed=4)
+    c.learn(900)
+    assert not th.equal(flat_params(a), flat_params(c))
+
+
+def test_resume_from_a_zip_and_its_replay_buffers_continues_exactly(tmp_path) -> None:
+    straight = make(seed=1)
+    straight.learn(1700)
+    first = make(seed=1)
+    first.learn(900)
+    assert 0 < first._iterations < straight._iterations
+    first.save(tmp_path / "model.zip")
+    first.save_replay_buffer(tmp_path / "buffers.pkl")
+    resumed = PEARL.load(tmp_path / "model.zip", env=Navigation2DVecEnv(2))
+    resumed.load_replay_buffer(tmp_path / "buffers.pkl")
+    resumed.learn(1700 - resumed.num_timesteps, reset_num_timesteps=False)
+    assert resumed._iterations == straight._iterations and resumed.num_timesteps == straight.num_timesteps
+    th.testing.assert_close(flat_params(resumed), flat_params(straight), rtol=0, atol=0)
+
+
+def test_save_load_and_load_untrusted_act_alike(tmp_path) -> None:
+    model = make()
+    model.learn(300)
+    model.save(tmp_path / "model.zip")
+    obs = np.random.default_rng(0).normal(size=(5, 2)).astype(np.float32)
+    expected = model.predict(obs, deterministic=True)[0]
+    for loaded in (
+        PEARL.load(tmp_path / "model.zip"),
+        PEARL.load_untrusted(tmp_path / "model.zip", Navigation2DVecEnv(1)),
+    ):
+        np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], expected)
+        th.testing.assert_close(flat_params(loaded), flat_params(model), rtol=0, atol=0)
+
+
+@pytest.mark.parametrize(
+    ("env", "kwargs", "error", "match"),
+    [
+        (lambda: gym.make("Pendulum-v1"), {}, ValueError, "task API"),
+        (lambda: gym.make("CartPole-v1"), {}, TypeError, "Box"),
+        (lambda: Navigation2DVecEnv(1), {"latent_dim": 0}, ValueError, "latent_dim"),
+        (lambda: Navigation2DVecEnv(1), {"kl_lambda": -1.0}, ValueError, "kl_lambda"),
+        (
+            lambda: Navigation2DVecEnv(1),
+            {"policy_kwargs": {"latent_dim": 3}},
+            ValueError,
+            "pass latent_dim to PEARL",
+        ),
+    ],
+)
+def test_bad_arguments_get_clear_errors(env, kwargs, error, match) -> None:  # type: ignore[no-untyped-def]
+    with pytest.raises(error, match=match):
+        PEARL("MlpPolicy", env(), **kwargs)
+
+
+def test_bad_files_get_clear_errors(tmp_path) -> None:
+    model = make()
+    model.learn(200)
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffers.pkl")
+    truncated = tmp_path / "truncated.zip"
+    truncated.write_bytes((tmp_path / "model.zip").read_bytes()[:300])
+    with pytest.raises(ValueError, match="truncated.zip"):
+        PEARL.load(truncated)
+    (tmp_path / "cut.pkl").write_bytes((tmp_path / "buffers.pkl").read_bytes()[:100])
+    with pytest.raises(ValueError, match="cut.pkl"):
+        model.load_replay_buffer(tmp_path / "cut.pkl")
+    with open(tmp_path / "foreign.pkl", "wb") as f:
+        pickle.dump({"something": 1}, f)
+    with pytest.raises(ValueError, match="not a PEARL replay buffer"):
+        model.load_replay_buffer(tmp_path / "foreign.pkl")
+    from sb3_maml import MAML
+
+    MAML("MlpPolicy", Navigation2DVecEnv(4), meta_batch_size=2, fast_batch_size=2).save(tmp_path / "maml.zip")
+    with pytest.raises(ValueError, match="not a PEARL zip"):
+        PEARL.load(tmp_path / "maml.zip")
+    assert zipfile.is_zipfile(tmp_path / "model.zip")
+
+
+@pytest.mark.skipif(not th.cuda.is_available(), reason="no CUDA device")
+def test_trains_and_adapts_on_cuda() -> None:
+    model = make(device="cuda")
+    model.learn(300)
+    assert next(model.policy.parameters()).is_cuda
+    adapted = model.adapt({"goal": np.array([0.1, 0.1])}, n_episodes=1)
+    assert adapted.predict(np.zeros(2, np.float32))[0].shape == (2,)
