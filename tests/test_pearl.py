@@ -181,6 +181,43 @@ def test_resume_from_a_zip_and_its_replay_buffers_continues_exactly(tmp_path) ->
     th.testing.assert_close(flat_params(resumed), flat_params(straight), rtol=0, atol=0)
 
 
+def test_a_zip_without_its_buffers_continues_after_refilling_them(tmp_path) -> None:
+    model = make(seed=1)
+    model.learn(900)
+    model.save(tmp_path / "model.zip")
+    resumed = PEARL.load(tmp_path / "model.zip", env=Navigation2DVecEnv(2))
+    assert (resumed.replay_buffer.sizes == 0).all()
+    at_load = resumed.num_timesteps
+    resumed.learn(500, reset_num_timesteps=False)  # the refill (about 400 steps), then one iteration
+    refill = 4 * 100  # n_initial_steps=50 on each of 4 tasks: one 100-step episode each
+    assert resumed.num_timesteps - at_load >= refill and (resumed.replay_buffer.sizes > 0).all()
+    assert resumed._iterations == model._iterations + 1
+
+
+def test_callbacks_see_every_step_checkpoint_between_iterations_and_can_stop(tmp_path) -> None:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from sb3_maml import MetaCheckpointCallback
+
+    class StopAt(BaseCallback):
+        def __init__(self, limit: int) -> None:
+            super().__init__()
+            self.limit, self.calls = limit, 0
+
+        def _on_step(self) -> bool:
+            self.calls += 1
+            return self.num_timesteps < self.limit
+
+    model = make(tensorboard_log=str(tmp_path / "tb"))
+    checkpoints = MetaCheckpointCallback(save_freq=200, save_path=str(tmp_path / "ckpt"))
+    stop = StopAt(1000)
+    model.learn(5000, callback=[checkpoints, stop])
+    assert 1000 <= model.num_timesteps < 1100 and stop.calls > 0
+    saved = sorted(int(p.stem.split("_")[2]) for p in (tmp_path / "ckpt").glob("rl_model_*_steps.zip"))
+    assert saved and all(n % 400 == 0 for n in saved)  # iteration boundaries: 400 initial + 400 per iteration
+    assert list((tmp_path / "tb").rglob("events.out.tfevents.*"))
+
+
 def test_save_load_and_load_untrusted_act_alike(tmp_path) -> None:
     model = make()
     model.learn(300)

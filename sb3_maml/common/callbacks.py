@@ -76,8 +76,14 @@ class StopAfterMetaIterations(BaseCallback):
         return self.meta_iterations_started <= self.max_meta_iterations
 
 
+def _iterates(model: Any) -> bool:
+    """Whether ``model`` trains in iterations that a checkpoint must not split (MAML, ProMP, PEARL): those
+    call ``on_rollout_start`` once per iteration."""
+    return isinstance(model, MetaAlgorithm) or bool(getattr(model, "trains_in_iterations", False))
+
+
 class MetaCheckpointCallback(CheckpointCallback):
-    """SB3's ``CheckpointCallback`` that saves MAML and ProMP only between meta-iterations.
+    """SB3's ``CheckpointCallback`` that saves MAML, ProMP and PEARL only between (meta-)iterations.
 
     A checkpoint written during a meta-iteration's sampling counts that iteration's transitions without its
     step, so a run continued from it would not equal the straight run. Here a save is due each time the
@@ -98,14 +104,14 @@ class MetaCheckpointCallback(CheckpointCallback):
         return self.save_freq * self.model.n_envs
 
     def _on_training_start(self) -> None:
-        if isinstance(self.model, MetaAlgorithm):  # a continued run: the multiples it has passed are done
+        if _iterates(self.model):  # a continued run: the multiples it has passed are done
             self._saved_through = self.model.num_timesteps // self._every()
 
     def _on_step(self) -> bool:
-        return True if isinstance(self.model, MetaAlgorithm) else super()._on_step()
+        return True if _iterates(self.model) else super()._on_step()
 
     def _on_rollout_start(self) -> None:
-        if not isinstance(self.model, MetaAlgorithm):
+        if not _iterates(self.model):
             return
         # The callback's count was last set at an on_step, before a data-parallel phase adds the other ranks'.
         self.num_timesteps = self.model.num_timesteps

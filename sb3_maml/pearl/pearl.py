@@ -39,7 +39,7 @@ PEARL_RULES: dict[str, Rule] = {
     "meta_batch_size": count(1),
     "batch_size": count(1),
     "embedding_batch_size": count(1),
-    "n_initial_steps": count(0),
+    "n_initial_steps": count(1),
     "n_tasks_sample": count(1),
     "n_steps_prior": count(0),
     "n_steps_posterior": count(0),
@@ -89,8 +89,9 @@ class PEARL(CheckpointMixin, SAC):
     :param n_train_tasks: training tasks drawn once from the train split (PEARL: 100-130)
     :param meta_batch_size: tasks per gradient step (PEARL: 16)
     :param embedding_batch_size: context transitions per task in a gradient step (PEARL: 64)
-    :param n_initial_steps: steps collected on every training task with z from the prior before the first
-        iteration (PEARL: 2000)
+    :param n_initial_steps: steps collected with z from the prior on every training task whose buffers are
+        empty: all of them before the first iteration, and again in a run continued from a zip without its
+        replay buffers (PEARL: 2000)
     :param n_tasks_sample: tasks collected on per iteration (PEARL: 5)
     :param n_steps_prior: steps per such task with z from the prior, into both buffers (PEARL: 400)
     :param n_steps_posterior: steps with z from the posterior, into both buffers (PEARL: 0)
@@ -110,6 +111,8 @@ class PEARL(CheckpointMixin, SAC):
     policy_aliases: ClassVar[dict[str, type[PEARLPolicy]]] = {"MlpPolicy": PEARLPolicy}  # type: ignore[assignment]
     # SAC's train_freq (a pickled TrainFreq) is not read by PEARL's loop.
     UNTRUSTED_DEFAULTS: ClassVar[dict[str, Any]] = {"train_freq": 1}
+    # MetaCheckpointCallback saves between iterations (at on_rollout_start), never within one.
+    trains_in_iterations: ClassVar[bool] = True
     policy: PEARLPolicy
     replay_buffer: TaskReplayBuffers | None  # type: ignore[assignment]
 
@@ -197,7 +200,6 @@ class PEARL(CheckpointMixin, SAC):
         self.use_next_obs_in_context = bool(use_next_obs_in_context)
         self.train_tasks: list[Any] | None = None
         self.context_buffer: TaskReplayBuffers | None = None
-        self._initial_collected = False
         self._iterations = 0
         self._rng_state: dict[str, Any] | None = None
         self._seed_reset_pending = None
@@ -213,10 +215,10 @@ class PEARL(CheckpointMixin, SAC):
 
     def _setup_model(self) -> None:
         check_hyperparameters({name: getattr(self, name) for name in PEARL_RULES}, PEARL_RULES)
-        if self.n_initial_steps + self.n_steps_prior + self.n_steps_posterior == 0:
+        if self.n_steps_prior + self.n_steps_posterior == 0:
             raise ValueError(
-                "the encoder's buffers get no data: n_initial_steps, n_steps_prior and n_steps_posterior "
-                "are all 0"
+                "an iteration would leave its tasks' encoder buffers empty: n_steps_prior and "
+                "n_steps_posterior are both 0"
             )
         clash = [name for name in OWN_POLICY_ARGS if name in self.policy_kwargs]
         if clash:
@@ -498,17 +500,20 @@ class PEARL(CheckpointMixin, SAC):
         self._episode_successes: list[float] = []
         if self.train_tasks is None:
             self.train_tasks = self._draw_train_tasks()
-        if not self._initial_collected:
-            everyone = np.arange(self.n_train_tasks)
-            if not self._collect(
-                everyone, self.n_initial_steps, posterior=False, to_context=True, callback=callback
-            ):
-                callback.on_training_end()
-                return self
-            self._initial_collected = True
+        assert self.replay_buffer is not None and self.context_buffer is not None
+        # The initial steps on every task whose buffers are empty: all at the start, and all again in a
+        # run continued from a zip without its buffers (replay buffers stay out of git).
+        empty = np.flatnonzero((self.replay_buffer.sizes == 0) | (self.context_buffer.sizes == 0))
+        if len(empty) and not self._collect(
+            empty, self.n_initial_steps, posterior=False, to_context=True, callback=callback
+        ):
+            callback.on_training_end()
+            return self
         while self.num_timesteps < total_timesteps:
+            callback.on_rollout_start()
             if not self._collect_iteration(callback):
                 break
+            callback.on_rollout_end()
             self.train(self.gradient_steps, self.batch_size)
             self._iterations += 1
             self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
