@@ -14,6 +14,7 @@ Usage: ``OMP_NUM_THREADS=1 python benchmarks/pearl_step.py [--env CarmlNavHidden
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import subprocess
 import time
@@ -88,7 +89,9 @@ def main() -> None:
         sac.collect_rollouts(sac.env, callback, frequency, sac.replay_buffer, learning_starts=0)  # type: ignore[arg-type]
         times["sac_collect"].append((sac.num_timesteps - before) / (time.perf_counter() - start))
     med = {name: float(np.median(values)) for name, values in times.items()}
-    print(f"CPU: {cpu_name()}; torch threads 1; {args.env}, nets {args.net_arch}, {args.n_envs} envs")
+    load = os.getloadavg()[0]  # other processes share the cores when this is above ~1
+    print(f"CPU: {cpu_name()}; torch threads 1; load average {load:.1f} at the end; {args.env}, nets "
+          f"{args.net_arch}, {args.n_envs} envs; median of {args.rounds} alternating rounds")  # fmt: skip
     print(f"gradient step, {args.meta_batch_size} tasks x {args.batch_size} rows = {rows} rows:")
     print(f"  PEARL {1000 * med['pearl_step']:.1f} ms, SAC {1000 * med['sac_step']:.1f} ms, "
           f"ratio {med['pearl_step'] / med['sac_step']:.2f}")  # fmt: skip

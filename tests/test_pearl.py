@@ -102,6 +102,30 @@ def test_collected_transitions_chain_and_end_in_the_final_observation() -> None:
         assert len(rows["rewards"]) == n and (np.abs(rows["actions"]) <= 1).all()
 
 
+def test_streamed_episodes_meet_each_tasks_quota_with_a_fresh_z_each() -> None:
+    model = make()
+    sampler = LatentSampler(model.env, model.policy)  # type: ignore[arg-type]
+    tasks = model.env.env_method("sample_tasks", 2, split="train", indices=[0])[0]
+    asked: list[tuple[int, int]] = []
+    seen: list[tuple[int, int]] = []
+
+    def next_z(i: int, episode: int) -> th.Tensor:
+        asked.append((i, episode))
+        return th.full((model.latent_dim,), float(i))
+
+    out = sampler.stream(tasks, 150, next_z, lambda i, rows: seen.append((i, len(rows["rewards"]))))
+    for i in range(2):
+        lengths = [n for j, n in seen if j == i]
+        assert sum(lengths) >= 150 and sum(lengths[:-1]) < 150  # whole episodes, the last crossing the quota
+        assert [e for j, e in asked if j == i] == list(
+            range(len(lengths))
+        )  # one z per episode, asked at its start
+        for rows in out.rows[i]:
+            np.testing.assert_array_equal(rows["next_observations"][:-1], rows["observations"][1:])
+            np.testing.assert_array_equal(rows["observations"][0], np.zeros(2, np.float32))  # a fresh episode
+    assert len(out.returns) == len(seen)
+
+
 def test_z_enters_the_actor_and_both_critics() -> None:
     model = make()
     obs = th.randn(4, 2)

@@ -73,7 +73,8 @@ class Episodes:
     # Where the time limit cut an episode (SB3's ``TimeLimit.truncated``) and the observation it was
     # cut at (``terminal_observation``): what a learned value baseline bootstraps from. None: unknown.
     truncated: np.ndarray | None = None  # [M, B] bool
-    final_obs: np.ndarray | None = None  # [M, B, obs_dim] float32 (zeros where not truncated)
+    final_obs: np.ndarray | None = None  # [M, B, obs_dim] float32 (zeros where not truncated, unless the
+    # sampler keeps every episode's last observation: ``keep_terminal_obs``)
     dropped: np.ndarray | None = None  # [M, B] bool, set by drop_nonfinite
     # Rows to pack each task's valid steps into, at least (``returns.process_episodes``): data-parallel
     # ranks agree on the meta-batch's largest count, so a task's batch has the shape one rank would give it.

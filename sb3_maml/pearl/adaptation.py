@@ -4,13 +4,14 @@ fresh context episodes (posterior sampling), and the adapted policy that acts on
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_maml.common.sampler import Episodes, TaskSampler
+from sb3_maml.common.sampler import Episodes, StepHook, TaskSampler
 from sb3_maml.pearl.buffers import TaskSamples
 from sb3_maml.pearl.policies import PEARLPolicy
 
@@ -69,6 +70,95 @@ class LatentSampler(TaskSampler):
 
         return act
 
+    def stream(
+        self,
+        tasks: Sequence[Any],
+        n_steps: int,
+        next_z: Callable[[int, int], th.Tensor],
+        on_episode: Callable[[int, dict[str, np.ndarray]], None] | None = None,
+        on_step: StepHook | None = None,
+    ) -> Streamed | None:
+        """Whole episodes on each task until it has ``n_steps`` transitions, slot i holding ``tasks[i]``
+        and starting its next episode as soon as one ends (the env's auto-reset), so no slot waits for the
+        others: SAC's way of stepping. Episode j of task i acts on ``next_z(i, j)`` (a [d] tensor, asked
+        when the episode starts); ``on_episode(i, rows)`` sees each episode's replay rows when it ends,
+        before the next z is asked. None if ``on_step`` stopped it."""
+        n_envs, n_tasks = self.env.num_envs, len(tasks)
+        if n_tasks > n_envs:
+            raise ValueError(f"stream needs one env slot per task: {n_tasks} tasks, {n_envs} slots")
+        for i, task in enumerate(tasks):
+            if task is not None:
+                self.env.env_method(self._set_task, task, indices=[i])
+        obs = np.asarray(self.env.reset(), dtype=np.float32).reshape(n_envs, -1)
+        out = Streamed(rows=[[] for _ in range(n_tasks)])
+        steps = np.zeros(n_envs, dtype=np.int64)
+        active = np.arange(n_envs) < n_tasks
+        active &= n_steps > 0
+        episode = np.zeros(n_envs, dtype=np.int64)
+        z = th.zeros(n_envs, self.policy.latent_dim)
+        for i in np.flatnonzero(active):
+            z[i] = next_z(int(i), 0)
+        act = self.actor(z, np.arange(n_envs))
+        trace: list[list[tuple[np.ndarray, np.ndarray, float]]] = [[] for _ in range(n_envs)]
+        actions = np.empty((n_envs, *self._low.shape), dtype=np.float32)
+        while active.any():
+            act(obs, actions)
+            clipped = np.clip(actions, self._low, self._high)
+            if self._step_subset:
+                new_obs, rewards, dones, infos = self._step_live(obs, clipped, active)
+            else:
+                new_obs, rewards, dones, infos = self.env.step(clipped)
+            new_obs = np.asarray(new_obs, dtype=np.float32).reshape(n_envs, -1)
+            live = np.flatnonzero(active)
+            for i in live.tolist():
+                trace[i].append((obs[i].copy(), actions[i].copy(), float(rewards[i])))
+            ended = False
+            for i in np.flatnonzero(dones & active).tolist():
+                rows = self._episode_rows(trace[i], infos[i])
+                trace[i] = []
+                out.rows[i].append(rows)
+                out.returns.append(float(rows["rewards"].sum()))
+                out.successes.append(float(infos[i]["is_success"]) if "is_success" in infos[i] else np.nan)
+                steps[i] += len(rows["rewards"])
+                if on_episode is not None:
+                    on_episode(i, rows)
+                episode[i] += 1
+                if steps[i] >= n_steps:
+                    active[i] = False
+                else:
+                    z[i] = next_z(i, int(episode[i]))
+                    ended = True
+            if on_step is not None and on_step(len(live), locals()) is False:
+                return None
+            too_long = [len(t) >= self.max_episode_steps for t in trace]
+            if any(too_long):
+                raise ValueError(
+                    f"the env never ended an episode within {self.max_episode_steps} steps; give it a time "
+                    "limit (gymnasium's TimeLimit / max_episode_steps) so that every episode ends"
+                )
+            if ended:
+                act = self.actor(z, np.arange(n_envs))
+            obs = new_obs
+        return out
+
+    def _episode_rows(
+        self, trace: list[tuple[np.ndarray, np.ndarray, float]], info: dict[str, Any]
+    ) -> dict[str, np.ndarray]:
+        """One ended episode's replay rows from its (obs, action, reward) steps and its final info."""
+        obs = np.stack([t[0] for t in trace])
+        final = np.reshape(info.get("terminal_observation", obs[-1]), -1).astype(np.float32)
+        truncated = bool(info.get("TimeLimit.truncated", False))
+        dones = np.zeros(len(trace), dtype=np.float32)
+        dones[-1] = 0.0 if truncated else 1.0
+        actions = np.stack([t[1] for t in trace])
+        return {
+            "observations": obs,
+            "actions": np.clip(2.0 * (actions - self._low) / (self._high - self._low) - 1.0, -1.0, 1.0),
+            "rewards": np.array([t[2] for t in trace], dtype=np.float32),
+            "next_observations": np.concatenate([obs[1:], final[None]], axis=0),
+            "dones": dones,
+        }
+
     def transitions(self, episodes: Episodes, m: int, b: int) -> dict[str, np.ndarray]:
         """Episode b of task m as replay rows: actions scaled to [-1, 1] (SAC's convention), s' of the last
         step its final observation, done where the episode terminated (not where a time limit cut it)."""
@@ -86,6 +176,16 @@ class LatentSampler(TaskSampler):
             "next_observations": next_obs,
             "dones": dones,
         }
+
+
+@dataclass
+class Streamed:
+    """What ``LatentSampler.stream`` collected: per task, its episodes' replay rows, returns and success
+    flags (NaN where the env's info has none), in the order they ended."""
+
+    rows: list[list[dict[str, np.ndarray]]]
+    returns: list[float] = field(default_factory=list)
+    successes: list[float] = field(default_factory=list)
 
 
 def _as_context(rows: dict[str, np.ndarray], use_next_obs: bool, device: th.device) -> th.Tensor:

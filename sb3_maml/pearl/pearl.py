@@ -324,37 +324,39 @@ class PEARL(CheckpointMixin, SAC):
     def _collect(
         self, task_ids: np.ndarray, n_steps: int, posterior: bool, to_context: bool, callback: BaseCallback
     ) -> bool:
-        """Collect whole episodes on each task until it has ``n_steps`` new steps (z from the prior for its
-        first episode, then, with ``posterior``, from the posterior of its encoder buffer), into the RL
-        buffer (and the encoder's). False if a callback stopped training."""
+        """Collect whole episodes on each task until it has ``n_steps`` new steps, each episode on a fresh z:
+        from the prior for its first episode and, with ``posterior``, from the posterior of its encoder
+        buffer for the next ones; each episode goes into the task's RL buffer (and encoder buffer) as it
+        ends. The tasks step together, one env slot each. False if a callback stopped training."""
         assert (
             self.train_tasks is not None
             and self.replay_buffer is not None
             and self.context_buffer is not None
         )
-        steps = np.zeros(len(task_ids), dtype=np.int64)
-        first = True
-        while n_steps > 0 and (steps < n_steps).any():
-            live = np.flatnonzero(steps < n_steps)
-            ids = task_ids[live]
-            if posterior and not first:
-                mu, var = self._posterior_of_buffers(ids)
-            else:
-                mu, var = th.zeros(len(ids), self.latent_dim), th.ones(len(ids), self.latent_dim)
-            z = mu + var.sqrt() * th.randn_like(mu)
-            episodes = self.sampler.sample(
-                [self.train_tasks[i] for i in ids], z, 1, on_step=self._step_hook(callback)
-            )
-            if episodes is None:
-                return False
-            for j, task in enumerate(ids.tolist()):
-                rows = self.sampler.transitions(episodes, j, 0)
-                self.replay_buffer.add(task, **rows)
+        rl, context = self.replay_buffer, self.context_buffer
+        slots = self.sampler.env.num_envs
+        for start in range(0, len(task_ids), slots):
+            chunk = task_ids[start : start + slots]
+
+            def next_z(i: int, episode: int, chunk: np.ndarray = chunk) -> th.Tensor:
+                if posterior and episode > 0:
+                    mu, var = (x[0] for x in self._posterior_of_buffers(chunk[i : i + 1]))
+                else:
+                    mu, var = th.zeros(self.latent_dim), th.ones(self.latent_dim)
+                return mu + var.sqrt() * th.randn(self.latent_dim)
+
+            def on_episode(i: int, rows: dict[str, np.ndarray], chunk: np.ndarray = chunk) -> None:
+                rl.add(int(chunk[i]), **rows)
                 if to_context:
-                    self.context_buffer.add(task, **rows)
-                steps[live[j]] += len(rows["rewards"])
-            self._record_episodes(episodes)
-            first = False
+                    context.add(int(chunk[i]), **rows)
+
+            streamed = self.sampler.stream(
+                [self.train_tasks[t] for t in chunk], n_steps, next_z, on_episode, self._step_hook(callback)
+            )
+            if streamed is None:
+                return False
+            self._episode_returns.extend(streamed.returns)
+            self._episode_successes.extend(streamed.successes)
         return True
 
     def _step_hook(self, callback: BaseCallback) -> Any:
@@ -364,10 +366,6 @@ class PEARL(CheckpointMixin, SAC):
             return bool(callback.on_step())
 
         return on_step
-
-    def _record_episodes(self, episodes: Episodes) -> None:
-        self._episode_returns.extend(episodes.returns.reshape(-1).tolist())
-        self._episode_successes.extend(episodes.success.reshape(-1).tolist())
 
     @th.no_grad()
     def _posterior_of_buffers(self, task_ids: np.ndarray) -> tuple[th.Tensor, th.Tensor]:
