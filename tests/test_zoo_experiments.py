@@ -217,6 +217,8 @@ BENCHMARK_RECIPES = {
     "maml_navigation2d_cavia": None,
     "maml_halfcheetah_vel": "mujoco",
     "maml_halfcheetah_dir": "mujoco",
+    "maml_halfcheetah_dir_anil": "mujoco",
+    "maml_halfcheetah_dir_cavia": "mujoco",
     "maml_ant_vel": "mujoco",
     "maml_ant_dir": "mujoco",
     "maml_ml1_reach": "metaworld",
@@ -338,7 +340,60 @@ def test_family_recipe_reproduces_through_make_and_trains_on_its_family(tmp_path
     assert {(r.algo, r.n_tasks) for r in rows} == {({"pretrained": "maml"}.get(algo, algo), 2)}
 
 
+# PEARL's recipes: (env id, the gym package, the extra its env needs), trained by the launcher at a tiny
+# budget with the recipe's other settings.
+PEARL_RECIPES = {
+    "pearl_hidden_goal": ("CarmlNavHiddenGoal-v0", "carml_envs", None),
+    "pearl_dynamics": ("CarmlNavDynamics-v0", "carml_envs", None),
+    "pearl_halfcheetah_vel": ("HalfCheetahVel-v0", "meta_rl_envs", "mujoco"),
+}
+PEARL_TINY = [
+    "-n", "700", "--hyperparams", "n_envs:2", "n_tasks_sample:2", "n_train_tasks:2", "n_initial_steps:20",
+    "n_steps_prior:20", "n_extra_rl_steps_posterior:20", "gradient_steps:2", "meta_batch_size:2",
+    "batch_size:8", "embedding_batch_size:4",
+]  # fmt: skip
+
+
+@pytest.mark.parametrize("exp", sorted(PEARL_RECIPES))
+def test_pearl_recipe_reproduces_through_make_and_trains(tmp_path, exp):
+    """``make reproduce EXP=pearl_...`` launches rl_zoo3's ``pearl`` on the recipe's env; the launcher trains
+    a tiny budget with the recipe's other settings, and the zip is scored after 0 and 1 context episodes."""
+    env_id, package, extra = PEARL_RECIPES[exp]
+    if extra is not None:
+        pytest.importorskip(extra, reason=f"the {extra} extra is not installed")
+    with (ROOT / "zoo_hparams" / f"{exp}.yml").open() as f:
+        settings = yaml.safe_load(f)[env_id]
+    dry = subprocess.run(
+        ["make", "-n", "reproduce", f"EXP={exp}"], cwd=ROOT, capture_output=True, text=True, check=True
+    ).stdout
+    assert f"--algo pearl --env {env_id} --gym-packages {package}" in dry
+    command = [
+        sys.executable, "-m", "carml_tools.zoo", "train", "--algo", "pearl", "--env", env_id,
+        "--gym-packages", package, "--conf-file", str(ROOT / "zoo_hparams" / f"{exp}.yml"),
+        "-f", "logs", "--seed", "0", "--eval-freq", "-1", "--num-threads", "1", *PEARL_TINY,
+    ]  # fmt: skip
+    out = subprocess.run(command, cwd=tmp_path, env=ENV, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    zip_path = tmp_path / "logs" / "pearl" / f"{env_id}_1" / f"{env_id}.zip"
+    from sb3_maml import PEARL
+
+    model = PEARL.load(zip_path, device="cpu")
+    assert (model.latent_dim, model.kl_lambda, model.reward_scale) == (
+        settings["latent_dim"], settings["kl_lambda"], settings["reward_scale"],
+    )  # fmt: skip
+    assert model.num_timesteps >= 700 and model._iterations >= 1
+    if package == "carml_envs":
+        rows = main_evaluate(
+            [str(zip_path), "--n-tasks", "2", "--num-steps", "0", "1", "--adaptation-draws", "1",
+             "--out", str(tmp_path / "eval")]
+        )  # fmt: skip
+        assert [(r.algo, r.adaptation_steps, r.n_tasks) for r in rows] == [
+            ("pearl", "0", 2),
+            ("pearl", "1", 2),
+        ]
+
+
 def test_every_recipe_is_trained_by_one_of_these_tests():
     """A recipe added to zoo_hparams/ without a tiny-budget training test here would ship untested."""
-    tested = {*EXPERIMENTS, *RECIPES, *BENCHMARK_RECIPES, *FAMILY_RECIPES}
+    tested = {*EXPERIMENTS, *RECIPES, *BENCHMARK_RECIPES, *FAMILY_RECIPES, *PEARL_RECIPES}
     assert tested == {p.stem for p in (ROOT / "zoo_hparams").glob("*.yml")}

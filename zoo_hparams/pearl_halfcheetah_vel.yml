@@ -1,0 +1,36 @@
+# PEARL (Rakelly et al. 2019) on HalfCheetahVel-v0 (meta_rl_envs, 200-step episodes): the paper's algorithm
+# and defaults (a 5-number z, KL weight 0.1, reward scale 5, 100 training tasks, 5 collected per iteration
+# with 400 steps from the prior and 400 from the posterior, 2000 initial steps per task, 64 context
+# transitions per task, batches of 256 rows, SAC's step sizes 3e-4, gamma 0.99, tau 0.005), scaled to one
+# sitting on 2 cores:
+#   - networks of 2 x 256 (the paper: 3 x 300) and an encoder of 2 x 200 (3 x 200);
+#   - 8 tasks per gradient step (16) and 1000 gradient steps per iteration (2000), so about 100 iterations
+#     (1e5 gradient steps) fit 6e5 transitions, 1/260 of MAML's 1.6e8 (maml_halfcheetah_vel.yml);
+#   - 20,000 transitions kept per task (1e6): about 6,000 arrive per task in the whole run.
+# make reproduce EXP=pearl_halfcheetah_vel
+HalfCheetahVel-v0:
+  n_timesteps: !!float 6e5
+  policy: "MlpPolicy"
+  policy_kwargs: "dict(net_arch=[256, 256], encoder_arch=[200, 200])"
+  # One env per task collected in an iteration (n_tasks_sample), in SB3's DummyVecEnv.
+  n_envs: 5
+  learning_rate: !!float 3e-4
+  buffer_size: 20000
+  batch_size: 256
+  tau: 0.005
+  gamma: 0.99
+  gradient_steps: 1000
+  latent_dim: 5
+  n_train_tasks: 100
+  meta_batch_size: 8
+  embedding_batch_size: 64
+  n_initial_steps: 2000
+  n_tasks_sample: 5
+  n_steps_prior: 400
+  n_steps_posterior: 0
+  n_extra_rl_steps_posterior: 400
+  kl_lambda: 0.1
+  reward_scale: 5.0
+# What make reads of this recipe (rl_zoo3 reads only the env's key): where make ship puts the run.
+recipe:
+  ship: pearl/HalfCheetahVel-v0_1
