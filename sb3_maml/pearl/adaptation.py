@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -14,9 +14,6 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_maml.common.sampler import Episodes, StepHook, TaskSampler
 from sb3_maml.pearl.buffers import TaskSamples
 from sb3_maml.pearl.policies import PEARLPolicy
-
-if TYPE_CHECKING:
-    from sb3_maml.pearl.pearl import PEARL
 
 
 def context_rows(batch: TaskSamples, use_next_obs: bool) -> th.Tensor:
@@ -195,7 +192,6 @@ def _as_context(rows: dict[str, np.ndarray], use_next_obs: bool, device: th.devi
 
 
 def posterior_path(
-    model: PEARL,
     sampler: LatentSampler,
     tasks: Sequence[Any],
     max_episodes: int,
@@ -206,7 +202,7 @@ def posterior_path(
     task act on one z ~ q(z | the task's first k context episodes) (the prior N(0, I) for k = 0); the
     first of them is the task's context episode k + 1. Without ``sample_last`` the last stage samples
     nothing (its episodes are None)."""
-    policy = model.policy
+    policy = sampler.policy
     d, n_tasks = policy.latent_dim, len(tasks)
     mu, var = th.zeros(n_tasks, d), th.ones(n_tasks, d)
     context: list[list[th.Tensor]] = [[] for _ in range(n_tasks)]

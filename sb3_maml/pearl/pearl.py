@@ -550,7 +550,7 @@ class PEARL(CheckpointMixin, SAC):
             raise ValueError(f"n_episodes must be >= 0, got {n_episodes}")
         env, tasks = self._adaptation_env(task_or_env)
         sampler = LatentSampler(env, self.policy) if env is not self.env else self.sampler
-        *_, (_, mu, var, _) = posterior_path(self, sampler, tasks, n_episodes, n_scored=1, sample_last=False)
+        *_, (_, mu, var, _) = posterior_path(sampler, tasks, n_episodes, n_scored=1, sample_last=False)
         return PosteriorPolicy(self.policy, mu[0], var[0])
 
     def _adaptation_env(self, task_or_env: Any) -> tuple[VecEnv, list[Any]]:
@@ -579,4 +579,4 @@ class PEARL(CheckpointMixin, SAC):
         if self.env is None and env is None:
             raise ValueError("evaluating needs an env: pass env= or load the model with one")
         sampler = self.sampler if env is None else LatentSampler(self._checked_env(env), self.policy)
-        return posterior_path(self, sampler, tasks, max_episodes, n_episodes)
+        return posterior_path(sampler, tasks, max_episodes, n_episodes)
