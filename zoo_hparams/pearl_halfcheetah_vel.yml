@@ -1,11 +1,11 @@
 # PEARL (Rakelly et al. 2019) on HalfCheetahVel-v0 (meta_rl_envs, 200-step episodes): the paper's algorithm
 # and defaults (a 5-number z, KL weight 0.1, reward scale 5, 100 training tasks, 5 collected per iteration
 # with 400 steps from the prior and 400 from the posterior, 2000 initial steps per task, 64 context
-# transitions per task, batches of 256 rows, SAC's step sizes 3e-4, gamma 0.99, tau 0.005), scaled to one
+# transitions per task, SAC's step sizes 3e-4, gamma 0.99, tau 0.005), scaled to one
 # sitting on 2 cores:
 #   - networks of 2 x 256 (the paper: 3 x 300) and an encoder of 2 x 200 (3 x 200);
-#   - 8 tasks per gradient step (16) and 1000 gradient steps per iteration (2000), so about 100 iterations
-#     (1e5 gradient steps) fit 6e5 transitions, 1/260 of MAML's 1.6e8 (maml_halfcheetah_vel.yml);
+#   - 8 tasks of 128 rows per gradient step (16 of 256) and 1000 gradient steps per iteration (2000), so
+#     about 100 iterations (1e5 gradient steps, each a quarter of the paper's rows) fit 6e5 transitions, 1/260 of MAML's 1.6e8 (maml_halfcheetah_vel.yml);
 #   - 20,000 transitions kept per task (1e6): about 6,000 arrive per task in the whole run.
 # make reproduce EXP=pearl_halfcheetah_vel
 HalfCheetahVel-v0:
@@ -16,7 +16,7 @@ HalfCheetahVel-v0:
   n_envs: 5
   learning_rate: !!float 3e-4
   buffer_size: 20000
-  batch_size: 256
+  batch_size: 128
   tau: 0.005
   gamma: 0.99
   gradient_steps: 1000

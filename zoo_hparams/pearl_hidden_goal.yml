@@ -4,8 +4,8 @@
 # rows, SAC's step sizes 3e-4, gamma 0.99, tau 0.005), scaled to one sitting on 2 cores:
 #   - networks of 2 x 128 (the paper: 3 x 300) and an encoder of 2 x 128 (3 x 200): a gradient step costs
 #     about a third, and the zip stays small;
-#   - 8 tasks per gradient step (16) and 1000 gradient steps per iteration (2000), so about 100 iterations
-#     (1e5 gradient steps) fit 6e5 transitions;
+#   - 8 tasks of 128 rows per gradient step (16 of 256) and 1000 gradient steps per iteration (2000), so
+#     about 100 iterations (1e5 gradient steps, each a quarter of the paper's rows) fit 6e5 transitions;
 #   - 20,000 transitions kept per task (1e6): about 6,000 arrive per task in the whole run.
 # The family's env kwargs are those of its other rows (ppo_hidden_goal.yml, maml_hidden_goal.yml).
 # make reproduce EXP=pearl_hidden_goal
@@ -17,7 +17,7 @@ CarmlNavHiddenGoal-v0:
   n_envs: 5
   learning_rate: !!float 3e-4
   buffer_size: 20000
-  batch_size: 256
+  batch_size: 128
   tau: 0.005
   gamma: 0.99
   gradient_steps: 1000
