@@ -5,7 +5,8 @@
 # sitting on 2 cores:
 #   - networks of 2 x 256 (the paper: 3 x 300) and an encoder of 2 x 200 (3 x 200);
 #   - 8 tasks of 128 rows per gradient step (16 of 256) and 1000 gradient steps per iteration (2000), so
-#     about 100 iterations (1e5 gradient steps, each a quarter of the paper's rows) fit 6e5 transitions, 1/260 of MAML's 1.6e8 (maml_halfcheetah_vel.yml);
+#     about 100 iterations (1e5 gradient steps, each a quarter of the paper's rows) fit 6e5 transitions,
+#     1/260 of MAML's 1.6e8 (maml_halfcheetah_vel.yml);
 #   - 20,000 transitions kept per task (1e6): about 6,000 arrive per task in the whole run.
 # make reproduce EXP=pearl_halfcheetah_vel
 HalfCheetahVel-v0:
