@@ -23,7 +23,7 @@ install: $(STAMP)
 # The whole suite (CI runs it); test-fast leaves out what is marked slow (subprocesses, torchrun, rl_zoo3
 # runs, stored-data reruns): the loop to run while working, under 2 minutes on 2 cores.
 test: $(STAMP)
-	$(PY) -m pytest tests
+	$(PY) -m pytest tests --durations=15
 
 test-fast: $(STAMP)
 	$(PY) -m pytest tests -m "not slow"
