@@ -58,6 +58,11 @@ N_TASKS = 3  # the first layouts of the documented 100 (sample_tasks draws them 
 # docs, TD3 on a batch of 3 layouts instead of 100 moved layout 0's return by 0.17 % (264.29 for 264.73;
 # every other layout and agent by < 1e-7 relative), with the same outcome. 1 % bounds that.
 RETURN_RTOL = 1e-2
+# A return near 0 (a timeout that neither gains nor loses much) moves by as much in absolute terms, which is
+# many per cent of it: ANIL on the hidden goal (promp/CarmlNavHiddenGoal-v0_3), layout 0's 11.84, read 11.63
+# on MKL_CBWR=COMPATIBLE with the same outcome (5 of its 100 returns moved by > 1 %, no outcome changed:
+# investigations/rounding_stability.py). Half a reward unit bounds that.
+RETURN_ATOL = 0.5
 # Agents whose deterministic closed loop is chaotic in the float rounding, so that even their unadapted row
 # is one draw over rounding paths, compared like an adapted row (intervals) and not layout by layout.
 # Measured on the 100 documented layouts between MKL's default path and MKL_CBWR=COMPATIBLE (AMD EPYC):
@@ -119,7 +124,9 @@ def test_a_shipped_agents_documented_rows_regenerate(model, table, tmp_path, mon
             for record, saved in zip(row.per_task, stored, strict=True):
                 assert record.task == int(saved["task"])
                 assert record.counts == {o: int(saved[o]) for o in record.counts}, (model, record.task)
-                assert record.mean_return == pytest.approx(float(saved["mean_return"]), rel=RETURN_RTOL)
+                assert record.mean_return == pytest.approx(
+                    float(saved["mean_return"]), rel=RETURN_RTOL, abs=RETURN_ATOL
+                )
         else:  # adapted on sampled episodes, or chaotic: the layouts' rate consistent with the documented one
             stored = [t for t in per_task if t["adaptation_steps"] == row.adaptation_steps][:N_TASKS]
             assert [r.task for r in row.per_task] == [int(t["task"]) for t in stored]
