@@ -9,6 +9,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -35,8 +36,36 @@ class MetaLearner(Protocol):
     def using_torch_threads(self) -> contextlib.AbstractContextManager[None]: ...
 
 
-class AdaptedPolicy:
-    """The meta-policy's network under adapted parameters, with SB3's ``predict`` signature.
+class FixedPolicy:
+    """SB3's ``predict`` for a policy fixed by adaptation (no memory): one observation or a batch in, actions
+    in the action space out, ``state`` returned unchanged. A subclass says how a batch acts (``_act``)."""
+
+    observation_space: spaces.Space
+    action_space: spaces.Box
+    device: th.device
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """Actions for one observation or a batch; ``state`` is returned unchanged."""
+        obs = np.asarray(observation, dtype=np.float32)
+        single = obs.shape == self.observation_space.shape
+        obs_t = th.as_tensor(obs.reshape(1 if single else len(obs), -1), device=self.device)
+        with th.no_grad():
+            actions = self._act(obs_t, deterministic)
+        return (actions[0] if single else actions), state
+
+    def _act(self, obs: th.Tensor, deterministic: bool) -> np.ndarray:
+        raise NotImplementedError
+
+
+class AdaptedPolicy(FixedPolicy):
+    """The meta-policy's network under adapted parameters, with SB3's ``predict`` signature; actions are
+    clipped to the action space.
 
     :param policy: the meta-policy (only its architecture is used: later training does not change this)
     :param params: the adapted flat actor parameters [P]
@@ -46,25 +75,13 @@ class AdaptedPolicy:
         self.policy = policy
         self.params = params.detach().clone()
         self.observation_space = policy.observation_space
-        self.action_space = policy.action_space
+        self.action_space = policy.action_space  # type: ignore[assignment]
+        self.device = policy.device
 
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: tuple[np.ndarray, ...] | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """Actions for one observation or a batch, clipped to the action space; ``state`` is returned
-        unchanged (the policy has no memory)."""
-        obs = np.asarray(observation, dtype=np.float32)
-        single = obs.shape == self.observation_space.shape
-        obs_t = th.as_tensor(obs.reshape(1 if single else len(obs), -1), device=self.policy.device)
-        with th.no_grad():
-            mean, log_std = self.policy.mean_log_std(self.params, obs_t.to(self.params.dtype))
-            actions = mean if deterministic else mean + th.exp(log_std) * th.randn_like(mean)
-        clipped = np.clip(actions.cpu().numpy(), self.action_space.low, self.action_space.high)
-        return (clipped[0] if single else clipped), state
+    def _act(self, obs: th.Tensor, deterministic: bool) -> np.ndarray:
+        mean, log_std = self.policy.mean_log_std(self.params, obs.to(self.params.dtype))
+        actions = mean if deterministic else mean + th.exp(log_std) * th.randn_like(mean)
+        return np.clip(actions.cpu().numpy(), self.action_space.low, self.action_space.high)
 
 
 def adaptation_path(

@@ -11,6 +11,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_maml.common.adaptation import FixedPolicy
 from sb3_maml.common.sampler import Episodes, StepHook, TaskSampler
 from sb3_maml.pearl.buffers import TaskSamples
 from sb3_maml.pearl.policies import PEARLPolicy
@@ -93,19 +94,21 @@ class LatentSampler(TaskSampler):
         active &= n_steps > 0
         episode = np.zeros(n_envs, dtype=np.int64)
         z = th.zeros(n_envs, self.policy.latent_dim)
-        for i in np.flatnonzero(active):
-            z[i] = next_z(int(i), 0)
+        for i in np.flatnonzero(active).tolist():
+            z[i] = next_z(i, 0)
         act = self.actor(z, np.arange(n_envs))
         trace: list[list[tuple[np.ndarray, np.ndarray, float]]] = [[] for _ in range(n_envs)]
         actions = np.empty((n_envs, *self._low.shape), dtype=np.float32)
         while active.any():
             act(obs, actions)
             clipped = np.clip(actions, self._low, self._high)
+            infos: dict[int, dict[str, Any]] | list[dict[str, Any]]  # by slot: those that ended, or all
+            stepped: Any  # the VecEnv's array observations
             if self._step_subset:
-                new_obs, rewards, dones, infos = self._step_live(obs, clipped, active)
+                stepped, rewards, dones, infos = self._step_live(obs, clipped, active)
             else:
-                new_obs, rewards, dones, infos = self.env.step(clipped)
-            new_obs = np.asarray(new_obs, dtype=np.float32).reshape(n_envs, -1)
+                stepped, rewards, dones, infos = self.env.step(clipped)
+            new_obs = np.asarray(stepped, dtype=np.float32).reshape(n_envs, -1)
             live = np.flatnonzero(active)
             for i in live.tolist():
                 trace[i].append((obs[i].copy(), actions[i].copy(), float(rewards[i])))
@@ -224,7 +227,7 @@ def posterior_path(
                 mu[m], var[m] = mu_m.cpu(), var_m.cpu()
 
 
-class PosteriorPolicy:
+class PosteriorPolicy(FixedPolicy):
     """PEARL's actor on an inferred posterior q(z | c) = N(μ, σ²), with SB3's ``predict``: the posterior's
     mean and the actor's mean action with ``deterministic=True``; otherwise sampled actions on one z
     drawn when the policy is made (``resample_z`` draws another: z is fixed within an episode).
@@ -238,26 +241,15 @@ class PosteriorPolicy:
         self.policy = policy
         self.mu, self.var = mu.detach().clone(), var.detach().clone()
         self.observation_space = policy.observation_space
-        self.action_space = policy.action_space
+        self.action_space = policy.action_space  # type: ignore[assignment]
+        self.device = policy.device
         self.resample_z()
 
     def resample_z(self) -> None:
         """Draw the z that sampled actions act on, from the posterior (torch's global generator)."""
         self.z = self.mu + self.var.sqrt() * th.randn_like(self.mu)
 
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: tuple[np.ndarray, ...] | None = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = False,
-    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
-        """Actions for one observation or a batch, in the action space; ``state`` is returned unchanged."""
-        obs = np.asarray(observation, dtype=np.float32)
-        single = obs.shape == self.observation_space.shape
-        obs_t = th.as_tensor(obs.reshape(1 if single else len(obs), -1), device=self.policy.device)
-        z = (self.mu if deterministic else self.z).to(self.policy.device)
-        with th.no_grad():
-            scaled = self.policy.actor(PEARLPolicy.condition(obs_t, z), deterministic).cpu().numpy()
-        actions = self.policy.unscale_action(scaled)
-        return (actions[0] if single else actions), state
+    def _act(self, obs: th.Tensor, deterministic: bool) -> np.ndarray:
+        z = (self.mu if deterministic else self.z).to(self.device)
+        scaled = self.policy.actor(PEARLPolicy.condition(obs, z), deterministic).cpu().numpy()
+        return self.policy.unscale_action(scaled)
