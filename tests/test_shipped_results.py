@@ -27,7 +27,11 @@ DATA = ROOT / "tests" / "data"
 # same command on the same held-out tasks.
 TABLES = {
     "CarmlNav-v0": ("evaluation",),
-    "CarmlNavHiddenGoal-v0": ("evaluation_hidden_goal", "evaluation_hidden_goal_adapted"),
+    "CarmlNavHiddenGoal-v0": (
+        "evaluation_hidden_goal",
+        "evaluation_hidden_goal_adapted",
+        "evaluation_hidden_goal_pearl",
+    ),
     "CarmlNavDynamics-v0": ("evaluation_dynamics", "evaluation_dynamics_adapted"),
 }
 

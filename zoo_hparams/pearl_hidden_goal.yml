@@ -5,8 +5,11 @@
 #   - networks of 2 x 128 (the paper: 3 x 300) and an encoder of 2 x 128 (3 x 200): a gradient step costs
 #     about a third, and the zip stays small;
 #   - 8 tasks of 128 rows per gradient step (16 of 256) and 1000 gradient steps per iteration (2000), so
-#     about 100 iterations (1e5 gradient steps, each a quarter of the paper's rows) fit 6e5 transitions;
+#     that about 70 iterations (7e4 gradient steps, each a quarter of the paper's rows) fit 6e5 transitions
+#     (whole episodes overshoot each phase's 400 steps: about 5,700 transitions per iteration);
 #   - 20,000 transitions kept per task (1e6): about 6,000 arrive per task in the whole run.
+# The run that made trained_agents/pearl/CarmlNavHiddenGoal-v0_1: 68 iterations, 47 min on an AMD EPYC
+# beside other runs.
 # The family's env kwargs are those of its other rows (ppo_hidden_goal.yml, maml_hidden_goal.yml).
 # make reproduce EXP=pearl_hidden_goal
 CarmlNavHiddenGoal-v0:
