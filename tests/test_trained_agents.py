@@ -79,7 +79,12 @@ FAMILY_RUNS = sorted(
     (p.parents[1].name, p.stem, int(p.parent.name.rpartition("_")[2]))
     for p in AGENTS.glob("*/CarmlNav?*-v0_*/CarmlNav*-v0.zip")
 )
-ENJOY = {**SHIPPED, "ppo_lstm": ["-m", "rl_zoo3.enjoy"], "promp": ["-m", "carml_tools.zoo", "enjoy"]}
+ENJOY = {
+    **SHIPPED,
+    "ppo_lstm": ["-m", "rl_zoo3.enjoy"],
+    "promp": ["-m", "carml_tools.zoo", "enjoy"],
+    "pearl": ["-m", "carml_tools.zoo", "enjoy"],  # acts on the prior's mean z
+}
 
 
 def test_the_families_ship_their_agents():
