@@ -400,7 +400,7 @@ def latent_predictor(policy: Any, z: Any) -> Predictor:
             raise ValueError(f"latent_predictor acts on all {z.shape[0]} tasks at once, got {len(obs)}")
         obs_t = th.as_tensor(np.asarray(obs, dtype=np.float32))
         with th.no_grad():
-            scaled = policy.actor(th.cat([obs_t, z.to(obs_t.dtype)], dim=1), deterministic=True)
+            scaled = policy.actor(policy.condition(obs_t, z), deterministic=True)
         return policy.unscale_action(scaled.cpu().numpy())
 
     return predict

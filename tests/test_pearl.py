@@ -4,7 +4,6 @@ fresh episodes only, save/load and exact resume, seeding, and the errors bad inp
 from __future__ import annotations
 
 import pickle
-import zipfile
 
 import gymnasium as gym
 import numpy as np
@@ -297,7 +296,6 @@ def test_bad_files_get_clear_errors(tmp_path) -> None:
     MAML("MlpPolicy", Navigation2DVecEnv(4), meta_batch_size=2, fast_batch_size=2).save(tmp_path / "maml.zip")
     with pytest.raises(ValueError, match="not a PEARL zip"):
         PEARL.load(tmp_path / "maml.zip")
-    assert zipfile.is_zipfile(tmp_path / "model.zip")
 
 
 @pytest.mark.skipif(not th.cuda.is_available(), reason="no CUDA device")

@@ -27,42 +27,38 @@ def context_rows(batch: TaskSamples, use_next_obs: bool) -> th.Tensor:
 
 class LatentSampler(TaskSampler):
     """The task sampler with SAC's squashed Gaussian actor on (obs, z): ``params`` are the tasks' z
-    [n_tasks, d]; actions are sampled (``deterministic=False``) or the mean's tanh. It keeps every
-    episode's last observation, the s' of its last transition."""
+    [n_tasks, d]; actions are sampled, as in training's collection (deterministic scoring acts through
+    ``PosteriorPolicy`` or the evaluation CLI). It keeps every episode's last observation, the s' of its last
+    transition."""
 
     policy: PEARLPolicy  # type: ignore[assignment]
 
-    def __init__(self, env: VecEnv, policy: PEARLPolicy, deterministic: bool = False) -> None:
+    def __init__(self, env: VecEnv, policy: PEARLPolicy) -> None:
         super().__init__(env, policy)  # type: ignore[arg-type]
         self.keep_terminal_obs = True
-        self.deterministic = deterministic
 
     def actor(
         self, params: th.Tensor, slot_task: np.ndarray, generators: Sequence[th.Generator] | None = None
     ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         policy = self.policy
+        if generators is not None:
+            raise ValueError(
+                "PEARL's sampler draws its noise from torch's global generator; pass no generators"
+            )
         if not th.isfinite(params).all():
             raise ValueError("the sampler was given a non-finite z (NaN/inf); nothing was stepped")
         z = params.detach().to(policy.device, th.float32)
         z = z[th.as_tensor(slot_task)] if z.dim() == 2 else z.expand(len(slot_task), -1)
         low = th.as_tensor(self._low, device=policy.device)
         span = th.as_tensor(self._high - self._low, device=policy.device)
-        deterministic = self.deterministic
 
         @th.no_grad()
         def act(obs: np.ndarray, out: np.ndarray) -> np.ndarray:
             obs_t = th.as_tensor(obs, dtype=th.float32, device=policy.device)
             mean, log_std, _ = policy.actor.get_action_dist_params(th.cat([obs_t, z], dim=1))
-            if not deterministic:
-                if generators is None:
-                    noise = th.randn_like(mean)
-                else:  # slot i's own generator (idle slots past the list: the global one)
-                    noise = th.stack([
-                        th.randn(mean.shape[1:], generator=generators[i]) if i < len(generators)
-                        else th.randn(mean.shape[1:]) for i in range(len(mean))
-                    ])  # fmt: skip
-                mean = mean + log_std.exp() * noise
-            scaled = th.tanh(mean)  # SAC's squashed action in [-1, 1]
+            # SAC's squashed Gaussian, its noise from torch's global generator (PEARL seeds that, and
+            # passes the sampler no per-episode generators)
+            scaled = th.tanh(mean + log_std.exp() * th.randn_like(mean))
             out[...] = (low + 0.5 * (scaled + 1.0) * span).reshape(out.shape).cpu().numpy()
             return out
 
@@ -130,8 +126,7 @@ class LatentSampler(TaskSampler):
                     ended = True
             if on_step is not None and on_step(len(live), locals()) is False:
                 return None
-            too_long = [len(t) >= self.max_episode_steps for t in trace]
-            if any(too_long):
+            if max(len(trace[i]) for i in live.tolist()) >= self.max_episode_steps:
                 raise ValueError(
                     f"the env never ended an episode within {self.max_episode_steps} steps; give it a time "
                     "limit (gymnasium's TimeLimit / max_episode_steps) so that every episode ends"

@@ -241,8 +241,6 @@ class PEARL(CheckpointMixin, SAC):
             self.policy_kwargs, self._rng_state = saved_kwargs, pending  # a loaded model keeps its generators
         if not isinstance(self.policy, PEARLPolicy):
             raise TypeError(f"PEARL needs a PEARLPolicy (or subclass), got {type(self.policy).__name__}")
-        if self._episode_seed is None:
-            self._episode_seed = self.seed
         self._sampler = None
 
     @classmethod

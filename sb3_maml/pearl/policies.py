@@ -18,8 +18,8 @@ from sb3_maml.pearl.encoder import ContextEncoder
 class PEARLPolicy(SACPolicy):
     """SAC's policy on the observation joined with z, plus ``encoder`` (with its own Adam).
 
-    ``task_z`` is the z that ``predict`` acts on: the prior's mean (0) until ``set_task_z``; an adapted
-    policy (``PEARL.adapt``) carries its own.
+    ``predict`` acts on ``task_z``, the prior's mean (0); an adapted policy (``PEARL.adapt``) carries the
+    inferred z.
 
     :param latent_dim: the size of z (PEARL's default: 5)
     :param encoder_arch: the encoder's hidden layers (PEARL's: [200, 200, 200])
@@ -83,16 +83,6 @@ class PEARLPolicy(SACPolicy):
             context_lr=self.context_lr,
         )
         return data
-
-    def set_task_z(self, z: th.Tensor | np.ndarray) -> None:
-        """The z that ``predict`` acts on: one [latent_dim] for every observation, or [n, latent_dim] per
-        observation of a batch of n."""
-        z_t = th.as_tensor(z, dtype=th.float32)
-        if z_t.shape[-1] != self.latent_dim or z_t.dim() > 2:
-            raise ValueError(
-                f"z must be [{self.latent_dim}] or [n, {self.latent_dim}], got {tuple(z_t.shape)}"
-            )
-        self.task_z = z_t.clone()
 
     @staticmethod
     def condition(obs: th.Tensor, z: th.Tensor) -> th.Tensor:
