@@ -21,12 +21,16 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 # The whole suite (CI runs it); test-fast leaves out what is marked slow (subprocesses, torchrun, rl_zoo3
-# runs, stored-data reruns): the loop to run while working, under 2 minutes on 2 cores.
+# runs, stored-data reruns): the loop to run while working, under 2 minutes on 2 cores. Both spread the
+# tests over TEST_WORKERS processes (pytest-xdist; 0 runs them in this one), one per core of CI's machine:
+# many tests wait on a subprocess or on one single-threaded core, so two workers finish sooner than one
+# (measured in docs/guide/reliability.md). More workers than cores only fight each other.
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest tests --durations=15
+	$(PY) -m pytest tests -n $(TEST_WORKERS) --durations=15
 
 test-fast: $(STAMP)
-	$(PY) -m pytest tests -m "not slow"
+	$(PY) -m pytest tests -n $(TEST_WORKERS) -m "not slow"
 
 # The fast tier on the lowest versions pyproject.toml declares (.ci/min_versions.py pins them), in its own
 # venv, with the same TORCH: the declared bounds are the tested ones (the slow tier runs on the current ones).

@@ -241,20 +241,6 @@ def test_callbacks_see_every_step_checkpoint_between_iterations_and_can_stop(tmp
     assert list((tmp_path / "tb").rglob("events.out.tfevents.*"))
 
 
-def test_save_load_and_load_untrusted_act_alike(tmp_path) -> None:
-    model = make()
-    model.learn(300)
-    model.save(tmp_path / "model.zip")
-    obs = np.random.default_rng(0).normal(size=(5, 2)).astype(np.float32)
-    expected = model.predict(obs, deterministic=True)[0]
-    for loaded in (
-        PEARL.load(tmp_path / "model.zip"),
-        PEARL.load_untrusted(tmp_path / "model.zip", Navigation2DVecEnv(1)),
-    ):
-        np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], expected)
-        th.testing.assert_close(flat_params(loaded), flat_params(model), rtol=0, atol=0)
-
-
 @pytest.mark.parametrize(
     ("env", "kwargs", "error", "match"),
     [

@@ -1,5 +1,8 @@
 """SB3 behaviour of every meta-algorithm in ``sb3_maml.META_ALGORITHMS``: save/load, exact resume, callbacks,
-seeding, learning twice, bad input and non-finite data, each test run once per algorithm.
+seeding, learning twice, bad input and non-finite data, each test run once per algorithm. What needs no
+inner loop (atomic saves, load errors, ``load_untrusted``, seeds through save/load, stopping callbacks, the
+progress bar and SB3's ``EvalCallback``, learning twice) runs on the off-policy algorithms of
+``OFF_POLICY_META_ALGORITHMS`` too (``every_algo``; their own behaviour is tested in their files).
 
 A new algorithm joins by its registry entry and a row of ``CASES`` (its tiny, fast constructor kwargs, the
 settings whose state a resumed run must carry, and that state); ``test_every_registered_algorithm_has_a_case``
@@ -22,13 +25,20 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
 
 from carml_tools.log_rows import capture_logs
 from meta_rl_envs.navigation import HORIZON, Navigation2DEnv, Navigation2DVecEnv
-from sb3_maml import META_ALGORITHMS, MetaAlgorithm, MetaCheckpointCallback, StopAfterMetaIterations
+from sb3_maml import (
+    META_ALGORITHMS,
+    OFF_POLICY_META_ALGORITHMS,
+    MetaAlgorithm,
+    MetaCheckpointCallback,
+    StopAfterMetaIterations,
+)
 
 TINY = dict(meta_batch_size=2, fast_batch_size=2, policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[])))
 STEPS_PER_ITERATION = 2 * 4 * HORIZON  # (inner + validation) x 4 envs x 100 steps
@@ -86,6 +96,39 @@ def algo(request) -> str:
     return request.param
 
 
+EVERY_ALGORITHM: dict[str, type[BaseAlgorithm]] = {**META_ALGORITHMS, **OFF_POLICY_META_ALGORITHMS}
+# The off-policy algorithms' tiny settings on Navigation2DVecEnv(2): the initial steps are one 100-step
+# episode on each of 4 training tasks (400 transitions), then each iteration collects whole episodes on 2
+# tasks (60 steps from the prior, 60 from the posterior: 400 transitions) and takes 3 gradient steps.
+OFF_POLICY_TINY: dict[str, dict[str, Any]] = {
+    "pearl": dict(
+        n_train_tasks=4, n_initial_steps=50, n_steps_prior=60, n_extra_rl_steps_posterior=60,
+        gradient_steps=3, batch_size=16, embedding_batch_size=8, meta_batch_size=3, n_tasks_sample=2,
+        buffer_size=2000, policy_kwargs=dict(net_arch=[16, 16], encoder_arch=[16]),
+    ),
+}  # fmt: skip
+# The transitions of a first learn that ends after one (meta-)iteration.
+ONE_ITERATION = {**{name: STEPS_PER_ITERATION for name in META_ALGORITHMS}, "pearl": 800}
+
+
+@pytest.fixture(params=list(EVERY_ALGORITHM))
+def every_algo(request) -> str:
+    return request.param
+
+
+def any_model(algo: str, seed: int = 0, env: Any = None, **kwargs) -> BaseAlgorithm:
+    """``tiny_model`` for a meta-algorithm, the tiny settings above for an off-policy one."""
+    if algo in META_ALGORITHMS:
+        return tiny_model(algo, seed=seed, env=env, **kwargs)
+    env = Navigation2DVecEnv(2) if env is None else env
+    return EVERY_ALGORITHM[algo]("MlpPolicy", env, seed=seed, **{**OFF_POLICY_TINY[algo], **kwargs})
+
+
+def all_params(model: BaseAlgorithm) -> th.Tensor:
+    """Every parameter of the policy (actor, critics or value net, encoder), flat."""
+    return th.cat([p.detach().flatten() for p in model.policy.parameters()])
+
+
 @pytest.fixture(autouse=True)
 def full_length_episodes(monkeypatch):
     """Point episodes that never reach their goal (a random walk does now and then), so the tests here
@@ -104,6 +147,7 @@ def params_of(model: MetaAlgorithm) -> th.Tensor:
 
 def test_every_registered_algorithm_has_a_case():
     assert set(CASES) == set(META_ALGORITHMS), "add a row to CASES for each algorithm in META_ALGORITHMS"
+    assert set(OFF_POLICY_TINY) == set(OFF_POLICY_META_ALGORITHMS) == set(ONE_ITERATION) - set(CASES)
 
 
 def fresh_process_env() -> dict[str, str]:
@@ -134,17 +178,18 @@ def test_save_load_predicts_identically_and_learning_continues(tmp_path, algo):
 
 PREDICT_SCRIPT = """
 import sys, numpy as np
-from sb3_maml import META_ALGORITHMS
-model = META_ALGORITHMS[sys.argv[4]].load(sys.argv[1])
+from sb3_maml import META_ALGORITHMS, OFF_POLICY_META_ALGORITHMS
+model = {**META_ALGORITHMS, **OFF_POLICY_META_ALGORITHMS}[sys.argv[4]].load(sys.argv[1])
 obs = np.load(sys.argv[2])
 np.save(sys.argv[3], model.predict(obs, deterministic=True)[0])
 """
 
 
 @pytest.mark.slow
-def test_a_loaded_model_predicts_identically_in_a_fresh_process(tmp_path, algo):
-    model = tiny_model(algo)
-    model.learn(STEPS_PER_ITERATION)
+def test_a_loaded_model_predicts_identically_in_a_fresh_process(tmp_path, every_algo):
+    algo = every_algo
+    model = any_model(algo)
+    model.learn(ONE_ITERATION[algo])
     obs = np.random.default_rng(0).normal(size=(16, 2)).astype(np.float32)
     expected = model.predict(obs, deterministic=True)[0]
     model.save(tmp_path / "model.zip")
@@ -157,26 +202,26 @@ def test_a_loaded_model_predicts_identically_in_a_fresh_process(tmp_path, algo):
     np.testing.assert_array_equal(np.load(tmp_path / "act.npy"), expected)
 
 
-def test_a_save_removes_what_killed_saves_of_the_same_file_left(tmp_path, algo):
+def test_a_save_removes_what_killed_saves_of_the_same_file_left(tmp_path, every_algo):
     stale = tmp_path / ".model.zip.abc123.tmp"
     other = tmp_path / ".other.zip.abc123.tmp"
     stale.write_bytes(b"partial")
     other.write_bytes(b"partial")
-    tiny_model(algo).save(tmp_path / "model.zip")
+    any_model(every_algo).save(tmp_path / "model.zip")
     assert not stale.exists() and other.exists() and (tmp_path / "model.zip").is_file()
 
 
-def test_a_save_keeps_the_temporary_of_another_live_save(tmp_path, algo):
+def test_a_save_keeps_the_temporary_of_another_live_save(tmp_path, every_algo):
     live = tmp_path / f".model.zip.{os.getppid()}.abc.tmp"  # the parent process: alive
     live.write_bytes(b"being written")
-    tiny_model(algo).save(tmp_path / "model.zip")
+    any_model(every_algo).save(tmp_path / "model.zip")
     assert live.exists()
 
 
-def test_learn_without_an_env_names_the_problem(tmp_path, algo):
-    tiny_model(algo).save(tmp_path / "m.zip")
+def test_learn_without_an_env_names_the_problem(tmp_path, every_algo):
+    any_model(every_algo).save(tmp_path / "m.zip")
     with pytest.raises(ValueError, match="no env"):
-        META_ALGORITHMS[algo].load(tmp_path / "m.zip").learn(n_meta_iterations=1)
+        EVERY_ALGORITHM[every_algo].load(tmp_path / "m.zip").learn(ONE_ITERATION[every_algo])
 
 
 # --- exact resume ----------------------------------------------------------------------------------------
@@ -249,14 +294,17 @@ def test_saving_a_loaded_model_before_it_trains_keeps_its_generators(tmp_path, a
     assert th.equal(params_of(copy), params_of(straight))
 
 
-def test_a_seed_given_to_load_starts_fresh_generators_and_the_zips_own_resumes(tmp_path, algo):
+def test_a_seed_given_to_load_starts_fresh_generators_and_the_zips_own_resumes(tmp_path, every_algo):
     """rl_zoo3's -i loads with --seed: another seed must give another run (the zip carries its generators)."""
-    tiny_model(algo, seed=3).save(tmp_path / "m.zip")
+    algo = every_algo
+    model = any_model(algo, seed=3)
+    model.save(tmp_path / "m.zip")
+    n_envs = model.get_env().num_envs
 
     def trained(**kwargs) -> th.Tensor:
-        model = META_ALGORITHMS[algo].load(tmp_path / "m.zip", env=Navigation2DVecEnv(4), **kwargs)
-        model.learn(STEPS_PER_ITERATION)
-        return params_of(model)
+        model = EVERY_ALGORITHM[algo].load(tmp_path / "m.zip", env=Navigation2DVecEnv(n_envs), **kwargs)
+        model.learn(ONE_ITERATION[algo])
+        return all_params(model)
 
     resumed = trained()
     assert th.equal(trained(seed=3), resumed)
@@ -264,18 +312,20 @@ def test_a_seed_given_to_load_starts_fresh_generators_and_the_zips_own_resumes(t
     assert not th.equal(trained(seed=5), resumed)
 
 
-def test_a_seed_set_after_construction_survives_save_and_load(tmp_path, algo):
+def test_a_seed_set_after_construction_survives_save_and_load(tmp_path, every_algo):
     """set_random_seed(2) on a model built with seed=1: its training draws follow 2, also after a load."""
-    model = tiny_model(algo, seed=1)
+    algo = every_algo
+    model = any_model(algo, seed=1)
     model.set_random_seed(2)
     model.save(tmp_path / "m.zip")
-    loaded = META_ALGORITHMS[algo].load(tmp_path / "m.zip", env=Navigation2DVecEnv(4))
-    model.learn(n_meta_iterations=1)
-    loaded.learn(n_meta_iterations=1)
-    np.testing.assert_array_equal(params_of(loaded).numpy(), params_of(model).numpy())
-    other = tiny_model(algo, seed=1)
-    other.learn(n_meta_iterations=1)
-    assert not np.array_equal(params_of(other), params_of(model))
+    n_envs = model.get_env().num_envs
+    loaded = EVERY_ALGORITHM[algo].load(tmp_path / "m.zip", env=Navigation2DVecEnv(n_envs))
+    model.learn(ONE_ITERATION[algo])
+    loaded.learn(ONE_ITERATION[algo])
+    np.testing.assert_array_equal(all_params(loaded).numpy(), all_params(model).numpy())
+    other = any_model(algo, seed=1)
+    other.learn(ONE_ITERATION[algo])
+    assert not np.array_equal(all_params(other), all_params(model))
 
 
 # --- callbacks -------------------------------------------------------------------------------------------
@@ -315,14 +365,16 @@ def test_callbacks_are_called_per_vector_step_and_per_meta_iteration(tmp_path, a
     assert len(list(tmp_path.glob(f"{algo}_*_steps.zip"))) == 400 // 150
 
 
-def test_a_callback_returning_false_stops_training(algo):
+def test_a_callback_returning_false_stops_training(every_algo):
     class Stop(BaseCallback):
         def _on_step(self) -> bool:
             return self.n_calls < 30
 
-    model = tiny_model(algo)
-    model.learn(10 * STEPS_PER_ITERATION, callback=Stop())
-    assert model.num_timesteps == 30 * 4
+    model = any_model(every_algo)
+    stop = Stop()
+    model.learn(10 * ONE_ITERATION[every_algo], callback=stop)
+    # Every env of the vector env steps 30 times (no episode ends that early), then nothing more.
+    assert stop.n_calls == 30 and model.num_timesteps == 30 * model.get_env().num_envs
 
 
 def test_stop_after_meta_iterations_ends_the_run_one_vector_step_into_the_next(algo):
@@ -347,10 +399,11 @@ def test_meta_checkpoints_are_saved_between_meta_iterations_and_resume_exactly(t
     assert th.equal(params_of(resumed), params_of(model))
 
 
-def test_progress_bar_and_stock_eval_callback_work(tmp_path, algo):
+def test_progress_bar_and_stock_eval_callback_work(tmp_path, every_algo):
     from stable_baselines3.common.callbacks import EvalCallback
 
-    model = tiny_model(algo, env=DummyVecEnv([Navigation2DEnv] * 4))
+    n_envs = 4 if every_algo in META_ALGORITHMS else 2
+    model = any_model(every_algo, env=DummyVecEnv([Navigation2DEnv] * n_envs))
     eval_cb = EvalCallback(
         DummyVecEnv([lambda: Monitor(Navigation2DEnv())]),
         n_eval_episodes=2,
@@ -358,11 +411,11 @@ def test_progress_bar_and_stock_eval_callback_work(tmp_path, algo):
         log_path=str(tmp_path),
         verbose=0,
     )
-    model.learn(STEPS_PER_ITERATION, callback=eval_cb, progress_bar=True)
-    assert model.num_timesteps == STEPS_PER_ITERATION
-    assert eval_cb.n_calls == STEPS_PER_ITERATION // 4
+    model.learn(ONE_ITERATION[every_algo], callback=eval_cb, progress_bar=True)
+    assert model.num_timesteps == ONE_ITERATION[every_algo]
+    assert eval_cb.n_calls == ONE_ITERATION[every_algo] // n_envs  # every env steps at every call
     results = np.load(tmp_path / "evaluations.npz")
-    assert results["results"].shape == (2, 2) and np.isfinite(results["results"]).all()
+    assert results["results"].shape == (eval_cb.n_calls // 100, 2) and np.isfinite(results["results"]).all()
     assert np.isfinite(eval_cb.best_mean_reward)
 
 
@@ -447,20 +500,23 @@ def test_subprocess_sampling_through_vec_env_cls_gives_the_same_run(algo):
 # --- learning budgets and learning twice -----------------------------------------------------------------
 
 
-def test_learning_twice_resets_the_count_unless_told_to_continue(algo):
-    model = tiny_model(algo)
+def test_learning_twice_resets_the_count_unless_told_to_continue(every_algo):
+    budget = ONE_ITERATION[every_algo]
+    model = any_model(every_algo)
     rows = capture_logs(model)
-    model.learn(STEPS_PER_ITERATION)
-    first = params_of(model)
-    model.learn(STEPS_PER_ITERATION)  # a new run from the trained parameters: the count starts again
-    assert model.num_timesteps == STEPS_PER_ITERATION and model.meta_iterations_this_run == 1
-    assert len(rows.rows) == 2 and not th.equal(params_of(model), first)
-    model.learn(STEPS_PER_ITERATION, reset_num_timesteps=False)  # the budget on top of the count
-    assert model.num_timesteps == 2 * STEPS_PER_ITERATION and model.meta_iterations_this_run == 2
-    assert len(rows.rows) == 3
-    assert [row["time/total_timesteps"] for row in rows.rows] == [STEPS_PER_ITERATION] * 2 + [
-        2 * STEPS_PER_ITERATION
-    ]
+    model.learn(budget)
+    first = all_params(model)
+    model.learn(budget)  # a new run from the trained parameters: the count starts again
+    assert model.num_timesteps == budget and not th.equal(all_params(model), first)
+    model.learn(budget, reset_num_timesteps=False)  # the budget on top of the count
+    assert model.num_timesteps == 2 * budget
+    # One row per iteration, each with the count so far: the first and second runs end at the budget (the
+    # off-policy ones' second run, its buffers filled, has no initial steps: two iterations).
+    totals = [row["time/total_timesteps"] for row in rows.rows]
+    assert totals[0] == budget and totals[-1] == 2 * budget and totals.count(budget) == 2
+    if every_algo in META_ALGORITHMS:
+        assert model.meta_iterations_this_run == 2
+        assert totals == [budget] * 2 + [2 * budget]
 
 
 def test_learn_takes_a_budget_in_meta_iterations_and_runs_the_papers_200_with_none(monkeypatch, algo):
@@ -656,8 +712,8 @@ def test_hyperparameters_accept_numpy_reals_but_not_bools(algo):
         tiny_model(algo, fast_lr=np.bool_(True))
 
 
-def test_load_errors_name_the_file(tmp_path, algo):
-    cls = META_ALGORITHMS[algo]
+def test_load_errors_name_the_file(tmp_path, every_algo):
+    cls = EVERY_ALGORITHM[every_algo]
     with pytest.raises(FileNotFoundError, match=r"nope\.zip \(nor"):
         cls.load(tmp_path / "nope.zip")
     empty = tmp_path / "empty.zip"
@@ -666,7 +722,7 @@ def test_load_errors_name_the_file(tmp_path, algo):
     with pytest.raises(ValueError, match="empty.zip is not an SB3 checkpoint"):
         cls.load(empty)
     truncated = tmp_path / "truncated.zip"
-    tiny_model(algo).save(tmp_path / "whole.zip")
+    any_model(every_algo).save(tmp_path / "whole.zip")
     truncated.write_bytes((tmp_path / "whole.zip").read_bytes()[:3000])
     with pytest.raises(ValueError, match="truncated.zip is corrupt or truncated"):
         cls.load(truncated)
@@ -682,36 +738,43 @@ class _Touch:
         return (Path.touch, (Path(self.marker),))
 
 
-def test_load_untrusted_unpickles_nothing_and_loads_the_same_policy(tmp_path, algo):
+def test_load_untrusted_unpickles_nothing_and_loads_the_same_policy(tmp_path, every_algo):
     import base64
     import json
 
     import cloudpickle
 
-    cls = META_ALGORITHMS[algo]
-    model = tiny_model(algo, policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[]), activation_fn=th.nn.Tanh))
-    model.learn(n_meta_iterations=1)
+    algo = every_algo
+    cls = EVERY_ALGORITHM[algo]
+    kwargs = CASES[algo].kwargs if algo in CASES else OFF_POLICY_TINY[algo]
+    model = any_model(algo, policy_kwargs={**kwargs.get("policy_kwargs", TINY["policy_kwargs"]),
+                                           "activation_fn": th.nn.Tanh})  # fmt: skip
+    model.learn(ONE_ITERATION[algo])
     model.save(tmp_path / "good.zip")
+    n_envs = model.get_env().num_envs
     marker = tmp_path / "pwned"
     with zipfile.ZipFile(tmp_path / "good.zip") as source:
         entries = {name: source.read(name) for name in source.namelist()}
     data = json.loads(entries["data"])
     evil = base64.b64encode(cloudpickle.dumps(_Touch(str(marker)))).decode()
-    for key in ("lr_schedule", "policy_kwargs", "_last_obs"):
+    serialized = [key for key, value in data.items() if isinstance(value, dict) and ":serialized:" in value]
+    assert {"lr_schedule", "policy_kwargs"} <= set(serialized)
+    for key in serialized:  # every pickled field of the zip runs the stranger's code
         data[key][":serialized:"] = evil
     entries["data"] = json.dumps(data).encode()
     with zipfile.ZipFile(tmp_path / "evil.zip", "w") as target:
         for name, content in entries.items():
             target.writestr(name, content)
 
-    safe = cls.load_untrusted(tmp_path / "evil.zip", env=Navigation2DVecEnv(4))
+    safe = cls.load_untrusted(tmp_path / "evil.zip", env=Navigation2DVecEnv(n_envs))
     assert type(safe) is cls and not marker.exists()
     obs = np.random.default_rng(1).normal(size=(8, 2)).astype(np.float32)
     np.testing.assert_array_equal(
         safe.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0]
     )
-    assert safe.policy_kwargs["activation_fn"] is th.nn.Tanh and safe.fast_lr == model.fast_lr
-    safe.learn(n_meta_iterations=1)  # and it trains
+    th.testing.assert_close(all_params(safe), all_params(model), rtol=0, atol=0)
+    assert safe.policy_kwargs["activation_fn"] is th.nn.Tanh and safe.gamma == model.gamma
+    safe.learn(ONE_ITERATION[algo])  # and it trains
     with pytest.raises(TypeError):  # the unpickled fields are None here, after the code ran
         cls.load(tmp_path / "evil.zip")
     assert marker.exists()  # the ordinary load ran the stranger's code: the reason for load_untrusted

@@ -233,12 +233,14 @@ class PEARL(CheckpointMixin, SAC):
             # The encoder's buffer holds one collection: the initial steps, or an iteration's phases.
             longest = max(self.n_initial_steps, self.n_steps_prior + self.n_steps_posterior)
             self.context_buffer = TaskReplayBuffers(self.n_train_tasks, longest + 10_000, obs_dim, act_dim)
-        saved_kwargs, pending = self.policy_kwargs, self._rng_state
+        saved_kwargs, pending, seed_at_learn = self.policy_kwargs, self._rng_state, self._seed_at_learn
         self.policy_kwargs = {**saved_kwargs, **{name: getattr(self, name) for name in OWN_POLICY_ARGS}}
         try:
-            super()._setup_model()  # SAC's: seeding, the policy, its aliases, the entropy coefficient
+            super()._setup_model()  # SAC's: seeding (with the constructor's seed), the policy, its aliases
         finally:
-            self.policy_kwargs, self._rng_state = saved_kwargs, pending  # a loaded model keeps its generators
+            # A loaded model keeps its generators and the seed its first learn starts from (a seed set
+            # after construction is not the constructor's).
+            self.policy_kwargs, self._rng_state, self._seed_at_learn = saved_kwargs, pending, seed_at_learn
         if not isinstance(self.policy, PEARLPolicy):
             raise TypeError(f"PEARL needs a PEARLPolicy (or subclass), got {type(self.policy).__name__}")
         self._sampler = None
@@ -485,8 +487,12 @@ class PEARL(CheckpointMixin, SAC):
         if self.env is None:
             raise ValueError("this PEARL model has no env: pass one to load(..., env=) or set_env()")
         if self._seed_at_learn is not None:
+            # A seeded model that has not learned since: every generator starts from the seed, the env's at
+            # _setup_learn's reset. A zip saved meanwhile carried the env's generators from before that
+            # reset, so the loaded model seeds its new env too and restores nothing.
             set_random_seed(self._seed_at_learn)
-            self._seed_at_learn = None
+            self.env.seed(self._seed_at_learn)
+            self._rng_state, self._seed_at_learn = None, None
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
