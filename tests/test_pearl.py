@@ -138,6 +138,37 @@ def test_z_enters_the_actor_and_both_critics() -> None:
         assert not th.allclose(q1, q2)
 
 
+def test_context_obs_cuts_what_the_encoder_reads_and_survives_save_and_load(tmp_path) -> None:
+    from sb3_maml.pearl.adaptation import context_rows
+    from sb3_maml.pearl.buffers import TaskSamples
+
+    model = make(context_obs=[1])  # the point's y alone, in s and in s'
+    assert model.policy.context_dim == 1 + 2 + 1 + 1  # s[1], a, r, s'[1]
+    assert model.policy.encoder.net[0].in_features == model.policy.context_dim
+    rows = {"observations": th.randn(2, 6, 2), "actions": th.randn(2, 6, 2), "rewards": th.randn(2, 6, 1),
+            "next_observations": th.randn(2, 6, 2), "dones": th.zeros(2, 6, 1)}  # fmt: skip
+    batch = TaskSamples(**rows)
+    posterior = model.policy.encoder.posterior(context_rows(batch, True, model.context_obs))
+    for field, changes in (("observations", False), ("next_observations", False)):
+        for column, expected in ((0, changes), (1, True)):
+            moved = {**rows, field: rows[field].clone()}
+            moved[field][..., column] += 1.0
+            other = model.policy.encoder.posterior(
+                context_rows(TaskSamples(**moved), True, model.context_obs)
+            )
+            assert (not th.allclose(other[0], posterior[0])) is expected, (field, column)
+    model.learn(800)  # collection, training and the posterior of the buffers on the cut context
+    model.save(tmp_path / "model.zip")
+    loaded = PEARL.load(tmp_path / "model.zip", env=Navigation2DVecEnv(2))
+    assert loaded.context_obs == loaded.policy.context_obs == [1]
+    env = Navigation2DVecEnv(1)
+    env.env_method("reset_task", {"goal": np.array([0.3, -0.2])})
+    th.manual_seed(0)
+    adapted = loaded.adapt(env, n_episodes=1)
+    th.manual_seed(0)
+    th.testing.assert_close(model.adapt(env, n_episodes=1).mu, adapted.mu, rtol=0, atol=0)
+
+
 class CountingNav(Navigation2DVecEnv):
     """Counts the transitions stepped in it."""
 
@@ -248,6 +279,11 @@ def test_callbacks_see_every_step_checkpoint_between_iterations_and_can_stop(tmp
         (lambda: gym.make("CartPole-v1"), {}, TypeError, "Box"),
         (lambda: Navigation2DVecEnv(1), {"latent_dim": 0}, ValueError, "latent_dim"),
         (lambda: Navigation2DVecEnv(1), {"kl_lambda": -1.0}, ValueError, "kl_lambda"),
+        (lambda: Navigation2DVecEnv(1), {"context_obs": []}, ValueError, "context_obs"),
+        (lambda: Navigation2DVecEnv(1), {"context_obs": [2]}, ValueError, r"indices in \[0, 2\)"),
+        (lambda: Navigation2DVecEnv(1), {"context_obs": [0, 0]}, ValueError, "distinct"),
+        (lambda: Navigation2DVecEnv(1), {"context_obs": [True]}, ValueError, "context_obs"),
+        (lambda: Navigation2DVecEnv(1), {"context_obs": "0"}, ValueError, "context_obs"),
         (
             lambda: Navigation2DVecEnv(1),
             {"policy_kwargs": {"latent_dim": 3}},

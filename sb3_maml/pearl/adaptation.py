@@ -17,11 +17,15 @@ from sb3_maml.pearl.buffers import TaskSamples
 from sb3_maml.pearl.policies import PEARLPolicy
 
 
-def context_rows(batch: TaskSamples, use_next_obs: bool) -> th.Tensor:
-    """The encoder's input [T, N, context_dim]: (s, a, r[, s']) of each transition."""
-    parts = [batch.observations, batch.actions, batch.rewards]
+def context_rows(batch: TaskSamples, use_next_obs: bool, context_obs: list[int] | None = None) -> th.Tensor:
+    """The encoder's input [T, N, context_dim]: (s, a, r[, s']) of each transition, s and s' cut to the
+    entries ``context_obs`` (all: None)."""
+    obs, next_obs = batch.observations, batch.next_observations
+    if context_obs is not None:
+        obs, next_obs = obs[..., context_obs], next_obs[..., context_obs]
+    parts = [obs, batch.actions, batch.rewards]
     if use_next_obs:
-        parts.append(batch.next_observations)
+        parts.append(next_obs)
     return th.cat(parts, dim=-1)
 
 
@@ -183,10 +187,10 @@ class Streamed:
     successes: list[float] = field(default_factory=list)
 
 
-def _as_context(rows: dict[str, np.ndarray], use_next_obs: bool, device: th.device) -> th.Tensor:
+def _as_context(rows: dict[str, np.ndarray], policy: PEARLPolicy) -> th.Tensor:
     batch = TaskSamples(*(th.as_tensor(np.asarray(rows[f], np.float32).reshape(len(rows["rewards"]), -1),
-                                       device=device) for f in TaskSamples._fields))  # fmt: skip
-    return context_rows(batch, use_next_obs)
+                                       device=policy.device) for f in TaskSamples._fields))  # fmt: skip
+    return context_rows(batch, policy.use_next_obs_in_context, policy.context_obs)
 
 
 def posterior_path(
@@ -206,18 +210,18 @@ def posterior_path(
     context: list[list[th.Tensor]] = [[] for _ in range(n_tasks)]
     for k in range(max_episodes + 1):
         if k == max_episodes and not sample_last:
-            yield k, mu, var, None
+            yield k, mu.clone(), var.clone(), None
             return
         z = mu + var.sqrt() * th.randn(n_tasks, d)
         episodes = sampler.sample(list(tasks), z, n_scored)
         assert episodes is not None  # no step hook: nothing stops it
-        yield k, mu, var, episodes
+        yield k, mu.clone(), var.clone(), episodes  # copies: the next stage updates mu and var in place
         if k == max_episodes:
             return
         with th.no_grad():
             for m in range(n_tasks):
                 rows = sampler.transitions(episodes, m, 0)
-                context[m].append(_as_context(rows, policy.use_next_obs_in_context, policy.device))
+                context[m].append(_as_context(rows, policy))
                 mu_m, var_m = policy.encoder.posterior(th.cat(context[m], dim=0))
                 mu[m], var[m] = mu_m.cpu(), var_m.cpu()
 

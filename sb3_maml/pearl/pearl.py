@@ -29,7 +29,7 @@ from sb3_maml.common.zip_checks import check_checkpoint, read_checkpoint_data
 from sb3_maml.pearl.adaptation import LatentSampler, PosteriorPolicy, context_rows, posterior_path
 from sb3_maml.pearl.buffers import TaskReplayBuffers
 from sb3_maml.pearl.encoder import kl_to_unit_prior
-from sb3_maml.pearl.policies import PEARLPolicy
+from sb3_maml.pearl.policies import PEARLPolicy, check_context_obs
 
 SelfPEARL = TypeVar("SelfPEARL", bound="PEARL")
 
@@ -54,7 +54,7 @@ PEARL_RULES: dict[str, Rule] = {
     "use_next_obs_in_context": flag,
 }
 # Set on PEARL itself (the policy is built from them), never in policy_kwargs.
-OWN_POLICY_ARGS = ("latent_dim", "use_next_obs_in_context", "context_lr")
+OWN_POLICY_ARGS = ("latent_dim", "use_next_obs_in_context", "context_obs", "context_lr")
 
 
 class PEARL(CheckpointMixin, SAC):
@@ -100,6 +100,10 @@ class PEARL(CheckpointMixin, SAC):
     :param reward_scale: the rewards' scale in the critic's target (PEARL: 5)
     :param context_lr: the encoder's Adam step size (PEARL: 3e-4)
     :param use_next_obs_in_context: a context transition is (s, a, r, s') (True) or (s, a, r)
+    :param context_obs: the observation entries (indices) that s and s' carry into the context (None: all,
+        as the paper). Where observations show what differs between training tasks but not what the
+        task hides (CarmlNav's LIDAR shows each layout), the encoder can key z on that instead of on the
+        rewards; cutting the context to the entries through which the hidden task acts closes that path.
     :param env_kwargs: keyword arguments of ``gym.make`` for an env id
     :param policy_kwargs: the policy's arguments (``net_arch``, ``encoder_arch``, ...)
     :param tensorboard_log: the log folder for TensorBoard
@@ -141,6 +145,7 @@ class PEARL(CheckpointMixin, SAC):
         reward_scale: float = 5.0,
         context_lr: float = 3e-4,
         use_next_obs_in_context: bool = True,
+        context_obs: list[int] | None = None,
         env_kwargs: dict[str, Any] | None = None,
         policy_kwargs: dict[str, Any] | None = None,
         tensorboard_log: str | None = None,
@@ -198,6 +203,7 @@ class PEARL(CheckpointMixin, SAC):
         self.reward_scale = float(reward_scale)
         self.context_lr = float(context_lr)
         self.use_next_obs_in_context = bool(use_next_obs_in_context)
+        self.context_obs = None if context_obs is None else list(context_obs)
         self.train_tasks: list[Any] | None = None
         self.context_buffer: TaskReplayBuffers | None = None
         self._iterations = 0
@@ -227,6 +233,8 @@ class PEARL(CheckpointMixin, SAC):
             raise TypeError(f"PEARL needs a flat Box observation space, got {self.observation_space}")
         obs_dim = int(self.observation_space.shape[0])
         act_dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+        if self.context_obs is not None:
+            self.context_obs = check_context_obs(self.context_obs, obs_dim)
         if self.replay_buffer is None:  # SB3's setup then builds no buffer of its own
             self.replay_buffer = TaskReplayBuffers(self.n_train_tasks, self.buffer_size, obs_dim, act_dim)
         if self.context_buffer is None:
@@ -371,7 +379,9 @@ class PEARL(CheckpointMixin, SAC):
     def _posterior_of_buffers(self, task_ids: np.ndarray) -> tuple[th.Tensor, th.Tensor]:
         assert self.context_buffer is not None
         batch = self.context_buffer.sample(task_ids, self.embedding_batch_size, self.device)
-        mu, var = self.policy.encoder.posterior(context_rows(batch, self.use_next_obs_in_context))
+        mu, var = self.policy.encoder.posterior(
+            context_rows(batch, self.use_next_obs_in_context, self.context_obs)
+        )
         return mu.cpu(), var.cpu()
 
     def _collect_iteration(self, callback: BaseCallback) -> bool:
@@ -411,7 +421,7 @@ class PEARL(CheckpointMixin, SAC):
             tasks = np.random.randint(self.n_train_tasks, size=self.meta_batch_size)
             context = self.context_buffer.sample(tasks, self.embedding_batch_size, self.device)
             data = self.replay_buffer.sample(tasks, batch_size, self.device)
-            mu, var = encoder.posterior(context_rows(context, self.use_next_obs_in_context))
+            mu, var = encoder.posterior(context_rows(context, self.use_next_obs_in_context, self.context_obs))
             z = mu + var.sqrt() * th.randn_like(mu)  # [T, d], reparameterised: the critic's loss trains it
             kl = kl_to_unit_prior(mu, var).sum()  # summed over tasks, as the reference code
             z_rows = z[:, None, :].expand(-1, batch_size, -1).reshape(-1, self.latent_dim)

@@ -15,6 +15,22 @@ from stable_baselines3.sac.policies import SACPolicy
 from sb3_maml.pearl.encoder import ContextEncoder
 
 
+def check_context_obs(context_obs: Any, obs_dim: int) -> list[int]:
+    """``context_obs`` as a list of distinct observation indices in [0, obs_dim), else a ValueError."""
+    indices = list(context_obs) if isinstance(context_obs, (list, tuple, range)) else None
+    if (
+        not indices
+        or not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in indices)
+        or len(set(indices)) != len(indices)
+        or not all(0 <= i < obs_dim for i in indices)
+    ):
+        raise ValueError(
+            f"context_obs must be a non-empty list of distinct observation indices in [0, {obs_dim}), "
+            f"got {context_obs!r}"
+        )
+    return [int(i) for i in indices]
+
+
 class PEARLPolicy(SACPolicy):
     """SAC's policy on the observation joined with z, plus ``encoder`` (with its own Adam).
 
@@ -25,6 +41,8 @@ class PEARLPolicy(SACPolicy):
     :param encoder_arch: the encoder's hidden layers (PEARL's: [200, 200, 200])
     :param use_next_obs_in_context: whether a transition's context vector includes s' (the paper's
         c = (s, a, r, s'))
+    :param context_obs: the observation entries (indices) that s and s' carry into a context vector;
+        None: all of them (the paper's)
     :param context_lr: the encoder's Adam step size (PEARL's: 3e-4)
     """
 
@@ -36,6 +54,7 @@ class PEARLPolicy(SACPolicy):
         latent_dim: int = 5,
         encoder_arch: list[int] | None = None,
         use_next_obs_in_context: bool = True,
+        context_obs: list[int] | None = None,
         context_lr: float = 3e-4,
         **kwargs: Any,
     ) -> None:
@@ -44,8 +63,9 @@ class PEARLPolicy(SACPolicy):
         self.latent_dim = int(latent_dim)
         self.encoder_arch = [200, 200, 200] if encoder_arch is None else list(encoder_arch)
         self.use_next_obs_in_context = bool(use_next_obs_in_context)
-        self.context_lr = float(context_lr)
         obs_dim = int(observation_space.shape[0])
+        self.context_obs = None if context_obs is None else check_context_obs(context_obs, obs_dim)
+        self.context_lr = float(context_lr)
         self.conditioned_space = spaces.Box(-np.inf, np.inf, (obs_dim + self.latent_dim,), np.float32)
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
@@ -59,8 +79,9 @@ class PEARLPolicy(SACPolicy):
 
     @property
     def context_dim(self) -> int:
-        """The size of one transition's context vector: s, a, r (and s')."""
+        """The size of one transition's context vector: s, a, r (and s'), s and s' cut to ``context_obs``."""
         obs_dim = int(self.observation_space.shape[0])  # type: ignore[index]
+        obs_dim = obs_dim if self.context_obs is None else len(self.context_obs)
         act_dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
         return obs_dim * (2 if self.use_next_obs_in_context else 1) + act_dim + 1
 
@@ -80,6 +101,7 @@ class PEARLPolicy(SACPolicy):
             latent_dim=self.latent_dim,
             encoder_arch=self.encoder_arch,
             use_next_obs_in_context=self.use_next_obs_in_context,
+            context_obs=self.context_obs,
             context_lr=self.context_lr,
         )
         return data
