@@ -7,7 +7,8 @@
 # the rewards, which are where the goal shows (the progress term). Here s and s' carry only the pose
 # (x, y, heading: entries 129-131, after the 129 LIDAR ranges), so that what z can hold about a task comes
 # through the rewards and the motion. Everything else is pearl_hidden_goal.yml's.
-# make reproduce EXP=pearl_hidden_goal_pose
+# The run that made trained_agents/pearl/CarmlNavHiddenGoal-v0_2: 69 iterations, 59 min on an AMD EPYC
+# beside other runs. make reproduce EXP=pearl_hidden_goal_pose
 CarmlNavHiddenGoal-v0:
   n_timesteps: !!float 6e5
   policy: "MlpPolicy"
