@@ -284,6 +284,7 @@ def test_callbacks_see_every_step_checkpoint_between_iterations_and_can_stop(tmp
         (lambda: Navigation2DVecEnv(1), {"context_obs": [0, 0]}, ValueError, "distinct"),
         (lambda: Navigation2DVecEnv(1), {"context_obs": [True]}, ValueError, "context_obs"),
         (lambda: Navigation2DVecEnv(1), {"context_obs": "0"}, ValueError, "context_obs"),
+        (lambda: Navigation2DVecEnv(1), {"context_obs": 1}, ValueError, "context_obs"),
         (
             lambda: Navigation2DVecEnv(1),
             {"policy_kwargs": {"latent_dim": 3}},

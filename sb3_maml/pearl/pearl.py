@@ -203,7 +203,7 @@ class PEARL(CheckpointMixin, SAC):
         self.reward_scale = float(reward_scale)
         self.context_lr = float(context_lr)
         self.use_next_obs_in_context = bool(use_next_obs_in_context)
-        self.context_obs = None if context_obs is None else list(context_obs)
+        self.context_obs = context_obs  # checked against the observation size in _setup_model
         self.train_tasks: list[Any] | None = None
         self.context_buffer: TaskReplayBuffers | None = None
         self._iterations = 0

@@ -17,7 +17,7 @@ from sb3_maml.pearl.encoder import ContextEncoder
 
 def check_context_obs(context_obs: Any, obs_dim: int) -> list[int]:
     """``context_obs`` as a list of distinct observation indices in [0, obs_dim), else a ValueError."""
-    indices = list(context_obs) if isinstance(context_obs, (list, tuple, range)) else None
+    indices = list(context_obs) if isinstance(context_obs, (list, tuple, range, np.ndarray)) else None
     if (
         not indices
         or not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in indices)
