@@ -149,8 +149,8 @@ def test_context_obs_cuts_what_the_encoder_reads_and_survives_save_and_load(tmp_
             "next_observations": th.randn(2, 6, 2), "dones": th.zeros(2, 6, 1)}  # fmt: skip
     batch = TaskSamples(**rows)
     posterior = model.policy.encoder.posterior(context_rows(batch, True, model.context_obs))
-    for field, changes in (("observations", False), ("next_observations", False)):
-        for column, expected in ((0, changes), (1, True)):
+    for field in ("observations", "next_observations"):
+        for column, expected in ((0, False), (1, True)):  # only the kept entry moves the posterior
             moved = {**rows, field: rows[field].clone()}
             moved[field][..., column] += 1.0
             other = model.policy.encoder.posterior(

@@ -29,7 +29,7 @@ from sb3_maml.common.zip_checks import check_checkpoint, read_checkpoint_data
 from sb3_maml.pearl.adaptation import LatentSampler, PosteriorPolicy, context_rows, posterior_path
 from sb3_maml.pearl.buffers import TaskReplayBuffers
 from sb3_maml.pearl.encoder import kl_to_unit_prior
-from sb3_maml.pearl.policies import PEARLPolicy, check_context_obs
+from sb3_maml.pearl.policies import PEARLPolicy
 
 SelfPEARL = TypeVar("SelfPEARL", bound="PEARL")
 
@@ -203,7 +203,7 @@ class PEARL(CheckpointMixin, SAC):
         self.reward_scale = float(reward_scale)
         self.context_lr = float(context_lr)
         self.use_next_obs_in_context = bool(use_next_obs_in_context)
-        self.context_obs = context_obs  # checked against the observation size in _setup_model
+        self.context_obs = context_obs  # checked by the policy, read back from it in _setup_model
         self.train_tasks: list[Any] | None = None
         self.context_buffer: TaskReplayBuffers | None = None
         self._iterations = 0
@@ -233,8 +233,6 @@ class PEARL(CheckpointMixin, SAC):
             raise TypeError(f"PEARL needs a flat Box observation space, got {self.observation_space}")
         obs_dim = int(self.observation_space.shape[0])
         act_dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
-        if self.context_obs is not None:
-            self.context_obs = check_context_obs(self.context_obs, obs_dim)
         if self.replay_buffer is None:  # SB3's setup then builds no buffer of its own
             self.replay_buffer = TaskReplayBuffers(self.n_train_tasks, self.buffer_size, obs_dim, act_dim)
         if self.context_buffer is None:
@@ -251,6 +249,7 @@ class PEARL(CheckpointMixin, SAC):
             self.policy_kwargs, self._rng_state, self._seed_at_learn = saved_kwargs, pending, seed_at_learn
         if not isinstance(self.policy, PEARLPolicy):
             raise TypeError(f"PEARL needs a PEARLPolicy (or subclass), got {type(self.policy).__name__}")
+        self.context_obs = self.policy.context_obs  # as the policy checked it: a list of ints, or None
         self._sampler = None
 
     @classmethod
