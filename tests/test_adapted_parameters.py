@@ -16,6 +16,7 @@ from objective_from_batches import objective_from_batches
 from test_maml_math import (
     ACT_DIM,
     ALPHA,
+    N_TASKS,
     OBS_DIM,
     central_difference,
     kl_hessian_by_finite_differences,
@@ -37,7 +38,7 @@ ADAPTS = ["head", "context"]
 TINY = dict(meta_batch_size=2, fast_batch_size=2, policy_kwargs=dict(net_arch=dict(pi=[8, 8], vf=[])))
 
 
-def policy_and_step_sizes(adapt: str) -> tuple[MAMLPolicy, th.Tensor]:
+def policy_and_step_sizes(adapt: str, activation: type[nn.Module] = nn.Tanh) -> tuple[MAMLPolicy, th.Tensor]:
     """A float64 tanh policy (smooth: finite differences exact to O(eps^2)) with CAVIA's context for
     ``adapt="context"``, and the inner step sizes that adapt only the head or only the context."""
     th.manual_seed(0)
@@ -46,7 +47,7 @@ def policy_and_step_sizes(adapt: str) -> tuple[MAMLPolicy, th.Tensor]:
         spaces.Box(-1, 1, (ACT_DIM,), np.float32),
         lambda _: 1e-3,
         net_arch=dict(pi=[6, 6], vf=[]),
-        activation_fn=nn.Tanh,
+        activation_fn=activation,
         log_std_init=-0.3,
         context_size=CONTEXT_SIZE if adapt == "context" else 0,
     ).double()
@@ -106,6 +107,59 @@ def test_promps_gradient_through_a_partial_inner_step_matches_finite_differences
     result = closed.evaluate(point)
     th.testing.assert_close(result.gradient, auto.evaluate(point).gradient, rtol=1e-9, atol=1e-12)
     assert_gradient_matches_finite_differences(closed, point, result.gradient)
+
+
+class CountingProducts:
+    """Counts the batched matrix products the closed form calls (``th.bmm`` / ``th.baddbmm``)."""
+
+    def __init__(self, monkeypatch) -> None:
+        self.calls = 0
+        for name in ("bmm", "baddbmm"):
+            original = getattr(th, name)
+
+            def counted(*args, _original=original, **kwargs):
+                self.calls += 1
+                return _original(*args, **kwargs)
+
+            monkeypatch.setattr(th, name, counted)
+
+    def run(self, fn):
+        """(fn(), the products it called)."""
+        before = self.calls
+        result = fn()
+        return result, self.calls - before
+
+
+@pytest.mark.parametrize("activation", [nn.Tanh, nn.ReLU])
+@pytest.mark.parametrize("adapt", ADAPTS)
+def test_the_closed_form_restricted_to_the_adapted_block_equals_the_full_one_and_skips_work(
+    adapt, activation, monkeypatch
+):
+    policy, alpha = policy_and_step_sizes(adapt, activation)  # ReLU: the paper's policy
+    block = alpha != 0
+    batch = random_batch(5)
+    v = th.randn(N_TASKS, block.numel(), generator=th.Generator().manual_seed(4), dtype=th.float64)
+    engine, reference = derivatives_for(policy, True), derivatives_for(policy, False)
+    assert engine.closed_form and not reference.closed_form
+    loss = InnerLoop(engine, ALPHA, "lvc").loss(batch)
+    params = policy.get_flat_actor_params().expand(N_TASKS, -1)
+    count = CountingProducts(monkeypatch)
+    grad, n_full = count.run(lambda: engine.gradient(params, batch, loss).grad)
+    grad_block, n_block = count.run(lambda: engine.gradient(params, batch, loss, outputs=block).grad)
+    th.testing.assert_close(grad_block, grad * block, rtol=1e-12, atol=0)
+    assert n_block < n_full
+    curvature = engine.gradient(params, batch, loss, keep=True).curvature
+    exact = reference.gradient(params, batch, loss, keep=True).curvature
+    hv, n_full = count.run(lambda: curvature(v))
+    th.testing.assert_close(hv, exact(v), rtol=1e-9, atol=1e-12)
+    # into the block (the step's Jacobian): the block's entries of H v, the rest not computed
+    hv_into, n_into = count.run(lambda: curvature(v, block))
+    th.testing.assert_close(hv_into, hv * block, rtol=1e-12, atol=0)
+    th.testing.assert_close(hv_into, exact(v, block), rtol=1e-9, atol=1e-12)
+    # from the block (its transpose): every entry of H v for v on the block, its zero groups skipped
+    hv_from, n_from = count.run(lambda: curvature(v * block))
+    th.testing.assert_close(hv_from, exact(v * block), rtol=1e-9, atol=1e-12)
+    assert n_into < n_full and n_from < n_full
 
 
 def tiny(algo: str, **kwargs) -> MAML | ProMP:

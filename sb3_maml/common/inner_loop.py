@@ -33,14 +33,26 @@ class InnerStep:
     curvature: Curvature | None = None
 
 
+def adapted_entries(fast_lr: float | th.Tensor) -> th.Tensor | None:
+    """Where per-parameter step sizes [P] are nonzero (bool [P]): the only entries an inner step's
+    gradient and its Jacobian's H v are needed at; None where every entry adapts (a float step)."""
+    if not isinstance(fast_lr, th.Tensor):
+        return None
+    adapted = fast_lr != 0
+    return None if bool(adapted.all()) else adapted
+
+
 def step_jacobian_vp(
     curvature: Curvature, fast_lr: float | th.Tensor, vectors: th.Tensor, transpose: bool
 ) -> th.Tensor:
     """The Jacobian of one inner step, d theta^{k+1} / d theta^k = I - diag(alpha) H_k, times vectors [M, P]
     (or its transpose, I - H_k diag(alpha), since H_k is symmetric), with ``curvature`` the step's inner-loss
-    Hessian product: how a derivative with respect to the adapted parameters reaches the ones before."""
+    Hessian product: how a derivative with respect to the adapted parameters reaches the ones before.
+    Where alpha adapts a block (ANIL, CAVIA), H_k is applied only from it (transpose) or only into it."""
     alpha = fast_lr.to(vectors.dtype) if isinstance(fast_lr, th.Tensor) else fast_lr
-    return vectors - (curvature(alpha * vectors) if transpose else alpha * curvature(vectors))
+    if transpose:
+        return vectors - curvature(alpha * vectors)
+    return vectors - alpha * curvature(vectors, adapted_entries(fast_lr))
 
 
 class InnerLoop:
@@ -51,6 +63,7 @@ class InnerLoop:
         self.derivatives = derivatives
         self.fast_lr = fast_lr
         self.inner_loss = inner_loss
+        self.adapted = adapted_entries(fast_lr)  # where the step's gradient is needed (None: everywhere)
 
     def loss(self, batch: Batch, old_log_prob: th.Tensor | None = None) -> StepLoss:
         """The inner loss on ``batch``, summed over tasks (each task's gradient is its own)."""
@@ -68,7 +81,8 @@ class InnerLoop:
         params = params.detach()
         if params.dim() == 1:
             params = params.expand(batch.obs.shape[0], -1)
-        pass_ = self.derivatives.gradient(params, batch, self.loss(batch, old_log_prob), keep=keep_curvature)
+        loss = self.loss(batch, old_log_prob)
+        pass_ = self.derivatives.gradient(params, batch, loss, keep=keep_curvature, outputs=self.adapted)
         old = pass_.log_prob if old_log_prob is None else old_log_prob
         grad = pass_.grad.detach()
         return InnerStep(batch, params, old, (params - self.fast_lr * grad).detach(), grad, pass_.curvature)

@@ -21,8 +21,9 @@ class _AutogradHessian:
     grad: th.Tensor
     leaf: th.Tensor
 
-    def __call__(self, vectors: th.Tensor) -> th.Tensor:
-        return th.autograd.grad(self.grad, self.leaf, grad_outputs=vectors, retain_graph=True)[0]
+    def __call__(self, vectors: th.Tensor, outputs: th.Tensor | None = None) -> th.Tensor:
+        product = th.autograd.grad(self.grad, self.leaf, grad_outputs=vectors, retain_graph=True)[0]
+        return product if outputs is None else product * outputs
 
     def to(self, dtype: th.dtype | None) -> _AutogradHessian:
         if dtype is not None and dtype != self.leaf.dtype:
@@ -39,14 +40,22 @@ class AutogradDerivatives:
         self.policy = policy
         self.log_std_slice = policy.log_std_slice
 
-    def gradient(self, params: th.Tensor, batch: Batch, loss: StepLoss, keep: bool = False) -> Gradient:
+    def gradient(
+        self,
+        params: th.Tensor,
+        batch: Batch,
+        loss: StepLoss,
+        keep: bool = False,
+        outputs: th.Tensor | None = None,
+    ) -> Gradient:
         with th.enable_grad():
             leaf = params.detach().requires_grad_()
             mean, log_std = self.policy.mean_log_std(leaf, batch.obs)
             log_prob = gaussian_log_prob(mean, log_std, batch.actions)
             (grad,) = th.autograd.grad(loss.per_step(log_prob).sum(), leaf, create_graph=keep)
         curvature = _AutogradHessian(grad, leaf) if keep else None
-        return Gradient(grad.detach(), log_prob.detach(), mean.detach(), curvature)
+        grad = grad.detach() if outputs is None else grad.detach() * outputs  # the graph keeps every entry
+        return Gradient(grad, log_prob.detach(), mean.detach(), curvature)
 
     def fisher(
         self, params: th.Tensor, obs: th.Tensor, weight: th.Tensor, dtype: th.dtype | None = None

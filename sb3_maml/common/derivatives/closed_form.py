@@ -138,6 +138,10 @@ class MLPDerivatives:
             return None
         return cls(policy, ops)
 
+    @property
+    def _first_linear(self) -> int:
+        return 1 if self.ops[0].kind == "context" else 0
+
     def _after_context(self, j: int) -> bool:
         """Whether linear op j reads the context: its input's last columns are phi (CAVIA)."""
         return j == 1 and self.ops[0].kind == "context"
@@ -148,9 +152,33 @@ class MLPDerivatives:
         flat = flat.contiguous()  # an expanded vector (stride 0) would slow the batched products
         return [p.reshape(m, *s) for p, s in zip(flat.split(self.sizes, dim=1), self.shapes, strict=True)]
 
-    @staticmethod
-    def _join(parts: list[th.Tensor]) -> th.Tensor:
-        return th.cat([p.reshape(p.shape[0], -1) for p in parts], dim=1)
+    def _join(self, parts: list[th.Tensor | None], like: th.Tensor) -> th.Tensor:
+        """The flat [m, P] layout of per-group results, zeros for the groups left None (skipped)."""
+        m = like.shape[0]
+        return th.cat(
+            [
+                like.new_zeros(m, n) if p is None else p.reshape(m, -1)
+                for p, n in zip(parts, self.sizes, strict=True)
+            ],
+            dim=1,
+        )
+
+    def _groups(self, flat: th.Tensor | None) -> list[bool]:
+        """Per parameter group, whether ``flat`` ([P] or [M, P]; None: all groups) is nonzero in it."""
+        if flat is None:
+            return [True] * len(self.sizes)
+        return [bool(g.any()) for g in flat.split(self.sizes, dim=-1)]
+
+    def _needed_below(self, wanted: list[bool]) -> list[bool]:
+        """For each op j, whether a wanted group belongs to an op before it (else a backward may stop)."""
+        needed, seen = [], False
+        for op in self.ops:
+            needed.append(seen)
+            if op.kind == "linear":
+                seen = seen or wanted[op.weight] or wanted[op.bias]
+            elif op.kind == "context":
+                seen = seen or wanted[op.weight]
+        return needed
 
     @staticmethod
     def _chunks(n_tasks: int, n_rows: int) -> list[slice]:
@@ -189,11 +217,15 @@ class MLPDerivatives:
         self,
         lin: Linearization,
         delta: th.Tensor,
-        out: list[th.Tensor],
+        out: list[th.Tensor | None],
         second: list[th.Tensor | None] | None = None,
+        wanted: list[bool] | None = None,
     ) -> None:
         """Write d/d(weights, biases) of sum_t <delta_t, mu_t> into ``out`` (``delta`` is consumed);
-        with ``second`` (phi''), keep in ``lin`` the signals the Hessian product reads."""
+        with ``second`` (phi''), keep in ``lin`` the signals the Hessian product reads. Only the groups
+        ``wanted`` (default all) are written, and without ``second`` the pass stops above the lowest."""
+        wanted = wanted or [True] * len(self.sizes)
+        below = self._needed_below(wanted)
         for j in range(len(self.ops) - 1, -1, -1):
             op = self.ops[j]
             if op.kind == "linear":
@@ -202,14 +234,19 @@ class MLPDerivatives:
                 if second is not None and j > 0:
                     assert lin.deltas is not None  # with ``second``, a Hessian linearization (gradient)
                     lin.deltas[j] = delta
-                out[op.weight] = th.bmm(delta.transpose(1, 2), x)
-                out[op.bias] = delta.sum(1)
+                if wanted[op.weight]:
+                    out[op.weight] = th.bmm(delta.transpose(1, 2), x)
+                if wanted[op.bias]:
+                    out[op.bias] = delta.sum(1)
+                if second is None and not below[j]:
+                    return
                 if self._after_context(j):  # only the context's columns: the observations are no parameter
                     delta = th.bmm(delta, lin.params[op.weight][:, :, -self._context_size(lin) :])
                 elif j > 0:
                     delta = th.bmm(delta, lin.params[op.weight])
             elif op.kind == "context":
-                out[op.weight] = delta.sum(1)
+                if wanted[op.weight]:
+                    out[op.weight] = delta.sum(1)
             elif (slope := lin.slopes[j]) is not None:
                 if second is not None and (bend := second[j]) is not None:
                     assert lin.bends is not None  # with ``second``, a Hessian linearization (gradient)
@@ -217,35 +254,47 @@ class MLPDerivatives:
                 delta = _slope(op.kind, delta, slope)
 
     def _r_forward(
-        self, lin: Linearization, direction: list[th.Tensor], keep: bool
+        self, lin: Linearization, direction: list[th.Tensor], keep: bool, live: list[bool]
     ) -> tuple[th.Tensor, list[th.Tensor | None]]:
         """R{mu} along ``direction`` (R{obs} = 0) and, with ``keep``, R of the inputs of the linear
-        ops after the first and of the tanh activations (what the R-backward pass reads)."""
+        ops after the first and of the tanh activations (what the R-backward pass reads). Groups not
+        ``live`` (zero in the direction) are skipped; an R that is zero so far is carried as None."""
         kept: list[th.Tensor | None] = [None] * len(self.ops)
         r: th.Tensor | None = None
         for j, op in enumerate(self.ops):
             if op.kind == "context":  # R of the input is [0, R{phi}]: kept as R{phi} [m, 1, C]
-                r = direction[op.weight].unsqueeze(1)
+                r = direction[op.weight].unsqueeze(1) if live[op.weight] else None
             elif op.kind == "linear":
                 if keep:
                     kept[j] = r
                 x = lin.inputs[j]
                 assert x is not None  # _forward keeps the input of every linear op
-                out = th.baddbmm(direction[op.bias].unsqueeze(1), x, direction[op.weight].transpose(1, 2))
+                bias = direction[op.bias].unsqueeze(1)
+                own: th.Tensor | None = None
+                if live[op.weight]:
+                    own = th.baddbmm(bias, x, direction[op.weight].transpose(1, 2))
+                elif live[op.bias]:
+                    own = bias.expand(-1, x.shape[1], -1).clone()
                 if self._after_context(j):
-                    assert r is not None  # R{phi}, set by the context op
-                    w_phi = lin.params[op.weight][:, :, -r.shape[-1] :]
-                    r = out.add_(th.bmm(r, w_phi.transpose(1, 2)))  # + R{phi} W_phi^T on every row
+                    if r is not None:  # + R{phi} W_phi^T on every row
+                        term = th.bmm(r, lin.params[op.weight][:, :, -r.shape[-1] :].transpose(1, 2))
+                        own = term.expand(-1, x.shape[1], -1).clone() if own is None else own.add_(term)
+                    r = own
+                elif r is None:
+                    r = own
                 else:
-                    r = out if r is None else out.baddbmm_(r, lin.params[op.weight].transpose(1, 2))
-            elif (slope := lin.slopes[j]) is not None:
-                assert r is not None  # the first op is linear (for_policy)
+                    weight = lin.params[op.weight].transpose(1, 2)
+                    r = th.bmm(r, weight) if own is None else own.baddbmm_(r, weight)
+            elif (slope := lin.slopes[j]) is not None and r is not None:
                 if keep and op.kind == "tanh":
                     kept[j] = r
                     r = r * slope
                 else:
                     r = _slope(op.kind, r, slope)
-        assert r is not None  # the first op is linear (for_policy)
+        if r is None:  # a direction on the log-stds alone
+            x = lin.inputs[self._first_linear]
+            assert x is not None  # _forward keeps the input of every linear op
+            r = x.new_zeros(x.shape[0], x.shape[1], lin.inv_var.shape[-1])
         return r, kept
 
     def _r_backward(
@@ -254,44 +303,61 @@ class MLPDerivatives:
         direction: list[th.Tensor],
         r_inputs: list[th.Tensor | None],
         r_delta: th.Tensor,
-    ) -> list[th.Tensor]:
-        """R of the gradient pass: the parameter gradients' derivatives along ``direction``."""
-        out: list[th.Tensor] = [th.empty(0)] * len(self.sizes)
+        live: list[bool],
+        wanted: list[bool],
+    ) -> list[th.Tensor | None]:
+        """R of the gradient pass: the parameter gradients' derivatives along ``direction``, for the
+        ``wanted`` groups only (None elsewhere), stopping above the lowest; ``live`` as ``_r_forward``."""
+        out: list[th.Tensor | None] = [None] * len(self.sizes)
+        below = self._needed_below(wanted)
         for j in range(len(self.ops) - 1, -1, -1):
             op = self.ops[j]
             if op.kind == "linear":
                 x = lin.inputs[j]
                 assert x is not None  # _forward keeps the input of every linear op
-                grad_w = th.bmm(r_delta.transpose(1, 2), x)
-                out[op.bias] = r_delta.sum(1)
+                grad_w = th.bmm(r_delta.transpose(1, 2), x) if wanted[op.weight] else None
+                if wanted[op.bias]:
+                    out[op.bias] = r_delta.sum(1)
                 if self._after_context(j):
                     # R{x} = [0, R{phi}]: delta^T R{x} only on the context's columns, and R of the signal
                     # reaching phi, R{delta} W_phi + delta R{W_phi}.
                     assert lin.deltas is not None
                     delta, r_phi = lin.deltas[j], r_inputs[j]
-                    assert delta is not None and r_phi is not None
-                    c = r_phi.shape[-1]
-                    grad_w[:, :, -c:].baddbmm_(delta.sum(1, keepdim=True).transpose(1, 2), r_phi)
+                    assert delta is not None
+                    c = self._context_size(lin)
+                    if grad_w is not None and r_phi is not None:
+                        grad_w[:, :, -c:].baddbmm_(delta.sum(1, keepdim=True).transpose(1, 2), r_phi)
                     out[op.weight] = grad_w
+                    if not below[j]:
+                        break
                     w_phi, r_w_phi = lin.params[op.weight][:, :, -c:], direction[op.weight][:, :, -c:]
-                    r_delta = th.bmm(delta, r_w_phi).baddbmm_(r_delta, w_phi)
+                    if live[op.weight]:
+                        r_delta = th.bmm(delta, r_w_phi).baddbmm_(r_delta, w_phi)
+                    else:
+                        r_delta = th.bmm(r_delta, w_phi)
                 elif j > 0:
                     # Kept for the linear ops after the first: deltas by gradient, R inputs by _r_forward.
                     assert lin.deltas is not None
                     delta, r_x = lin.deltas[j], r_inputs[j]
-                    assert delta is not None and r_x is not None
-                    out[op.weight] = grad_w.baddbmm_(delta.transpose(1, 2), r_x)
-                    r_delta = th.bmm(delta, direction[op.weight]).baddbmm_(r_delta, lin.params[op.weight])
+                    assert delta is not None
+                    if grad_w is not None and r_x is not None:
+                        grad_w.baddbmm_(delta.transpose(1, 2), r_x)
+                    out[op.weight] = grad_w
+                    if not below[j]:
+                        break
+                    if live[op.weight]:
+                        r_delta = th.bmm(delta, direction[op.weight]).baddbmm_(r_delta, lin.params[op.weight])
+                    else:
+                        r_delta = th.bmm(r_delta, lin.params[op.weight])
                 else:
                     out[op.weight] = grad_w
             elif op.kind == "context":
-                out[op.weight] = r_delta.sum(1)
+                if wanted[op.weight]:
+                    out[op.weight] = r_delta.sum(1)
             elif (slope := lin.slopes[j]) is not None:
                 r_delta = _slope(op.kind, r_delta, slope)
                 assert lin.bends is not None  # a Hessian linearization (gradient with keep)
-                if (bend := lin.bends[j]) is not None:
-                    r_x = r_inputs[j]
-                    assert r_x is not None  # _r_forward keeps R of every tanh's input (the bent ones)
+                if (bend := lin.bends[j]) is not None and (r_x := r_inputs[j]) is not None:
                     r_delta = r_delta.addcmul_(bend, r_x)
         return out
 
@@ -302,9 +368,18 @@ class MLPDerivatives:
         return params[self.log_std].unsqueeze(1)  # [m, 1, A]
 
     # --- public ----------------------------------------------------------------------------------
-    def gradient(self, flat: th.Tensor, batch: Batch, loss: StepLoss, keep: bool = False) -> Gradient:
+    def gradient(
+        self,
+        flat: th.Tensor,
+        batch: Batch,
+        loss: StepLoss,
+        keep: bool = False,
+        outputs: th.Tensor | None = None,
+    ) -> Gradient:
         """Per-task gradient [M, P] of ``loss`` (its l', l'' per step from ``loss.step_derivatives``),
-        the pass's log-probabilities and means; with ``keep`` the loss's Hessian product there."""
+        the pass's log-probabilities and means; with ``keep`` the loss's Hessian product there. With
+        ``outputs`` (bool [P]) only those entries, 0 elsewhere: the groups left out are not computed."""
+        wanted = self._groups(outputs)
         grads, kept, means, log_probs = [], [], [], []
         obs = batch.obs.reshape(batch.obs.shape[0], batch.obs.shape[1], -1).to(flat.dtype)
         actions = batch.actions
@@ -325,14 +400,16 @@ class MLPDerivatives:
             lin = Linearization(
                 tasks, params, inputs, slopes, inv_var, None, [None] * n, [None] * n, e, q, d1, d2
             )
-            out: list[th.Tensor] = [th.empty(0)] * len(self.sizes)
-            self._backward(lin, d1.unsqueeze(-1) * e, out, second if keep else None)
-            out[self.log_std] = (d1.unsqueeze(-1) * q).sum(1)
-            grads.append(self._join(out))
+            out: list[th.Tensor | None] = [None] * len(self.sizes)
+            self._backward(lin, d1.unsqueeze(-1) * e, out, second if keep else None, wanted)
+            if wanted[self.log_std]:
+                out[self.log_std] = (d1.unsqueeze(-1) * q).sum(1)
+            grads.append(self._join(out, mean))
             if keep:
                 kept.append(lin)
         curvature = HessianProduct(self, kept) if keep else None
-        return Gradient(th.cat(grads), th.cat(log_probs), th.cat(means), curvature)
+        grad = th.cat(grads) if outputs is None else th.cat(grads).mul_(outputs)
+        return Gradient(grad, th.cat(log_probs), th.cat(means), curvature)
 
     def mean(self, flat: th.Tensor, obs: th.Tensor) -> th.Tensor:
         """The action means [M, N, A] under ``flat``, chunk by chunk (bounded temporaries)."""
@@ -340,13 +417,18 @@ class MLPDerivatives:
         chunks = self._chunks(flat.shape[0], obs.shape[1])
         return th.cat([self._forward(self._split(flat[t]), obs[t], hessian=False)[0] for t in chunks])
 
-    def hvp(self, linearizations: list[Linearization], vectors: th.Tensor) -> th.Tensor:
+    def hvp(
+        self, linearizations: list[Linearization], vectors: th.Tensor, outputs: th.Tensor | None = None
+    ) -> th.Tensor:
         """Per-task Hessian of the ``gradient``'s loss at its parameters times vectors [M, P], computed
-        in the linearizations' dtype (see ``Linearization.to``) and returned in the vectors'."""
+        in the linearizations' dtype (see ``Linearization.to``) and returned in the vectors'. The
+        parameter groups where ``vectors`` are zero and, with ``outputs`` (bool [P]; the result is 0
+        elsewhere), those not asked for are skipped: what an inner step that adapts a block costs."""
+        live, wanted = self._groups(vectors), self._groups(outputs)
         chunks = []
         for lin in linearizations:
             direction = self._split(vectors[lin.tasks].to(lin.inv_var.dtype))
-            r_mu, r_inputs = self._r_forward(lin, direction, keep=True)
+            r_mu, r_inputs = self._r_forward(lin, direction, keep=True, live=live)
             v_s = self._log_std(direction)
             e, q, d1 = lin.e, lin.q, lin.d1
             assert e is not None and q is not None and d1 is not None  # a Hessian linearization (gradient)
@@ -357,10 +439,12 @@ class MLPDerivatives:
                 r_lp = (lin.d2 * ((e * r_mu).sum(-1) + (q * v_s).sum(-1))).unsqueeze(-1)  # l'' R{lp}
                 r_delta = r_delta + r_lp * e
                 hv_s = hv_s + (r_lp * q).sum(1)
-            out = self._r_backward(lin, direction, r_inputs, r_delta)
-            out[self.log_std] = hv_s
-            chunks.append(self._join(out))
-        return th.cat(chunks).to(vectors.dtype)
+            out = self._r_backward(lin, direction, r_inputs, r_delta, live, wanted)
+            if wanted[self.log_std]:
+                out[self.log_std] = hv_s
+            chunks.append(self._join(out, r_delta))
+        product = th.cat(chunks).to(vectors.dtype)
+        return product if outputs is None else product.mul_(outputs)
 
     def fisher(
         self, flat: th.Tensor, obs: th.Tensor, weight: th.Tensor, dtype: th.dtype | None = None
@@ -385,11 +469,11 @@ class MLPDerivatives:
             direction = self._split(vectors[lin.tasks].to(lin.inv_var.dtype))
             weight = lin.weight
             assert weight is not None  # a Fisher linearization (fisher)
-            r_mu, _ = self._r_forward(lin, direction, keep=False)
-            out: list[th.Tensor] = [th.empty(0)] * len(self.sizes)
+            r_mu, _ = self._r_forward(lin, direction, keep=False, live=[True] * len(self.sizes))
+            out: list[th.Tensor | None] = [None] * len(self.sizes)
             self._backward(lin, r_mu.mul_(weight.unsqueeze(-1) * lin.inv_var), out)
             out[self.log_std] = 2 * weight.sum(1, keepdim=True) * direction[self.log_std]
-            chunks.append(self._join(out))
+            chunks.append(self._join(out, r_mu))
         return th.cat(chunks).to(vectors.dtype)
 
 
@@ -400,8 +484,8 @@ class HessianProduct:
     derivatives: MLPDerivatives
     linearizations: list[Linearization]
 
-    def __call__(self, vectors: th.Tensor) -> th.Tensor:
-        return self.derivatives.hvp(self.linearizations, vectors)
+    def __call__(self, vectors: th.Tensor, outputs: th.Tensor | None = None) -> th.Tensor:
+        return self.derivatives.hvp(self.linearizations, vectors, outputs)
 
     def to(self, dtype: th.dtype | None) -> HessianProduct:
         return HessianProduct(self.derivatives, [lin.to(dtype) for lin in self.linearizations])

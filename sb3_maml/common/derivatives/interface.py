@@ -2,9 +2,10 @@
 
 ``Derivatives`` gives, for per-task parameters [M, P] on a packed ``Batch``:
 
-- ``gradient(params, batch, loss, keep)``: the per-task gradient of a ``StepLoss``, the log-probabilities
-  and action means of the pass and, with ``keep``, the loss's Hessian-vector product there (what the
-  meta-gradient's Jacobian and the KL's Hessian through the adaptation are made of);
+- ``gradient(params, batch, loss, keep, outputs)``: the per-task gradient of a ``StepLoss`` (only the
+  entries ``outputs`` where given, 0 elsewhere), the log-probabilities and action means of the pass and,
+  with ``keep``, the loss's Hessian-vector product there (what the meta-gradient's Jacobian and the KL's
+  Hessian through the adaptation are made of);
 - ``fisher(params, obs, weight, dtype)``: v -> F v, the Hessian of the weighted KL at ``params``;
 - ``mean(params, obs)``: the action means, by the same forward as ``gradient``'s.
 
@@ -28,9 +29,11 @@ from sb3_maml.common.losses import StepLoss
 
 
 class Curvature(Protocol):
-    """v [M, P] -> H v of one loss at the parameters of its gradient pass."""
+    """v [M, P] -> H v of one loss at the parameters of its gradient pass; with ``outputs`` (bool [P])
+    only those entries of H v, 0 elsewhere (the closed form then skips the rest, as it skips the
+    parameter groups where v is 0: an inner step that adapts one block needs no more)."""
 
-    def __call__(self, vectors: th.Tensor) -> th.Tensor: ...
+    def __call__(self, vectors: th.Tensor, outputs: th.Tensor | None = None) -> th.Tensor: ...
 
     def to(self, dtype: th.dtype | None) -> Curvature: ...
 
@@ -52,7 +55,14 @@ class Derivatives(Protocol):
     closed_form: bool
     log_std_slice: slice  # where the log-stds sit in the flat parameters
 
-    def gradient(self, params: th.Tensor, batch: Batch, loss: StepLoss, keep: bool = False) -> Gradient: ...
+    def gradient(
+        self,
+        params: th.Tensor,
+        batch: Batch,
+        loss: StepLoss,
+        keep: bool = False,
+        outputs: th.Tensor | None = None,
+    ) -> Gradient: ...
 
     def fisher(
         self, params: th.Tensor, obs: th.Tensor, weight: th.Tensor, dtype: th.dtype | None = None
