@@ -31,6 +31,7 @@ TABLES = {
         "evaluation_hidden_goal",
         "evaluation_hidden_goal_adapted",
         "evaluation_hidden_goal_pearl",
+        "evaluation_hidden_goal_pearl_oracle",
     ),
     "CarmlNavDynamics-v0": ("evaluation_dynamics", "evaluation_dynamics_adapted"),
 }
