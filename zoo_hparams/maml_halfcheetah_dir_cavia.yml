@@ -1,8 +1,10 @@
 # CAVIA (Zintgraf et al. 2019, "Fast Context Adaptation via Meta-Learning") on HalfCheetahDir-v0:
 # maml_halfcheetah_dir.yml with the inner step on a context of 50 numbers joined to the policy's input,
-# 0 for every task, at the CAVIA paper's inner step size for its MuJoCo tasks (10); the outer step is the
-# same TRPO through that step, on the network only. Scored at 150 meta-iterations beside MAML's curve (its
-# checkpoint every 10 iterations: ZOO_FLAGS="--save-freq 3200000"); the budget is MAML's 500.
+# 0 for every task; the outer step is the same TRPO through that step, on the network only. The inner step
+# size is 1000, not the CAVIA paper's 10 for its MuJoCo tasks: at 10, 60 meta-iterations lifted nothing
+# (its step barely moved the actions: python investigations/inner_step_reach.py), and of two short pilots
+# (docs/reference_halfcheetah_dir_cavia_step_sizes.txt) only 1000's step lifted the return. Scored at 150 meta-iterations beside MAML's and
+# ANIL's curves (a checkpoint every 10 iterations: ZOO_FLAGS="--save-freq 3200000"); the budget is MAML's 500.
 # make reproduce EXP=maml_halfcheetah_dir_cavia RANKS=2
 # What make reads of this recipe (rl_zoo3 reads only the env's key): where make ship puts the run.
 recipe:
@@ -16,7 +18,7 @@ HalfCheetahDir-v0:
   meta_batch_size: 40
   fast_batch_size: 20
   num_inner_steps: 1
-  fast_lr: 10.0
+  fast_lr: 1000.0
   adapted_params: "context"
   context_size: 50
   gamma: 0.99
