@@ -1,0 +1,40 @@
+!!python/object/apply:collections.OrderedDict
+- - - adapted_params
+    - context
+  - - callback
+    - - sb3_maml.StopAfterMetaIterations:
+          max_meta_iterations: 500
+  - - cg_damping
+    - 1.0e-05
+  - - cg_iters
+    - 10
+  - - context_size
+    - 50
+  - - fast_batch_size
+    - 20
+  - - fast_lr
+    - 1000.0
+  - - first_order
+    - false
+  - - gae_lambda
+    - 1.0
+  - - gamma
+    - 0.99
+  - - ls_backtrack_ratio
+    - 0.8
+  - - ls_max_steps
+    - 15
+  - - max_kl
+    - 0.01
+  - - meta_batch_size
+    - 40
+  - - n_envs
+    - 20
+  - - n_timesteps
+    - 160000000.0
+  - - num_inner_steps
+    - 1
+  - - policy
+    - MlpPolicy
+  - - policy_kwargs
+    - dict(net_arch=dict(pi=[100, 100], vf=[]), activation_fn=nn.ReLU)
