@@ -345,6 +345,7 @@ def test_family_recipe_reproduces_through_make_and_trains_on_its_family(tmp_path
 PEARL_RECIPES = {
     "pearl_hidden_goal": ("CarmlNavHiddenGoal-v0", "carml_envs", None),
     "pearl_hidden_goal_pose": ("CarmlNavHiddenGoal-v0", "carml_envs", None),
+    "pearl_hidden_goal_oracle": ("CarmlNavHiddenGoal-v0", "carml_envs", None),
     "pearl_dynamics": ("CarmlNavDynamics-v0", "carml_envs", None),
     "pearl_halfcheetah_vel": ("HalfCheetahVel-v0", "meta_rl_envs", "mujoco"),
 }
