@@ -18,6 +18,12 @@ import torch as th
 from sb3_maml import MAML, ProMP
 from sb3_maml.common.adaptation import adaptation_path
 from sb3_maml.common.env_util import make_meta_vec_env
+from sb3_maml.common.sampler import Episodes
+
+
+def mean_return(episodes: Episodes) -> float:
+    """The mean over tasks and episodes of the episodes' returns."""
+    return float((episodes.rewards * episodes.mask).sum(1).mean())
 
 
 def main() -> None:
@@ -58,9 +64,6 @@ def main() -> None:
         mask = th.as_tensor(episodes.mask).flatten(1, 2) > 0
         change = (model.derivatives.mean(after, obs) - model.derivatives.mean(before, obs)).abs().mean(-1)
         moved = float(change[mask].mean())
-
-        def mean_return(e) -> float:
-            return float(((e.rewards * e.mask).sum(1)).mean())
 
         label = model.fast_lr if fast_lr is None else fast_lr
         print(

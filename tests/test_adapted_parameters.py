@@ -39,8 +39,8 @@ TINY = dict(meta_batch_size=2, fast_batch_size=2, policy_kwargs=dict(net_arch=di
 
 
 def policy_and_step_sizes(adapt: str, activation: type[nn.Module] = nn.Tanh) -> tuple[MAMLPolicy, th.Tensor]:
-    """A float64 tanh policy (smooth: finite differences exact to O(eps^2)) with CAVIA's context for
-    ``adapt="context"``, and the inner step sizes that adapt only the head or only the context."""
+    """A float64 policy, tanh by default (smooth: finite differences exact to O(eps^2)), with CAVIA's
+    context for ``adapt="context"``, and the inner step sizes that adapt only the head or only the context."""
     th.manual_seed(0)
     policy = MAMLPolicy(
         spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32),

@@ -42,19 +42,6 @@ def adapted_entries(fast_lr: float | th.Tensor) -> th.Tensor | None:
     return None if bool(adapted.all()) else adapted
 
 
-def step_jacobian_vp(
-    curvature: Curvature, fast_lr: float | th.Tensor, vectors: th.Tensor, transpose: bool
-) -> th.Tensor:
-    """The Jacobian of one inner step, d theta^{k+1} / d theta^k = I - diag(alpha) H_k, times vectors [M, P]
-    (or its transpose, I - H_k diag(alpha), since H_k is symmetric), with ``curvature`` the step's inner-loss
-    Hessian product: how a derivative with respect to the adapted parameters reaches the ones before.
-    Where alpha adapts a block (ANIL, CAVIA), H_k is applied only from it (transpose) or only into it."""
-    alpha = fast_lr.to(vectors.dtype) if isinstance(fast_lr, th.Tensor) else fast_lr
-    if transpose:
-        return vectors - curvature(alpha * vectors)
-    return vectors - alpha * curvature(vectors, adapted_entries(fast_lr))
-
-
 class InnerLoop:
     """Policy-gradient inner steps of step size ``fast_lr`` (a float, or per-parameter [P]) on the inner
     loss ``inner_loss``."""
@@ -64,6 +51,17 @@ class InnerLoop:
         self.fast_lr = fast_lr
         self.inner_loss = inner_loss
         self.adapted = adapted_entries(fast_lr)  # where the step's gradient is needed (None: everywhere)
+
+    def jacobian_vp(self, curvature: Curvature, vectors: th.Tensor, transpose: bool) -> th.Tensor:
+        """The Jacobian of one inner step, d theta^{k+1} / d theta^k = I - diag(alpha) H_k, times vectors
+        [M, P] (or its transpose, I - H_k diag(alpha), since H_k is symmetric), with ``curvature`` the step's
+        inner-loss Hessian product: how a derivative with respect to the adapted parameters reaches the
+        ones before. Where alpha adapts a block (ANIL, CAVIA), H_k is applied only from it (transpose) or
+        only into it."""
+        alpha = self.fast_lr.to(vectors.dtype) if isinstance(self.fast_lr, th.Tensor) else self.fast_lr
+        if transpose:
+            return vectors - curvature(alpha * vectors)
+        return vectors - alpha * curvature(vectors, self.adapted)
 
     def loss(self, batch: Batch, old_log_prob: th.Tensor | None = None) -> StepLoss:
         """The inner loss on ``batch``, summed over tasks (each task's gradient is its own)."""

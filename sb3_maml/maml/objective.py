@@ -37,7 +37,7 @@ import torch as th
 from sb3_maml.common.batch import Batch, task_weights
 from sb3_maml.common.derivatives.interface import Curvature
 from sb3_maml.common.distributed import Ranks
-from sb3_maml.common.inner_loop import InnerLoop, InnerStep, step_jacobian_vp
+from sb3_maml.common.inner_loop import InnerLoop, InnerStep
 from sb3_maml.common.losses import StepLoss, masked_mean, surrogate_loss
 from sb3_maml.common.policies import gaussian_kl, gaussian_log_prob
 
@@ -198,7 +198,7 @@ class MetaObjective:
 
     def _step_jacobian_vp(self, k: int, vectors: th.Tensor, transpose: bool) -> th.Tensor:
         """(I - diag(alpha) H_k) v, or its transpose (I - H_k diag(alpha)) v (H_k is symmetric)."""
-        return step_jacobian_vp(self._curvatures[k], self.inner_loop.fast_lr, vectors, transpose)
+        return self.inner_loop.jacobian_vp(self._curvatures[k], vectors, transpose)
 
     def fisher_vp(self, vectors: th.Tensor) -> th.Tensor:
         """Per-task Hessian of the KL at theta'_old times vectors [M, P]."""

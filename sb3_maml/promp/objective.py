@@ -12,10 +12,11 @@ likelihood ratio to the policy that sampled D_i', and KL_k,i the mean over D_i^k
 KL(pi_{theta_old,i^k} || pi_{theta_i^k}): the penalty that keeps each pre-adaptation policy near the one
 that sampled its batch, so that the inner step's importance weights stay close to 1 over ProMP's several
 optimisation epochs. The gradient runs backwards through the steps: v_K = d clip_loss / d theta^K,
-v_k = J_k^T v_{k+1} + (eta_k / K) d KL_k / d theta^k with J_k = I - alpha H_k (``step_jacobian_vp`` on the
-curvature the redone inner steps keep), and the gradient is the task sum of v_0. At theta = theta_old the
-penalty's gradient is 0 and the ratio 1, so the first gradient is MAML's meta-gradient of the same batches
-(a test checks it). Data-parallel, the task sums run over every rank's tasks (``Ranks.task_sum``).
+v_k = J_k^T v_{k+1} + (eta_k / K) d KL_k / d theta^k with J_k = I - alpha H_k (``InnerLoop.jacobian_vp``
+on the curvature the redone inner steps keep), and the gradient is the task sum of v_0. At theta =
+theta_old the penalty's gradient is 0 and the ratio 1, so the first gradient is MAML's meta-gradient of the
+same batches (a test checks it). Data-parallel, the task sums run over every rank's tasks
+(``Ranks.task_sum``).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import torch as th
 
 from sb3_maml.common.batch import Batch, task_weights
 from sb3_maml.common.distributed import Ranks
-from sb3_maml.common.inner_loop import InnerLoop, InnerStep, step_jacobian_vp
+from sb3_maml.common.inner_loop import InnerLoop, InnerStep
 from sb3_maml.common.losses import StepLoss, masked_mean
 from sb3_maml.common.policies import MAMLPolicy, gaussian_kl, gaussian_log_prob
 
@@ -137,7 +138,7 @@ class ProMPObjective:
             for k in range(n_steps - 1, -1, -1):  # v_k = J_k^T v_{k+1} + (eta_k / K) d KL_k / d theta^k
                 curvature = redone[k].curvature
                 assert curvature is not None  # kept: need_gradient
-                outer = step_jacobian_vp(curvature, self.inner_loop.fast_lr, outer, transpose=True)
+                outer = self.inner_loop.jacobian_vp(curvature, outer, transpose=True)
                 grad = kl_grads[k]
                 assert grad is not None
                 outer = outer + (self.inner_kl_coef[k] / n_steps) * grad

@@ -167,7 +167,7 @@ class MLPDerivatives:
         """Per parameter group, whether ``flat`` ([P] or [M, P]; None: all groups) is nonzero in it."""
         if flat is None:
             return [True] * len(self.sizes)
-        return [bool(g.any()) for g in flat.split(self.sizes, dim=-1)]
+        return th.stack([g.any() for g in flat.split(self.sizes, dim=-1)]).tolist()  # one device sync
 
     def _needed_below(self, wanted: list[bool]) -> list[bool]:
         """For each op j, whether a wanted group belongs to an op before it (else a backward may stop)."""
