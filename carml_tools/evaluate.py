@@ -40,7 +40,7 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.vec_env import VecEnv
 
-from carml_tools.run_files import load_run_yaml, run_config
+from carml_tools.run_files import run_config, run_env_id, saved_env_kwargs
 from sb3_maml.common.evaluation import OUTCOMES, Z95, Episode, classify, episode_records, mean_interval
 from sb3_maml.common.zip_checks import check_checkpoint, read_checkpoint_data
 
@@ -289,6 +289,8 @@ def evaluate_model(
     args: argparse.Namespace,
 ) -> list[Row]:
     """Table rows of one model: one for a plain policy, one per adaptation step count for MAML."""
+    if args.feed_car is not None:
+        return [evaluate_fed_car(model, algo, name, tasks, env_kwargs, args)]
     if algo == "maml":
         return evaluate_maml(model, name, tasks, env_kwargs, args)
     if algo == "pearl":
@@ -308,6 +310,33 @@ def evaluate_model(
         seed=args.seed,
     )
     return [summarize(episodes, name, algo, "-")]
+
+
+def evaluate_fed_car(
+    model: BaseAlgorithm,
+    algo: str,
+    name: str,
+    tasks: Sequence[Any],
+    env_kwargs: dict[str, Any],
+    args: argparse.Namespace,
+) -> Row:
+    """The dynamics oracle's row, its car entries fed ``--feed-car``'s estimate (``carml_tools.identify``):
+    the nominal car, or an adaptation module's estimate from the steps so far; one episode per task."""
+    from carml_envs import NavConfig
+    from carml_tools import identify
+
+    if algo not in ("ppo", "trpo", "td3"):
+        raise ValueError(f"--feed-car feeds a plain oracle policy (ppo, trpo, td3), not a {algo} model")
+    config = NavConfig.from_kwargs(**env_kwargs)
+    identify.check_oracle_config(config)
+    if args.feed_car == "nominal":
+        estimator, history, label = identify.nominal_car, 1, "the nominal car"
+    else:
+        module = identify.AdaptationModule.load(args.feed_car)
+        estimator, history, label = module.estimate, module.history, f"RMA's estimate ({args.feed_car})"
+    predictor = identify.fed_predictor(model, config, estimator, history, not args.stochastic)
+    episodes = episodes_on_tasks(predictor, tasks, env_kwargs, args.seed)
+    return summarize(episodes, f"{name} fed {label}", algo, "-")
 
 
 def evaluate_maml(
@@ -518,32 +547,6 @@ def load_model(model_path: str | Path, algo: str) -> BaseAlgorithm:
     raise ValueError(f"unknown algo {algo!r}; valid: {', '.join((*SB3_ALGOS, *META_ALGOS))}")
 
 
-def run_env_id(model_path: str | Path) -> str:
-    """The CarmlNav id an rl_zoo3 run trained on, from its zip's name (``<env>.zip``): a hidden-task family
-    (``carml_envs.FAMILIES``) or, for any other name, ``CarmlNav-v0``."""
-    import carml_envs
-
-    stem = Path(model_path).stem
-    return stem if stem in carml_envs.FAMILIES else ENV_ID
-
-
-def saved_env_kwargs(model_path: str | Path) -> dict[str, Any]:
-    """The env kwargs an rl_zoo3 run trained with: its family's registered kwargs (``run_env_id``), then
-    config.yml's, then args.yml's --env-kwargs (the later win). The families are CarmlNav-v0 with kwargs,
-    so these kwargs on CarmlNav-v0 give the run's env."""
-    import carml_envs
-
-    env_id = run_env_id(model_path)
-    folder = Path(model_path).parent / env_id
-    kwargs: dict[str, Any] = dict(carml_envs.FAMILIES[env_id])
-    config, args = folder / "config.yml", folder / "args.yml"
-    if config.is_file():
-        kwargs.update(load_run_yaml(config).get("env_kwargs") or {})
-    if args.is_file():
-        kwargs.update(load_run_yaml(args).get("env_kwargs") or {})
-    return kwargs
-
-
 def parse_kwargs(items: Sequence[str]) -> dict[str, Any]:
     """``key:value`` pairs as rl_zoo3's ``--env-kwargs`` takes them (values read as Python literals)."""
     import ast
@@ -688,6 +691,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="sample actions (PPO; SB3's TD3 acts deterministically regardless); MAML: score its sampled "
         "adaptation episodes at every step",
+    )
+    parser.add_argument(
+        "--feed-car",
+        default=None,
+        metavar="nominal|MODULE.pt",
+        help="CarmlNavDynamics-v0's oracle: act on the nominal car (nominal) or an adaptation module's "
+        "estimate (carml_tools.identify's file) in place of the true car",
     )
     parser.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE")
     parser.add_argument("--seed", type=int, default=0, help="seed of the test tasks and the rollouts")

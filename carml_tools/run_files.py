@@ -1,6 +1,6 @@
 """Reading a run's files: rl_zoo3's ``config.yml`` and ``args.yml`` without yaml's unsafe loader (the
 evaluation and the RL² trial evaluation both take a run's settings from them), and the curve CSVs that
-``make ship`` and the benchmark parts carry."""
+``make ship`` and the benchmark parts carry; the env kwargs a run trained with."""
 
 from __future__ import annotations
 
@@ -32,6 +32,32 @@ def run_config(model_path: str | Path, env_id: str) -> dict[str, Any]:
     """rl_zoo3's ``config.yml`` of the run next to ``model_path`` ({} when there is none)."""
     path = Path(model_path).parent / env_id / "config.yml"
     return load_run_yaml(path) if path.is_file() else {}
+
+
+def run_env_id(model_path: str | Path) -> str:
+    """The CarmlNav id an rl_zoo3 run trained on, from its zip's name (``<env>.zip``): a hidden-task family
+    (``carml_envs.FAMILIES``) or, for any other name, ``CarmlNav-v0``."""
+    import carml_envs
+
+    stem = Path(model_path).stem
+    return stem if stem in carml_envs.FAMILIES else "CarmlNav-v0"
+
+
+def saved_env_kwargs(model_path: str | Path) -> dict[str, Any]:
+    """The env kwargs an rl_zoo3 run trained with: its family's registered kwargs (``run_env_id``), then
+    config.yml's, then args.yml's --env-kwargs (the later win). The families are CarmlNav-v0 with kwargs,
+    so these kwargs on CarmlNav-v0 give the run's env."""
+    import carml_envs
+
+    env_id = run_env_id(model_path)
+    folder = Path(model_path).parent / env_id
+    kwargs: dict[str, Any] = dict(carml_envs.FAMILIES[env_id])
+    config, args = folder / "config.yml", folder / "args.yml"
+    if config.is_file():
+        kwargs.update(load_run_yaml(config).get("env_kwargs") or {})
+    if args.is_file():
+        kwargs.update(load_run_yaml(args).get("env_kwargs") or {})
+    return kwargs
 
 
 def read_number_csv(
