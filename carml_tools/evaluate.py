@@ -290,7 +290,7 @@ def evaluate_model(
 ) -> list[Row]:
     """Table rows of one model: one for a plain policy, one per adaptation step count for MAML."""
     if args.feed_car is not None:
-        return [evaluate_fed_car(model, algo, name, tasks, env_kwargs, args)]
+        return [evaluate_fed_car(model, algo, name, tasks, env_kwargs, car, args) for car in args.feed_car]
     if algo == "maml":
         return evaluate_maml(model, name, tasks, env_kwargs, args)
     if algo == "pearl":
@@ -318,10 +318,11 @@ def evaluate_fed_car(
     name: str,
     tasks: Sequence[Any],
     env_kwargs: dict[str, Any],
+    car: str,
     args: argparse.Namespace,
 ) -> Row:
-    """The dynamics oracle's row, its car entries fed ``--feed-car``'s estimate (``carml_tools.identify``):
-    the nominal car, or an adaptation module's estimate from the steps so far; one episode per task."""
+    """The dynamics oracle's row with its car entries fed ``car`` (``carml_tools.identify``): ``nominal``,
+    or the path of an adaptation module whose estimate from the steps so far is fed; one episode per task."""
     from carml_envs import NavConfig
     from carml_tools import identify
 
@@ -329,11 +330,11 @@ def evaluate_fed_car(
         raise ValueError(f"--feed-car feeds a plain oracle policy (ppo, trpo, td3), not a {algo} model")
     config = NavConfig.from_kwargs(**env_kwargs)
     identify.check_oracle_config(config)
-    if args.feed_car == "nominal":
+    if car == "nominal":
         estimator, history, label = identify.nominal_car, 1, "the nominal car"
     else:
-        module = identify.AdaptationModule.load(args.feed_car)
-        estimator, history, label = module.estimate, module.history, f"RMA's estimate ({args.feed_car})"
+        module = identify.AdaptationModule.load(car)
+        estimator, history, label = module.estimate, module.history, f"RMA's estimate ({car})"
     predictor = identify.fed_predictor(model, config, estimator, history, not args.stochastic)
     episodes = episodes_on_tasks(predictor, tasks, env_kwargs, args.seed)
     return summarize(episodes, f"{name} fed {label}", algo, "-")
@@ -694,10 +695,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--feed-car",
+        nargs="+",
         default=None,
         metavar="nominal|MODULE.pt",
-        help="CarmlNavDynamics-v0's oracle: act on the nominal car (nominal) or an adaptation module's "
-        "estimate (carml_tools.identify's file) in place of the true car",
+        help="CarmlNavDynamics-v0's oracle: a row per value, acting on the nominal car (nominal) or on an "
+        "adaptation module's estimate (carml_tools.identify's file) in place of the true car",
     )
     parser.add_argument("--env-kwargs", nargs="+", default=[], metavar="KEY:VALUE")
     parser.add_argument("--seed", type=int, default=0, help="seed of the test tasks and the rollouts")

@@ -4,6 +4,7 @@ estimates on held-out cars, save/load and bad input."""
 
 from __future__ import annotations
 
+import csv
 import math
 from pathlib import Path
 
@@ -152,9 +153,10 @@ def test_training_is_seeded_and_checks_its_budget():
 
 def test_feed_car_rows_and_their_bad_input(tmp_path):
     rows = evaluate.main(
-        [str(ORACLE), "--feed-car", "nominal", "--n-tasks", "4", "--out", str(tmp_path / "fed")]
+        [str(ORACLE), "--feed-car", "nominal", str(MODULE), "--n-tasks", "4", "--out", str(tmp_path / "fed")]
     )
     assert rows[0].model.endswith("fed the nominal car") and rows[0].n_tasks == 4
+    assert "RMA" in rows[1].model and len(rows) == 2
     with pytest.raises(ValueError, match="observe_task"):
         identify.check_oracle_config(NavConfig.from_kwargs(random_dynamics=True, normalize_obs=True))
     maml = ROOT / "trained_agents/maml/CarmlNavDynamics-v0_2/CarmlNavDynamics-v0.zip"
@@ -162,3 +164,24 @@ def test_feed_car_rows_and_their_bad_input(tmp_path):
         evaluate.main([str(maml), "--feed-car", "nominal", "--n-tasks", "2", "--out", str(tmp_path / "x")])
     with pytest.raises(ValueError, match="missing.pt"):
         evaluate.main([str(ORACLE), "--feed-car", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "y")])
+
+
+@pytest.mark.stored_data
+def test_the_documented_fed_car_rows_regenerate(tmp_path, monkeypatch):
+    """The first layouts of docs/evaluation_dynamics_fed_car's rows, outcome by outcome (deterministic)."""
+    monkeypatch.chdir(ROOT)
+    with (ROOT / "tests/data/evaluation_dynamics_fed_car_tasks.csv").open() as f:
+        stored = list(csv.DictReader(f))
+    oracle, module = (str(p.relative_to(ROOT)) for p in (ORACLE, MODULE))
+    threads = th.get_num_threads()
+    try:
+        rows = evaluate.main(
+            [oracle, "--feed-car", "nominal", module, "--n-tasks", "3", "--out", str(tmp_path / "e")]
+        )
+    finally:
+        th.set_num_threads(threads)
+    for row in rows:
+        saved = [t for t in stored if t["model"] == row.model][:3]
+        assert [r.task for r in row.per_task] == [int(t["task"]) for t in saved], row.model
+        for record, t in zip(row.per_task, saved, strict=True):
+            assert record.counts == {o: int(t[o]) for o in record.counts}, (row.model, record.task)
