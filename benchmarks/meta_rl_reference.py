@@ -10,7 +10,9 @@ ranks under torchrun, one thread each. It prints the training curve (``meta/retu
 and then ``evaluate_adaptation`` on ``--test-tasks`` tasks of the test split (``fast_batch_size`` episodes
 each, after each of ``--num-steps`` inner steps; default 0 and 1), each mean return with its 95 % interval
 over the test tasks. ``--model ZIP`` evaluates a trained zip (``make reproduce``'s run or a checkpoint of
-it) the same way instead of training.
+it) the same way instead of training; a ``pearl_...`` recipe takes only ``--model`` (PEARL trains with
+``make reproduce``), and its rows count context episodes (``PEARL.posterior_path``: one episode per task and
+stage, z sampled from the posterior of the episodes before) where MAML's count inner steps.
 
 Usage: ``python benchmarks/meta_rl_reference.py --recipe maml_halfcheetah_vel --iterations 100 --ranks 2``;
 ``--recipe promp_halfcheetah_vel --minutes 20 --ranks 2``; ``--recipe maml_halfcheetah_vel --model
@@ -49,7 +51,7 @@ def recipe(name: str) -> tuple[str, dict, dict, dict]:
 def worker(args: argparse.Namespace) -> None:
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from sb3_maml import MAML, ProMP, evaluate_adaptation
+    from sb3_maml import MAML, PEARL, ProMP, evaluate_adaptation
     from sb3_maml.common.env_util import make_meta_vec_env
 
     class StopAfterMinutes(BaseCallback):
@@ -65,9 +67,10 @@ def worker(args: argparse.Namespace) -> None:
             return not self.spent
 
     env_id, kwargs, policy_kwargs, env_kwargs = recipe(args.recipe)
-    cls = {"maml": MAML, "promp": ProMP}[args.recipe.split("_")[0]]
+    cls = {"maml": MAML, "promp": ProMP, "pearl": PEARL}[args.recipe.split("_")[0]]
     if args.model:  # the recipe's env, and the zip's policy and settings
-        env = make_meta_vec_env(env_id, 1, kwargs.get("fast_batch_size", 20), env_kwargs)
+        n_envs = kwargs.get("n_tasks_sample", 1) if cls is PEARL else kwargs.get("fast_batch_size", 20)
+        env = make_meta_vec_env(env_id, 1, n_envs, env_kwargs)
         # Python's, numpy's and torch's generators and the env's (applied at the reset): the same test tasks
         # and episodes on every evaluation of a zip.
         model = cls.load(args.model, env=env, device="cpu")
@@ -118,6 +121,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.model and (args.iterations or args.minutes or args.ranks != 1):
         parser.error("--model evaluates a trained zip: it takes no --iterations, --minutes or --ranks")
+    if args.recipe.startswith("pearl_") and not args.model:
+        parser.error("a pearl_ recipe trains with make reproduce: pass --model ZIP to evaluate one")
     if args.worker:
         worker(args)
         return
@@ -136,9 +141,10 @@ def main() -> None:
     test = {int(k): v for k, v in result["test"].items()}
     episodes = test[min(test)]["n_episodes"]
     print(f"test split, {args.test_tasks} tasks ({episodes} episodes a row), mean return [95 % over tasks]:")
+    unit = "context episode(s)" if args.recipe.startswith("pearl_") else "step(s)"
     for k, row in sorted(test.items()):
         interval = f"[{row['return_low']:.2f}, {row['return_high']:.2f}]"
-        line = f"  after {k} step(s): {row['mean_return']:.2f} {interval}"
+        line = f"  after {k} {unit}: {row['mean_return']:.2f} {interval}"
         if row.get("success_rate") == row.get("success_rate"):  # not NaN: the env reports success
             line += f", success rate {row['success_rate']:.3f}"
         print(line)

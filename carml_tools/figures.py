@@ -137,6 +137,8 @@ def learning_curves(runs_root: str | Path, out_dir: str | Path) -> list[Path]:
 
 # Success per method, in the order tried: MAML after adaptation, SB3's rolling rate of finished episodes.
 SUCCESS_TAGS = ("meta/success_after", "rollout/success_rate")
+# An env without a success signal (a standard benchmark's PEARL run): its training episodes' mean return.
+CURVE_TAGS = (*SUCCESS_TAGS, "rollout/ep_rew_mean")
 
 
 def run_summary(label: str, steps: np.ndarray, success: np.ndarray, seconds: np.ndarray) -> str:
@@ -158,15 +160,17 @@ CURVE_COLUMNS = ("transitions", "seconds")
 def success_curve(run: str | Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
     """(tag, transitions, seconds since the run's first event, training success rate) of a TensorBoard run
     folder, or of a curve CSV ``export_curve`` wrote from one: so a shipped agent's curve can be drawn
-    without the TensorBoard logs, which stay on the machine that trained it."""
+    without the TensorBoard logs, which stay on the machine that trained it. A run without success scalars
+    (PEARL on a standard benchmark) gives its training episodes' mean return instead (the last of
+    ``CURVE_TAGS``)."""
     path = Path(run)
     if path.is_file():
         return read_curve(path)
     wall: Scalars = {}
     scalars = read_scalars(path, wall)
-    tag = next((t for t in SUCCESS_TAGS if t in scalars), None)
+    tag = next((t for t in CURVE_TAGS if t in scalars), None)
     if tag is None:
-        raise ValueError(f"{run}: no success scalars; need one of {SUCCESS_TAGS}")
+        raise ValueError(f"{run}: no success or return scalars; need one of {CURVE_TAGS}")
     steps, values = scalars[tag]
     return tag, steps, wall[tag][1], values
 
@@ -188,9 +192,9 @@ def read_curve(path: str | Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarra
     """The ``success_curve`` stored by ``export_curve``."""
 
     def header_ok(header: tuple[str, ...]) -> bool:
-        return len(header) == 3 and header[:2] == CURVE_COLUMNS and header[2] in SUCCESS_TAGS
+        return len(header) == 3 and header[:2] == CURVE_COLUMNS and header[2] in CURVE_TAGS
 
-    expected = f"{', '.join(CURVE_COLUMNS)}, one of {SUCCESS_TAGS}"
+    expected = f"{', '.join(CURVE_COLUMNS)}, one of {CURVE_TAGS}"
     header, data = read_number_csv(Path(path), header_ok, 3, "curve CSV", expected)
     return header[2], data[:, 0], data[:, 1], data[:, 2]
 

@@ -208,7 +208,7 @@ def test_a_curve_csv_of_another_shape_is_refused(tmp_path):
         with pytest.raises(ValueError, match=match):
             read_curve(bad)
     (tmp_path / "no_events").mkdir()
-    with pytest.raises(ValueError, match="no success scalars"):
+    with pytest.raises(ValueError, match="no success or return scalars"):
         export_curve(tmp_path / "no_events", tmp_path / "none.csv")
     assert not (tmp_path / "none.csv").exists()
 
@@ -219,3 +219,20 @@ def test_model_stems_name_the_experiment_or_the_shipped_algorithm():
     assert model_stem("somewhere/agent.zip") == "agent"
     family = "trained_agents/maml/CarmlNavHiddenGoal-v0_1/CarmlNavHiddenGoal-v0.zip"
     assert model_stem(family) == "maml-CarmlNavHiddenGoal-v0_1"
+
+
+def test_a_run_without_success_scalars_exports_its_training_return(tmp_path):
+    """PEARL on a standard benchmark logs no success: its shipped curve is the training episodes' return."""
+    from stable_baselines3.common.logger import configure
+
+    run = tmp_path / "PEARL_1"
+    logger = configure(str(run), ["tensorboard"])
+    for step, value in ((100, -300.0), (200, -250.0)):
+        logger.record("rollout/ep_rew_mean", value)
+        logger.dump(step=step)
+    logger.close()
+    (written,) = main(["--out", str(tmp_path), "--export-curve", str(run), str(tmp_path / "c.csv")])
+    tag, steps, _, values = read_curve(written)
+    assert tag == "rollout/ep_rew_mean"
+    np.testing.assert_array_equal(steps, [100, 200])
+    np.testing.assert_array_equal(values, [-300.0, -250.0])
