@@ -104,14 +104,14 @@ ZOO_EVAL = --eval-freq -1
 # Every trained CarmlNav model under logs/ (the hidden-task families too) unless MODELS=... is given.
 MODELS ?= $(wildcard logs/*/*/CarmlNav*-v0_*/CarmlNav*-v0.zip)
 
-# The curve make ship writes beside the zip: CarmlNav's training success and PEARL's training return on a
-# standard benchmark (carml_tools.figures), a meta-algorithm's returns on a standard benchmark before and
-# after adaptation (carml_tools.benchmark_curves), joined with the parts of a
+# The curve make ship writes beside the zip: CarmlNav's training success and, on a standard benchmark,
+# PEARL's training return (carml_tools.figures; such a PEARL run ships from one sitting), a meta-algorithm's
+# returns before and after adaptation (carml_tools.benchmark_curves), joined with the parts of a
 # run split across sittings that checkpoints/$(EXP)/ carries (docs/guide/meta_rl_benchmarks.md).
 # The last sitting is the newest event file of the TensorBoard run (a run resumed on the same machine goes
 # on in the same folder); their names begin with the unix time they were opened, so ls's name order is
 # their time order (mtimes are not: a copy resets them).
-SHIP_CURVE = $(if $(filter carml_envs,$(EXP_PACKAGES))$(filter pearl,$(EXP_ALGO)),-m carml_tools.figures --export-curve $$tb,-m carml_tools.benchmark_curves export $(sort $(wildcard checkpoints/$(EXP)/part*.csv)) $$(ls $$tb/events.out.tfevents.* | tail -n 1))
+SHIP_CURVE = $(if $(filter carml_envs,$(EXP_PACKAGES)),-m carml_tools.figures --export-curve $$tb,$(if $(filter pearl,$(EXP_ALGO)),-m carml_tools.figures --curve-tag rollout/ep_rew_mean --export-curve $$tb,-m carml_tools.benchmark_curves export $(sort $(wildcard checkpoints/$(EXP)/part*.csv)) $$(ls $$tb/events.out.tfevents.* | tail -n 1)))
 
 .PHONY: check-exp reproduce evaluate figures ship
 

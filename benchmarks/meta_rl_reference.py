@@ -116,7 +116,13 @@ def main() -> None:
     parser.add_argument("--test-tasks", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--every", type=int, default=10)
-    parser.add_argument("--num-steps", type=int, nargs="+", default=[0, 1], help="inner steps to evaluate")
+    parser.add_argument(
+        "--num-steps",
+        type=int,
+        nargs="+",
+        default=[0, 1],
+        help="inner steps (PEARL: context episodes) to evaluate",
+    )
     parser.add_argument("--model", default=None, help="evaluate this zip instead of training")
     args = parser.parse_args()
     if args.model and (args.iterations or args.minutes or args.ranks != 1):

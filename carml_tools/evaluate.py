@@ -326,10 +326,7 @@ def evaluate_fed_car(
     from carml_envs import NavConfig
     from carml_tools import identify
 
-    if algo not in ("ppo", "trpo", "td3"):
-        raise ValueError(f"--feed-car feeds a plain oracle policy (ppo, trpo, td3), not a {algo} model")
     config = NavConfig.from_kwargs(**env_kwargs)
-    identify.check_oracle_config(config)
     if car == "nominal":
         estimator, history, label = identify.nominal_car, 1, "the nominal car"
     else:
@@ -740,10 +737,35 @@ def check_model_files(paths: Sequence[str | Path]) -> None:
         raise ValueError("; ".join(problems))
 
 
+PLAIN_ALGOS = ("ppo", "trpo", "td3")  # what --feed-car can feed: a policy that acts on its observation
+
+
+def check_feed_car(args: argparse.Namespace) -> None:
+    """ValueError, before any work, unless every model is a plain policy, every ``--feed-car`` value is
+    ``nominal`` or a readable adaptation module, and no option that --feed-car's rows ignore is given."""
+    from carml_tools import identify
+
+    ignored = [f"--{n.replace('_', '-')}" for n in ("episodes_per_task", "adaptation_episodes", "fast_lr")]
+    given = [flag for flag in ignored if getattr(args, flag[2:].replace("-", "_")) is not None]
+    if given:
+        raise ValueError(f"--feed-car scores one episode per task: {', '.join(given)} does not apply")
+    for model_path in args.models:
+        algo = detect_algo(model_path) if args.algo == "auto" else args.algo
+        if algo not in PLAIN_ALGOS:
+            raise ValueError(
+                f"--feed-car feeds a plain oracle policy ({', '.join(PLAIN_ALGOS)}); {model_path} is {algo}"
+            )
+    for car in args.feed_car:
+        if car != "nominal":
+            identify.AdaptationModule.load(car)
+
+
 def main(argv: Sequence[str] | None = None) -> list[Row]:
     """Evaluate every model on the same held-out tasks; print and write the table."""
     args = build_parser().parse_args(argv)
     check_model_files(args.models)  # before any work, not after the first model's minutes
+    if args.feed_car is not None:
+        check_feed_car(args)
     names = ("threads", "n_tasks", "episodes_per_task", "adaptation_episodes", "adaptation_draws")
     for name in (*names, "episodes_per_trial"):
         value = getattr(args, name)

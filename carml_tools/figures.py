@@ -137,8 +137,10 @@ def learning_curves(runs_root: str | Path, out_dir: str | Path) -> list[Path]:
 
 # Success per method, in the order tried: MAML after adaptation, SB3's rolling rate of finished episodes.
 SUCCESS_TAGS = ("meta/success_after", "rollout/success_rate")
-# An env without a success signal (a standard benchmark's PEARL run): its training episodes' mean return.
-CURVE_TAGS = (*SUCCESS_TAGS, "rollout/ep_rew_mean")
+# What a standard benchmark's PEARL run (no success signal) ships as its curve: its training episodes' mean
+# return, asked for by name (--curve-tag), never a silent stand-in for a CarmlNav run's missing success.
+RETURN_TAG = "rollout/ep_rew_mean"
+CURVE_TAGS = (*SUCCESS_TAGS, RETURN_TAG)
 
 
 def run_summary(label: str, steps: np.ndarray, success: np.ndarray, seconds: np.ndarray) -> str:
@@ -157,27 +159,31 @@ CURVE_FILE = "curve.csv"  # what make ship writes beside a shipped zip: its run'
 CURVE_COLUMNS = ("transitions", "seconds")
 
 
-def success_curve(run: str | Path) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
+def success_curve(
+    run: str | Path, tags: Sequence[str] = SUCCESS_TAGS
+) -> tuple[str, np.ndarray, np.ndarray, np.ndarray]:
     """(tag, transitions, seconds since the run's first event, training success rate) of a TensorBoard run
     folder, or of a curve CSV ``export_curve`` wrote from one: so a shipped agent's curve can be drawn
-    without the TensorBoard logs, which stay on the machine that trained it. A run without success scalars
-    (PEARL on a standard benchmark) gives its training episodes' mean return instead (the last of
-    ``CURVE_TAGS``)."""
+    without the TensorBoard logs, which stay on the machine that trained it. ``tags``: the scalars looked
+    for, in order (``(RETURN_TAG,)`` for a run without success scalars: PEARL on a standard benchmark)."""
     path = Path(run)
     if path.is_file():
-        return read_curve(path)
+        tag, *curve = read_curve(path)
+        if tag not in tags:
+            raise ValueError(f"{run}: a curve of {tag}, not of {', '.join(tags)}")
+        return tag, *curve
     wall: Scalars = {}
     scalars = read_scalars(path, wall)
-    tag = next((t for t in CURVE_TAGS if t in scalars), None)
+    tag = next((t for t in tags if t in scalars), None)
     if tag is None:
-        raise ValueError(f"{run}: no success or return scalars; need one of {CURVE_TAGS}")
+        raise ValueError(f"{run}: no {' or '.join(tags)} scalars")
     steps, values = scalars[tag]
     return tag, steps, wall[tag][1], values
 
 
-def export_curve(run_dir: str | Path, out_csv: str | Path) -> Path:
-    """Write a TensorBoard run's ``success_curve`` as CSV: transitions, seconds, then the success tag."""
-    tag, steps, seconds, values = success_curve(run_dir)
+def export_curve(run_dir: str | Path, out_csv: str | Path, tags: Sequence[str] = SUCCESS_TAGS) -> Path:
+    """Write a TensorBoard run's ``success_curve`` as CSV: transitions, seconds, then the tag's values."""
+    tag, steps, seconds, values = success_curve(run_dir, tags)
     out = Path(out_csv)
     out.parent.mkdir(parents=True, exist_ok=True)
     with out.open("w", newline="") as f:
@@ -442,6 +448,13 @@ def build_parser() -> argparse.ArgumentParser:
         metavar=("RUN_DIR", "CSV"),
         help="write a TensorBoard run's training success curve to CSV (make ship does, beside the zip)",
     )
+    parser.add_argument(
+        "--curve-tag",
+        choices=CURVE_TAGS,
+        default=None,
+        help=f"--export-curve: the scalar exported (default the success tags; {RETURN_TAG} for a run "
+        "without success, as PEARL's on a standard benchmark)",
+    )
     parser.add_argument("--compare-name", default="comparison", help="NAME of the --compare figure")
     return parser
 
@@ -457,7 +470,8 @@ def main(argv: Sequence[str] | None = None) -> list[Path]:
         raise ValueError(f"--compare takes LABEL=RUN items with distinct labels, got {args.compare}")
     written = []
     if args.export_curve:
-        written.append(export_curve(*args.export_curve))
+        tags = SUCCESS_TAGS if args.curve_tag is None else (args.curve_tag,)
+        written.append(export_curve(*args.export_curve, tags=tags))
     if compare:
         written.append(compare_runs(compare, out / f"{args.compare_name}.png"))
     if (Path(args.runs).is_dir() or not args.model) and not compare and not args.export_curve:

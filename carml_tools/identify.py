@@ -2,11 +2,13 @@
 
 Two rows bound what identifying the car is worth, beside the rows that adapt (PEARL, MAML, RL²):
 
-- the oracle fed the nominal car (0, 1, 1) at every step: the best policy here that ignores the task;
+- the oracle fed the nominal car (0, 1, 1) at every step: its driving without the task (a task-blind
+  policy as good as the oracle is on the nominal car);
 - identify-then-act in the manner of RMA (Kumar et al., "RMA: Rapid Motor Adaptation for Legged Robots",
   RSS 2021): an adaptation module regresses the car's hidden (steer offset, steer gain, speed gain) from
   the last ``history`` steps of its own motion and commands, trained by supervised learning on rollouts
-  whose car is known, and the oracle acts on the module's estimate at every step. As in RMA's second
+  whose car is known, and the oracle acts on the module's estimate at every step (on the nominal car at an
+  episode's first, before any motion is seen). As in RMA's second
   phase, the later rounds of data are driven by the oracle fed the module's own estimates (what it meets
   at test time), the first by the oracle fed the truth.
 
@@ -52,9 +54,9 @@ def check_oracle_config(config: NavConfig) -> None:
 
 
 def step_features(config: NavConfig, obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray) -> np.ndarray:
-    """``[N, FEATURES]``: each car's motion over one step in its own frame at the step's start (chord
-    along and across the heading over ``max_speed * dt``, heading change over a full left command's on the
-    nominal car) and the command ``action`` (clipped, as the env clips it), from normalised observations."""
+    """``[N, FEATURES]``: each car's motion over one step, from normalised observations: the chord driven,
+    along and across the heading at the step's start, over ``max_speed * dt``; the heading change over the
+    nominal car's at a full left command; the command ``action``, clipped as the env clips it."""
     b = config.lidar_beams
     half_size = 0.5 * config.arena_size  # normalize_obs maps x, y in [0, size] to [-1, 1], theta by 1/pi
     dx = (next_obs[:, b] - obs[:, b]) * half_size
@@ -90,7 +92,7 @@ class History:
         self.features[:, 0] = features
         self.mask[:, 0] = 1.0
 
-    def reset(self, rows: np.ndarray | slice = slice(None)) -> None:
+    def reset(self, rows: np.ndarray) -> None:
         """Forget the steps of ``rows`` (a new episode)."""
         self.features[rows] = 0.0
         self.mask[rows] = 0.0
@@ -119,9 +121,12 @@ class AdaptationModule(nn.Module):
         return self.net(inputs)
 
     def estimate(self, history: History) -> np.ndarray:
-        """The estimated cars, ``[n, 3]`` (an ``Estimator``)."""
+        """The estimated cars, ``[n, 3]`` (an ``Estimator``); the nominal car where no step is seen yet (the
+        module is trained on histories of at least one step)."""
         with th.no_grad():
-            return self.net(th.as_tensor(history.inputs(), dtype=th.float32)).double().numpy()
+            cars = self.net(th.as_tensor(history.inputs(), dtype=th.float32)).double().numpy()
+        cars[history.mask[:, 0] == 0] = NOMINAL_CAR
+        return cars
 
     def save(self, path: str | Path) -> None:
         """Written beside and moved in, so a failed write keeps the old file."""
@@ -135,14 +140,19 @@ class AdaptationModule(nn.Module):
     @classmethod
     def load(cls, path: str | Path) -> AdaptationModule:
         """A module saved by ``save``; ValueError naming the file if it is missing, truncated or foreign."""
-        try:
+        try:  # weights_only: a file's pickle may hold tensors and plain values only, never code
             state = th.load(path, map_location="cpu", weights_only=True)
-        except (OSError, RuntimeError, EOFError, ValueError) as error:  # torch's readers raise these
-            raise ValueError(f"{path}: not a readable adaptation module ({error})") from None
+        except Exception as error:  # missing, truncated, not a torch file, or pickled objects
+            raise ValueError(f"{path}: not a readable adaptation module ({type(error).__name__})") from None
         if not isinstance(state, dict) or state.get("format") != FORMAT:
             raise ValueError(f"{path}: not an adaptation module saved by carml_tools.identify")
-        module = cls(state["history"], state["hidden"])
-        module.load_state_dict(state["state"])
+        try:
+            module = cls(state["history"], state["hidden"])
+            module.load_state_dict(state["state"])
+        except (KeyError, TypeError, RuntimeError) as error:  # a key missing, a tensor of another shape
+            raise ValueError(
+                f"{path}: a damaged adaptation module ({type(error).__name__}: {error})"
+            ) from None
         return module.eval()
 
 
@@ -221,7 +231,7 @@ def fit(module: AdaptationModule, inputs: np.ndarray, cars: np.ndarray, epochs: 
     gen = th.Generator().manual_seed(seed)
     x, y = th.as_tensor(inputs), th.as_tensor(cars)
     optimizer = th.optim.Adam(module.parameters(), lr=1e-3)
-    loss = th.tensor(float("nan"))
+    mean = float("nan")
     for _ in range(epochs):
         total = 0.0
         for rows in th.randperm(len(x), generator=gen).split(512):
@@ -230,8 +240,8 @@ def fit(module: AdaptationModule, inputs: np.ndarray, cars: np.ndarray, epochs: 
             loss.backward()
             optimizer.step()
             total += loss.item() * len(rows)
-        loss = th.tensor(total / len(x))
-    return float(loss)
+        mean = total / len(x)
+    return mean
 
 
 def train_adaptation_module(
@@ -252,8 +262,8 @@ def train_adaptation_module(
             raise ValueError(f"{name} must be >= 1, got {value}")
     th.manual_seed(seed)
     module = AdaptationModule(history)
-    env = carml_envs.CarmlNavEnv(**env_kwargs)
-    tasks = carml_envs.sample_tasks(n_tasks, "train", np.random.default_rng(seed), env.config)
+    config = NavConfig.from_kwargs(**env_kwargs)
+    tasks = carml_envs.sample_tasks(n_tasks, "train", np.random.default_rng(seed), config)
     data: list[tuple[np.ndarray, np.ndarray]] = []
     for r in range(rounds):
         start = time.perf_counter()
@@ -284,9 +294,13 @@ def main(argv: Sequence[str] | None = None) -> AdaptationModule:
     from stable_baselines3 import PPO
 
     from carml_tools.run_files import saved_env_kwargs
+    from sb3_maml.common.zip_checks import check_checkpoint
 
     args = build_parser().parse_args(argv)
     th.set_num_threads(1)
+    if not Path(args.oracle).is_file():
+        raise ValueError(f"oracle zip not found: {args.oracle}")
+    check_checkpoint(args.oracle)  # a truncated or foreign file: a ValueError naming it
     model = PPO.load(args.oracle, device="cpu")
     module = train_adaptation_module(
         model,

@@ -40,7 +40,7 @@ def run_env_id(model_path: str | Path) -> str:
     import carml_envs
 
     stem = Path(model_path).stem
-    return stem if stem in carml_envs.FAMILIES else "CarmlNav-v0"
+    return stem if stem in carml_envs.FAMILIES else carml_envs.ENV_ID
 
 
 def saved_env_kwargs(model_path: str | Path) -> dict[str, Any]:

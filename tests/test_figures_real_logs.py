@@ -208,7 +208,7 @@ def test_a_curve_csv_of_another_shape_is_refused(tmp_path):
         with pytest.raises(ValueError, match=match):
             read_curve(bad)
     (tmp_path / "no_events").mkdir()
-    with pytest.raises(ValueError, match="no success or return scalars"):
+    with pytest.raises(ValueError, match="no meta/success_after or rollout/success_rate scalars"):
         export_curve(tmp_path / "no_events", tmp_path / "none.csv")
     assert not (tmp_path / "none.csv").exists()
 
@@ -231,8 +231,13 @@ def test_a_run_without_success_scalars_exports_its_training_return(tmp_path):
         logger.record("rollout/ep_rew_mean", value)
         logger.dump(step=step)
     logger.close()
-    (written,) = main(["--out", str(tmp_path), "--export-curve", str(run), str(tmp_path / "c.csv")])
+    with pytest.raises(ValueError, match="no meta/success_after or rollout/success_rate scalars"):
+        main(["--out", str(tmp_path), "--export-curve", str(run), str(tmp_path / "c.csv")])  # not silently
+    export = ["--export-curve", str(run), str(tmp_path / "c.csv"), "--curve-tag", "rollout/ep_rew_mean"]
+    (written,) = main(["--out", str(tmp_path), *export])
     tag, steps, _, values = read_curve(written)
     assert tag == "rollout/ep_rew_mean"
+    with pytest.raises(ValueError, match="a curve of rollout/ep_rew_mean"):  # not drawn as a success rate
+        main(["--out", str(tmp_path), "--compare", f"PEARL={written}"])
     np.testing.assert_array_equal(steps, [100, 200])
     np.testing.assert_array_equal(values, [-300.0, -250.0])

@@ -15,7 +15,8 @@ import torch as th
 from carml_envs import CarmlNavVecEnv, NavConfig, NavTask
 from carml_envs.tasks import VehicleDynamics
 from carml_tools import evaluate, identify
-from carml_tools.evaluate import held_out_tasks, saved_env_kwargs
+from carml_tools.evaluate import held_out_tasks
+from carml_tools.run_files import saved_env_kwargs
 
 ROOT = Path(__file__).resolve().parents[1]
 ORACLE = ROOT / "trained_agents/ppo/CarmlNavDynamics-v0_3/CarmlNavDynamics-v0.zip"
@@ -24,21 +25,27 @@ KWARGS = {"random_dynamics": True, "observe_task": True, "normalize_obs": True, 
 
 
 @pytest.mark.parametrize(
-    ("car", "action"),
-    [((0.0, 1.0, 1.0), (1.0, 0.0)), ((0.1, -0.7, 0.6), (0.8, 0.5)), ((-0.12, 0.5, 0.9), (-0.4, -1.0))],
+    ("car", "action", "heading"),
+    [
+        ((0.0, 1.0, 1.0), (1.0, 0.0), 2.5),
+        ((0.1, -0.7, 0.6), (0.8, 0.5), 2.5),
+        ((-0.12, 0.5, 0.9), (-0.4, -1.0), 2.5),
+        ((0.0, 1.0, 1.0), (1.0, 1.0), 3.1),  # a left turn across +pi: the heading wraps to -pi
+        ((0.05, 0.8, 0.7), (1.5, -2.0), -3.1),  # commands beyond [-1, 1], clipped as the env clips them
+    ],
 )
-def test_step_features_are_the_bicycle_models_chord_and_turn(car, action):
+def test_step_features_are_the_bicycle_models_chord_and_turn(car, action, heading):
     venv = CarmlNavVecEnv(1, **KWARGS)
     cfg = venv.config
-    venv.env_method(
-        "reset_task", NavTask((), (5.0, 5.0, 2.5), (9.0, 1.0, 0.0), dynamics=VehicleDynamics(*car))
-    )
+    start = (5.0, 5.0, heading)
+    venv.env_method("reset_task", NavTask((), start, (9.0, 1.0, 0.0), dynamics=VehicleDynamics(*car)))
     obs = np.asarray(venv.reset())
     next_obs = np.asarray(venv.step(np.array([action]))[0])
     features = identify.step_features(cfg, obs, np.array([action]), next_obs)[0]
     offset, gain, speed_gain = car
-    speed = action[0] * cfg.max_speed * speed_gain
-    steer = np.clip(action[1] * cfg.max_steer * gain + offset, -cfg.max_steer, cfg.max_steer)
+    clipped = np.clip(action, -1.0, 1.0)
+    speed = clipped[0] * cfg.max_speed * speed_gain
+    steer = np.clip(clipped[1] * cfg.max_steer * gain + offset, -cfg.max_steer, cfg.max_steer)
     turn = speed * math.tan(steer) * cfg.dt / cfg.wheelbase
     chord = speed * cfg.dt * np.sinc(turn / 2 / np.pi)  # the arc's chord, at half the turn from the heading
     reach = cfg.max_speed * cfg.dt
@@ -46,7 +53,7 @@ def test_step_features_are_the_bicycle_models_chord_and_turn(car, action):
         chord * math.cos(turn / 2) / reach,
         chord * math.sin(turn / 2) / reach,
         turn / (reach * math.tan(cfg.max_steer) / cfg.wheelbase),
-        *action,
+        *clipped,
     ]
     np.testing.assert_allclose(features, expected, atol=2e-4)  # float32 observations
 
@@ -81,9 +88,11 @@ class Recorder:
 def test_the_oracle_is_fed_the_estimate_in_place_of_the_car_and_the_rest_untouched():
     tasks = held_out_tasks(3, KWARGS, seed=0)
     seen: list[float] = []
+    latest: list[np.ndarray] = []
 
     def estimator(history: identify.History) -> np.ndarray:
         seen.append(history.mask.sum(axis=1)[0])
+        latest.append(history.features[:, 0].copy())
         return np.tile([0.05, -0.8, 0.7], (len(history.mask), 1))
 
     model = Recorder()
@@ -92,6 +101,11 @@ def test_the_oracle_is_fed_the_estimate_in_place_of_the_car_and_the_rest_untouch
     assert len(episodes) == 3
     np.testing.assert_array_equal(model.fed[0][:, -3:], np.tile([0.05, -0.8, 0.7], (3, 1)).astype(np.float32))
     assert seen[:4] == [0, 1, 2, 2]  # the steps seen so far, up to the history's length
+    config = NavConfig.from_kwargs(**KWARGS)
+    for t in (1, 2):  # the newest step is the one between the last two observations, with its action
+        action = np.tile([0.5, 0.2], (3, 1))
+        expected = identify.step_features(config, model.fed[t - 1], action, model.fed[t])
+        np.testing.assert_allclose(latest[t], expected, atol=1e-12)
     venv = CarmlNavVecEnv(3, **KWARGS)
     venv.seed(0)
     for i, task in enumerate(tasks):
@@ -129,11 +143,18 @@ def test_save_load_round_trip_and_files_that_are_not_modules(tmp_path):
     raw = (tmp_path / "m.pt").read_bytes()
     (tmp_path / "cut.pt").write_bytes(raw[: len(raw) // 2])
     th.save({"weights": th.zeros(2)}, tmp_path / "foreign.pt")
-    for name in ("cut.pt", "foreign.pt", "missing.pt"):
+    (tmp_path / "text.pt").write_text("not a module")
+    th.save(module, tmp_path / "pickled.pt")  # a whole pickled object: weights_only refuses it
+    state = th.load(tmp_path / "m.pt", weights_only=True)
+    state["state"] = {k: th.zeros(1) for k in state["state"]}
+    th.save(state, tmp_path / "shapes.pt")
+    for name in ("cut.pt", "foreign.pt", "missing.pt", "text.pt", "pickled.pt", "shapes.pt"):
         with pytest.raises(ValueError, match=name):
             identify.AdaptationModule.load(tmp_path / name)
     with pytest.raises(ValueError, match="history"):
         identify.AdaptationModule(history=0)
+    empty = identify.History(2, 3)  # before any step: the nominal car, not the net's guess
+    np.testing.assert_array_equal(module.estimate(empty), np.tile(identify.NOMINAL_CAR, (2, 1)))
 
 
 def test_training_is_seeded_and_checks_its_budget():
@@ -160,10 +181,15 @@ def test_feed_car_rows_and_their_bad_input(tmp_path):
     with pytest.raises(ValueError, match="observe_task"):
         identify.check_oracle_config(NavConfig.from_kwargs(random_dynamics=True, normalize_obs=True))
     maml = ROOT / "trained_agents/maml/CarmlNavDynamics-v0_2/CarmlNavDynamics-v0.zip"
-    with pytest.raises(ValueError, match="plain oracle"):
-        evaluate.main([str(maml), "--feed-car", "nominal", "--n-tasks", "2", "--out", str(tmp_path / "x")])
-    with pytest.raises(ValueError, match="missing.pt"):
-        evaluate.main([str(ORACLE), "--feed-car", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "y")])
+    bad = [  # each refused before any model is scored (no table written)
+        ([str(ORACLE), str(maml), "--feed-car", "nominal"], "plain oracle"),
+        ([str(ORACLE), "--feed-car", "nominal", str(tmp_path / "missing.pt")], "missing.pt"),
+        ([str(ORACLE), "--feed-car", "nominal", "--episodes-per-task", "3"], "--episodes-per-task"),
+    ]
+    for argv, match in bad:
+        with pytest.raises(ValueError, match=match):
+            evaluate.main([*argv, "--n-tasks", "2", "--out", str(tmp_path / "x")])
+    assert not (tmp_path / "x.md").exists()
 
 
 @pytest.mark.stored_data
