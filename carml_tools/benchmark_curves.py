@@ -166,6 +166,56 @@ def plot(curve: np.ndarray, env_id: str, out_png: str | Path, title: str | None 
     return out
 
 
+def return_curve(path: str | Path) -> tuple[str, np.ndarray]:
+    """(what it is, [rows, 3]: transitions, seconds, return) of a shipped curve CSV: a meta-algorithm's
+    (``COLUMNS``: its return after adaptation) or PEARL's (``carml_tools.figures.export_curve`` of
+    ``rollout/ep_rew_mean``: its training episodes' return, z from the prior or the posterior)."""
+    from carml_tools.figures import RETURN_TAG, read_curve
+
+    with Path(path).open() as f:
+        header = f.readline().strip().split(",")
+    if header == list(COLUMNS):
+        curve = read_part(path)
+        return "return after one inner step", curve[:, [0, 1, 3]]
+    tag, steps, seconds, values = read_curve(path)
+    if tag != RETURN_TAG:
+        raise ValueError(f"{path}: a curve of {tag}, not a return")
+    return "training episodes' return", np.stack([steps, seconds, values], axis=1)
+
+
+def compare(curves: dict[str, str | Path], env_id: str, out_png: str | Path) -> Path:
+    """Two panels: each run's training return (``return_curve``) against env transitions (log scale: the
+    algorithms' budgets differ by orders of magnitude) and wall-clock hours, ``PUBLISHED``'s after-adaptation
+    numbers as bands; prints each run's budget and its last return."""
+    import matplotlib.pyplot as plt
+
+    from carml_tools.figures import save_figure
+
+    read = {label: return_curve(path) for label, path in curves.items()}  # a bad file fails before drawing
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), dpi=100, sharey=True)
+    for label, (kind, curve) in read.items():
+        for ax, x in ((axes[0], curve[:, 0]), (axes[1], curve[:, 1] / 3600)):
+            ax.plot(x, curve[:, 2], lw=1.0, label=f"{label} ({kind})")
+        budget = f"{curve[-1, 0]:.3g} transitions, {curve[-1, 1] / 3600:.2f} h"
+        print(f"{label}: {budget}; last {kind} {curve[-1, 2]:.1f}")
+    for i, (label, low, high, which) in enumerate(PUBLISHED.get(env_id, [])):
+        if which == "after":
+            for ax in axes:
+                ax.axhspan(low, high, color="grey", alpha=0.12, hatch=None if i % 2 else "//", label=label)
+    axes[0].set_xscale("log")
+    axes[0].set_xlabel("env transitions (log scale)")
+    axes[1].set_xlabel("wall-clock hours")
+    axes[0].set_ylabel("training return")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(env_id)
+    fig.tight_layout(rect=(0, 0.16, 1, 1))
+    fig.legend(*axes[1].get_legend_handles_labels(), loc="lower center", ncol=2, fontsize=8, frameon=False)
+    out = Path(out_png)
+    save_figure(fig, out)
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> Path:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -178,9 +228,19 @@ def main(argv: Sequence[str] | None = None) -> Path:
     pl.add_argument("--env", required=True, help=f"the env id; published numbers for {sorted(PUBLISHED)}")
     pl.add_argument("--out", required=True, help="PNG path")
     pl.add_argument("--title", default=None)
+    cp = sub.add_parser("compare", help="several runs' training returns against transitions and hours")
+    cp.add_argument("curves", nargs="+", metavar="LABEL=CSV", help="shipped curve CSVs, each with a label")
+    cp.add_argument("--env", required=True, help=f"the env id; published numbers for {sorted(PUBLISHED)}")
+    cp.add_argument("--out", required=True, help="PNG path")
     args = parser.parse_args(argv)
     if args.command == "export":
         return export(args.parts, args.out_csv, args.until)
+    if args.command == "compare":
+        pairs = [item.partition("=") for item in args.curves]
+        curves = {label: path for label, eq, path in pairs if eq and label and path}
+        if len(curves) != len(args.curves):
+            raise ValueError(f"compare takes LABEL=CSV items with distinct labels, got {args.curves}")
+        return compare(curves, args.env, args.out)
     return plot(join_parts(args.parts), args.env, args.out, args.title)
 
 

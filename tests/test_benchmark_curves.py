@@ -120,3 +120,34 @@ def test_the_cli_exports_and_draws_with_the_published_numbers(run, tmp_path, cap
     # Both panels carry the papers' numbers: the MAML paper's, and ANIL's MAML at mean +- 1 sd.
     assert bands.count((-139.0 - 18.9, -139.0 + 18.9, "ANIL Table 2: MAML after adaptation, ± 1 sd")) == 2
     assert sum(label.startswith("MAML paper Fig. 5") for *_, label in bands) == 4
+
+
+def test_compare_draws_a_meta_algorithms_and_pearls_returns_and_refuses_a_success_curve(
+    run, tmp_path, capsys
+):
+    folder, rows = run
+    maml = bc.export([folder], tmp_path / "maml.csv")
+    pearl = tmp_path / "pearl.csv"
+    pearl.write_text("transitions,seconds,rollout/ep_rew_mean\n1000,10.0,-300.5\n2000,20.0,-250.25\n")
+    kind, curve = bc.return_curve(maml)
+    assert kind == "return after one inner step"
+    np.testing.assert_allclose(curve[:, 2], [r["meta/return_after"] for r in rows], rtol=1e-6)
+    assert bc.return_curve(pearl)[1].tolist() == [[1000, 10.0, -300.5], [2000, 20.0, -250.25]]
+    out = bc.main(
+        [
+            "compare",
+            f"MAML={maml}",
+            f"PEARL={pearl}",
+            "--env",
+            "HalfCheetahVel-v0",
+            "--out",
+            str(tmp_path / "c.png"),
+        ]
+    )
+    assert out.stat().st_size > 0
+    printed = capsys.readouterr().out
+    assert "PEARL: 2e+03 transitions, 0.01 h; last training episodes' return -250.2" in printed
+    success = tmp_path / "success.csv"
+    success.write_text("transitions,seconds,rollout/success_rate\n1000,10.0,0.5\n")
+    with pytest.raises(ValueError, match="not a return"):
+        bc.main(["compare", f"S={success}", "--env", "HalfCheetahVel-v0", "--out", str(tmp_path / "d.png")])
