@@ -33,7 +33,8 @@ TABLES = {
         "evaluation_hidden_goal_pearl",
         "evaluation_hidden_goal_pearl_oracle",
     ),
-    "CarmlNavDynamics-v0": ("evaluation_dynamics", "evaluation_dynamics_adapted"),
+    # The family's table on 200 held-out tasks first: a model's rows are regenerated from the first it is in.
+    "CarmlNavDynamics-v0": ("evaluation_dynamics_200", "evaluation_dynamics", "evaluation_dynamics_adapted"),
 }
 
 
@@ -95,7 +96,7 @@ def test_every_shipped_agent_has_documented_rows(env_id, table):
         mine = [
             t for t in tasks if (t["model"], t["adaptation_steps"]) == (row["model"], row["adaptation_steps"])
         ]
-        assert len(mine) == int(row["n_tasks"]) == 100
+        assert len(mine) == int(row["n_tasks"]) in (100, 200)
         assert sum(int(t["n_episodes"]) for t in mine) == int(row["n_episodes"])
         success = [int(t["success"]) / int(t["n_episodes"]) for t in mine]
         assert cluster_interval(success, int(row["n_episodes"])) == pytest.approx(
