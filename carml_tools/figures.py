@@ -168,15 +168,16 @@ def success_curve(
     for, in order (``(RETURN_TAG,)`` for a run without success scalars: PEARL on a standard benchmark)."""
     path = Path(run)
     if path.is_file():
-        tag, *curve = read_curve(path)
-        if tag not in tags:
-            raise ValueError(f"{run}: a curve of {tag}, not of {', '.join(tags)}")
-        return tag, *curve
+        stored = read_curve(path)
+        if stored[0] not in tags:
+            raise ValueError(f"{run}: a curve of {stored[0]}, not of {', '.join(tags)}")
+        return stored
     wall: Scalars = {}
     scalars = read_scalars(path, wall)
-    tag = next((t for t in tags if t in scalars), None)
-    if tag is None:
+    found = [t for t in tags if t in scalars]
+    if not found:
         raise ValueError(f"{run}: no {' or '.join(tags)} scalars")
+    tag = found[0]
     steps, values = scalars[tag]
     return tag, steps, wall[tag][1], values
 
@@ -471,7 +472,8 @@ def main(argv: Sequence[str] | None = None) -> list[Path]:
     written = []
     if args.export_curve:
         tags = SUCCESS_TAGS if args.curve_tag is None else (args.curve_tag,)
-        written.append(export_curve(*args.export_curve, tags=tags))
+        run_dir, out_csv = args.export_curve
+        written.append(export_curve(run_dir, out_csv, tags=tags))
     if compare:
         written.append(compare_runs(compare, out / f"{args.compare_name}.png"))
     if (Path(args.runs).is_dir() or not args.model) and not compare and not args.export_curve:

@@ -123,7 +123,7 @@ def test_a_shipped_curve_is_a_training_run_of_its_algorithm(curve):
     assert np.all((success >= 0) & (success <= 1))
 
 
-# The standard meta-RL benchmarks' shipped agents (issue 21): trained_agents/maml/<benchmark id>_<n>/.
+# The standard meta-RL benchmarks' shipped agents (issue 21): trained_agents/<algo>/<benchmark id>_<n>/.
 BENCHMARK_RUNS = sorted(p for p in AGENTS.glob("*/*-v0_*/*-v0.zip") if not p.stem.startswith("CarmlNav"))
 
 
@@ -134,15 +134,23 @@ def test_a_benchmark_agent_adapts_on_a_test_task_in_a_fresh_process(zip_path):
     assert zip_path.stat().st_size < 1_000_000
     for name in ("config.yml", "args.yml", "curve.csv"):
         assert (zip_path.parent / env_id / name).is_file()
+    # MAML's step moves the actor's weights; PEARL's context episode moves z off the unit prior.
+    if zip_path.parents[1].name == "pearl":
+        load, adapted = "PEARL", "policy.var.max() < 1 and policy.mu.abs().max() > 0"
+    else:
+        load = "MAML"
+        adapted = (
+            "not np.array_equal(policy.params.numpy(), model.policy.get_flat_actor_params().detach().numpy())"
+        )
     script = f"""
 import numpy as np
-from sb3_maml import MAML
+from sb3_maml import {load}
 from sb3_maml.common.env_util import make_meta_vec_env
 env = make_meta_vec_env("{env_id}", 1, 2)
-model = MAML.load("{zip_path}", env=env, device="cpu")
+model = {load}.load("{zip_path}", env=env, device="cpu")
 task = env.env_method("sample_tasks", 1, "test", indices=[0])[0][0]
 policy = model.adapt(task, n_episodes=2)
-assert not np.array_equal(policy.params.numpy(), model.policy.get_flat_actor_params().detach().numpy())
+assert {adapted}
 action, _ = policy.predict(env.reset(), deterministic=True)
 assert action.shape == (2, *env.action_space.shape) and np.isfinite(action).all()
 print("adapted")

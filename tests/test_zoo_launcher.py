@@ -247,5 +247,10 @@ def test_a_declared_ship_folder_is_the_recipes_algo_and_env_and_make_ship_uses_i
     assert algo == recipe_block(exp).get("algo", exp.split("_")[0])
     assert run.rpartition("_")[0] == env_id and run.rpartition("_")[2].isdigit()
     assert f"trained_agents/{ship}.new" in out.stdout and f"logs/{exp}/{algo}/{env_id}_" in out.stdout
-    exporter = "figures --export-curve" if env_id.startswith("CarmlNav") else "benchmark_curves export"
+    if env_id.startswith("CarmlNav"):
+        exporter = "figures --export-curve"
+    elif algo == "pearl":  # no success on a standard benchmark: its training return, asked for by name
+        exporter = "figures --curve-tag rollout/ep_rew_mean --export-curve"
+    else:
+        exporter = "benchmark_curves export"
     assert f"ls -d runs/{exp}/{env_id}/" in out.stdout and f"-m carml_tools.{exporter}" in out.stdout
