@@ -745,8 +745,8 @@ def check_feed_car(args: argparse.Namespace) -> None:
     ``nominal`` or a readable adaptation module, and no option that --feed-car's rows ignore is given."""
     from carml_tools import identify
 
-    ignored = [f"--{n.replace('_', '-')}" for n in ("episodes_per_task", "adaptation_episodes", "fast_lr")]
-    given = [flag for flag in ignored if getattr(args, flag[2:].replace("-", "_")) is not None]
+    ignored = ("episodes_per_task", "adaptation_episodes", "fast_lr")
+    given = [f"--{name.replace('_', '-')}" for name in ignored if getattr(args, name) is not None]
     if given:
         raise ValueError(f"--feed-car scores one episode per task: {', '.join(given)} does not apply")
     for model_path in args.models:
