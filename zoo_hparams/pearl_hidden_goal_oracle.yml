@@ -3,7 +3,7 @@
 # this budget: if SAC conditioned on z cannot reach goals it is shown, within 6e5 transitions and these
 # networks, no encoder can make the hidden-goal row adapt; if it can, the encoder (what z holds) is the gap.
 # make reproduce EXP=pearl_hidden_goal_oracle
-CarmlNavHiddenGoal-v0: the paper's algorithm and defaults (a 5-number z,
+# pearl_hidden_goal.yml's settings: the paper's algorithm and defaults (a 5-number z,
 # KL weight 0.1, reward scale 5, 100 training tasks, 5 collected per iteration with 400 steps from the prior
 # and 400 from the posterior, 2000 initial steps per task, 64 context transitions per task, batches of 256
 # rows, SAC's step sizes 3e-4, gamma 0.99, tau 0.005), scaled to one sitting on 2 cores:
