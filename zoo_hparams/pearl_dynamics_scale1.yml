@@ -1,7 +1,10 @@
 # PEARL on CarmlNavDynamics-v0 with reward scale 1: pearl_dynamics.yml with one change, reward_scale 1 (the
 # paper: 5). pearl_dynamics.yml (scale 5, collision penalty 100: -500 per collision in the critic's target)
 # learned to time out, succeeding on 0 % of held-out tasks with 84-90 % time-outs; this row asks whether the
-# scale alone made it timid.
+# scale alone made it timid. It did not: stopped at its 23rd iteration (3.4e5 transitions, 21 min beside two
+# other runs, AMD EPYC) for a hidden-goal run, its training success per iteration was the scale-5 run's
+# (0 to 0.12 in the first 13 iterations, 0 in 9 of the last 10; docs/reference_pearl_dynamics_scale1_stopped.csv
+# beside trained_agents/pearl/CarmlNavDynamics-v0_1's curve.csv).
 # make reproduce EXP=pearl_dynamics_scale1
 CarmlNavDynamics-v0:
   n_timesteps: !!float 6e5
