@@ -27,13 +27,16 @@ DATA = ROOT / "tests" / "data"
 # same command on the same held-out tasks.
 TABLES = {
     "CarmlNav-v0": ("evaluation",),
+    # The family's table on 200 held-out tasks first: a model's rows are regenerated from the first it is in.
     "CarmlNavHiddenGoal-v0": (
+        "evaluation_hidden_goal_200",
         "evaluation_hidden_goal",
         "evaluation_hidden_goal_adapted",
         "evaluation_hidden_goal_pearl",
         "evaluation_hidden_goal_pearl_oracle",
+        "evaluation_hidden_goal_pearl_scale1",
+        "evaluation_hidden_goal_pearl_oracle_scale1",
     ),
-    # The family's table on 200 held-out tasks first: a model's rows are regenerated from the first it is in.
     "CarmlNavDynamics-v0": ("evaluation_dynamics_200", "evaluation_dynamics", "evaluation_dynamics_adapted"),
 }
 
