@@ -215,6 +215,26 @@ def recipe_block(exp: str) -> dict:
         return yaml.safe_load(f).get("recipe") or {}
 
 
+def test_no_recipe_repeats_a_key():
+    """PyYAML keeps the last of two equal keys silently: a stray ``Env-v0: text`` line above a recipe's real
+    block once parsed, its text lost without a word. Every mapping of every recipe has each key once."""
+    import yaml
+
+    class Strict(yaml.SafeLoader):
+        pass
+
+    def mapping(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict:
+        keys = [loader.construct_object(k) for k, _ in node.value]
+        assert len(keys) == len(set(keys)), f"repeated key in {node.start_mark}"
+        return loader.construct_mapping(node)
+
+    Strict.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
+    with pytest.raises(AssertionError, match="repeated key"):
+        yaml.load("a: 1\nb: 2\na: 3\n", Loader=Strict)
+    for path in sorted((ROOT / "zoo_hparams").glob("*.yml")):
+        assert isinstance(yaml.load(path.read_text(), Loader=Strict), dict), path
+
+
 @pytest.mark.slow
 def test_a_recipe_declares_its_starting_agent_and_make_passes_it_or_the_override():
     assert recipe_block("maml_warm")["init"] == "trained_agents/pretrained/CarmlNav-v0_1/CarmlNav-v0.zip"
