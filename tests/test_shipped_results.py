@@ -77,7 +77,7 @@ RETURN_ATOL = 0.5
 # Measured on the 100 documented layouts between MKL's default path and MKL_CBWR=COMPATIBLE (AMD EPYC):
 ROUNDING_CHAOTIC = {
     # 2 of 100 outcomes changed (success 9.0 -> 8.0 %) and 59 returns moved by more than 1 %, where every
-    # other shipped agent changed at most 2 outcomes and moved at most 7 returns
+    # other shipped agent measured changed at most 2 outcomes and moved at most 9 returns
     # (python investigations/rounding_stability.py trained_agents/*/*/*.zip).
     "trained_agents/pretrained/CarmlNavHiddenGoal-v0_1/CarmlNavHiddenGoal-v0.zip",
 }
