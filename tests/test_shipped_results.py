@@ -36,6 +36,7 @@ TABLES = {
         "evaluation_hidden_goal_pearl_oracle",
         "evaluation_hidden_goal_pearl_scale1",
         "evaluation_hidden_goal_pearl_oracle_scale1",
+        "evaluation_hidden_goal_pearl_pose_scale1",
     ),
     "CarmlNavDynamics-v0": ("evaluation_dynamics_200", "evaluation_dynamics", "evaluation_dynamics_adapted"),
 }
