@@ -169,6 +169,51 @@ def test_context_obs_cuts_what_the_encoder_reads_and_survives_save_and_load(tmp_
     th.testing.assert_close(model.adapt(env, n_episodes=1).mu, adapted.mu, rtol=0, atol=0)
 
 
+def test_the_reward_decoder_reads_z_trains_the_encoder_and_survives_save_and_load(tmp_path) -> None:
+    from stable_baselines3.common.logger import Logger
+
+    from sb3_maml.pearl.decoder import RewardDecoder
+
+    assert make().policy.reward_decoder is None  # the paper's PEARL: no decoder
+    kwargs = dict(net_arch=[16, 16], encoder_arch=[16], decoder_arch=[8])
+    model = make(reward_decoder_coef=1.0, policy_kwargs=kwargs)
+    decoder = model.policy.reward_decoder
+    assert isinstance(decoder, RewardDecoder) and decoder.net[0].in_features == 2 + 2 + 2 + model.latent_dim
+    obs, actions, next_obs = th.randn(5, 2), th.randn(5, 2), th.randn(5, 2)
+    r0 = decoder(obs, actions, next_obs, th.zeros(5, model.latent_dim))
+    assert r0.shape == (5, 1)
+    assert not th.allclose(r0, decoder(obs, actions, next_obs, th.ones(5, model.latent_dim)))
+    model.learn(400)  # the initial steps and one iteration
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffers.pkl")
+
+    def one_step(coef: float) -> tuple[PEARL, th.Tensor, th.Tensor]:
+        """One gradient step from the saved state with the decoder's weight ``coef``."""
+        run = PEARL.load(tmp_path / "model.zip", env=Navigation2DVecEnv(2))
+        run.load_replay_buffer(tmp_path / "buffers.pkl")
+        run.reward_decoder_coef = coef
+        run.set_logger(Logger(folder=None, output_formats=[]))
+        th.manual_seed(1)
+        np.random.seed(1)
+        run.train(1, 16)
+        decoder = run.policy.reward_decoder
+        assert decoder is not None
+        flat = lambda m: th.cat([p.detach().flatten() for p in m.parameters()])  # noqa: E731
+        return run, flat(run.policy.encoder), flat(decoder)
+
+    loaded = PEARL.load(tmp_path / "model.zip", env=Navigation2DVecEnv(2))
+    assert loaded.reward_decoder_coef == 1.0 and loaded.policy.decoder_arch == [8]
+    for a, b in zip(model.policy.state_dict().values(), loaded.policy.state_dict().values(), strict=True):
+        assert th.equal(a, b)
+    saved_decoder = th.cat([p.flatten() for p in loaded.policy.reward_decoder.parameters()])  # type: ignore[union-attr]
+    _, encoder_off, decoder_off = one_step(0.0)
+    run, encoder_on, decoder_on = one_step(1.0)
+    assert th.equal(decoder_off, saved_decoder)  # weight 0: the decoder is not trained
+    assert not th.equal(decoder_on, saved_decoder)
+    assert not th.allclose(encoder_on, encoder_off)  # its error reaches the encoder through z
+    assert run.logger.name_to_value["train/reward_decoder_loss"] > 0
+
+
 class CountingNav(Navigation2DVecEnv):
     """Counts the transitions stepped in it."""
 
@@ -279,6 +324,19 @@ def test_callbacks_see_every_step_checkpoint_between_iterations_and_can_stop(tmp
         (lambda: gym.make("CartPole-v1"), {}, TypeError, "Box"),
         (lambda: Navigation2DVecEnv(1), {"latent_dim": 0}, ValueError, "latent_dim"),
         (lambda: Navigation2DVecEnv(1), {"kl_lambda": -1.0}, ValueError, "kl_lambda"),
+        (lambda: Navigation2DVecEnv(1), {"reward_decoder_coef": -1.0}, ValueError, "reward_decoder_coef"),
+        (
+            lambda: Navigation2DVecEnv(1),
+            {"policy_kwargs": {"decoder_arch": [8]}},
+            ValueError,
+            "reward_decoder_coef > 0",
+        ),
+        (
+            lambda: Navigation2DVecEnv(1),
+            {"policy_kwargs": {"reward_decoder": True}},
+            ValueError,
+            "reward_decoder_coef, not",
+        ),
         (lambda: Navigation2DVecEnv(1), {"context_obs": []}, ValueError, "context_obs"),
         (lambda: Navigation2DVecEnv(1), {"context_obs": [2]}, ValueError, r"indices in \[0, 2\)"),
         (lambda: Navigation2DVecEnv(1), {"context_obs": [0, 0]}, ValueError, "distinct"),

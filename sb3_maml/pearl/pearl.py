@@ -48,6 +48,7 @@ PEARL_RULES: dict[str, Rule] = {
     "buffer_size": count(1),
     "kl_lambda": in_range(lambda v: 0 <= v < np.inf),
     "reward_scale": positive(),
+    "reward_decoder_coef": in_range(lambda v: 0 <= v < np.inf),
     "context_lr": positive(),
     "tau": in_range(lambda v: 0 < v <= 1),
     "gamma": in_range(lambda v: 0 <= v <= 1),
@@ -99,6 +100,10 @@ class PEARL(CheckpointMixin, SAC):
     :param kl_lambda: the KL term's weight (PEARL: 0.1)
     :param reward_scale: the rewards' scale in the critic's target (PEARL: 5)
     :param context_lr: the encoder's Adam step size (PEARL: 3e-4)
+    :param reward_decoder_coef: beyond the paper (0: off): the weight of a reward decoder's squared error
+        (``RewardDecoder``: r from s, a, s' and z, z from the posterior of the task's context, rows of its RL
+        batch) in the encoder's loss, beside the critics' error and the KL; the decoder's hidden layers are
+        ``policy_kwargs["decoder_arch"]`` (default: the encoder's)
     :param use_next_obs_in_context: a context transition is (s, a, r, s') (True) or (s, a, r)
     :param context_obs: the observation entries (indices) that s and s' carry into the context (None: all,
         as the paper). Where observations show what differs between training tasks but not what the
@@ -144,6 +149,7 @@ class PEARL(CheckpointMixin, SAC):
         kl_lambda: float = 0.1,
         reward_scale: float = 5.0,
         context_lr: float = 3e-4,
+        reward_decoder_coef: float = 0.0,
         use_next_obs_in_context: bool = True,
         context_obs: list[int] | None = None,
         env_kwargs: dict[str, Any] | None = None,
@@ -161,7 +167,7 @@ class PEARL(CheckpointMixin, SAC):
             "n_steps_prior": n_steps_prior, "n_steps_posterior": n_steps_posterior,
             "n_extra_rl_steps_posterior": n_extra_rl_steps_posterior, "gradient_steps": gradient_steps,
             "buffer_size": buffer_size, "kl_lambda": kl_lambda, "reward_scale": reward_scale,
-            "context_lr": context_lr, "tau": tau, "gamma": gamma,
+            "context_lr": context_lr, "tau": tau, "gamma": gamma, "reward_decoder_coef": reward_decoder_coef,
             "use_next_obs_in_context": use_next_obs_in_context,
         }  # fmt: skip
         check_hyperparameters(own, PEARL_RULES)
@@ -202,6 +208,7 @@ class PEARL(CheckpointMixin, SAC):
         self.kl_lambda = float(kl_lambda)
         self.reward_scale = float(reward_scale)
         self.context_lr = float(context_lr)
+        self.reward_decoder_coef = float(reward_decoder_coef)
         self.use_next_obs_in_context = bool(use_next_obs_in_context)
         self.context_obs = context_obs  # checked by the policy, read back from it in _setup_model
         self.train_tasks: list[Any] | None = None
@@ -229,6 +236,8 @@ class PEARL(CheckpointMixin, SAC):
         clash = [name for name in OWN_POLICY_ARGS if name in self.policy_kwargs]
         if clash:
             raise ValueError(f"pass {', '.join(clash)} to PEARL, not in policy_kwargs")
+        if "reward_decoder" in self.policy_kwargs:
+            raise ValueError("set PEARL's reward_decoder_coef, not reward_decoder in policy_kwargs")
         if not isinstance(self.observation_space, spaces.Box) or len(self.observation_space.shape) != 1:
             raise TypeError(f"PEARL needs a flat Box observation space, got {self.observation_space}")
         obs_dim = int(self.observation_space.shape[0])
@@ -240,7 +249,8 @@ class PEARL(CheckpointMixin, SAC):
             longest = max(self.n_initial_steps, self.n_steps_prior + self.n_steps_posterior)
             self.context_buffer = TaskReplayBuffers(self.n_train_tasks, longest + 10_000, obs_dim, act_dim)
         saved_kwargs, pending, seed_at_learn = self.policy_kwargs, self._rng_state, self._seed_at_learn
-        self.policy_kwargs = {**saved_kwargs, **{name: getattr(self, name) for name in OWN_POLICY_ARGS}}
+        own = {name: getattr(self, name) for name in OWN_POLICY_ARGS}
+        self.policy_kwargs = {**saved_kwargs, **own, "reward_decoder": self.reward_decoder_coef > 0}
         try:
             super()._setup_model()  # SAC's: seeding (with the constructor's seed), the policy, its aliases
         finally:
@@ -416,6 +426,9 @@ class PEARL(CheckpointMixin, SAC):
             "kl_divergence": [],
             "ent_coef": [],
         }
+        decoder = self.policy.reward_decoder if self.reward_decoder_coef > 0 else None
+        if decoder is not None:
+            logs["reward_decoder_loss"] = []
         for _ in range(gradient_steps):
             tasks = np.random.randint(self.n_train_tasks, size=self.meta_batch_size)
             context = self.context_buffer.sample(tasks, self.embedding_batch_size, self.device)
@@ -443,9 +456,15 @@ class PEARL(CheckpointMixin, SAC):
             current_q = self.critic(obs_z, actions)
             critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
             assert isinstance(critic_loss, th.Tensor)
+            encoder_loss = critic_loss + self.kl_lambda * kl
+            if decoder is not None:
+                # The rewards as the env gave them (not scaled): the decoder's target is the task's reward.
+                decoder_loss = F.mse_loss(decoder(obs, actions, next_obs, z_rows), rewards)
+                encoder_loss = encoder_loss + self.reward_decoder_coef * decoder_loss
+                logs["reward_decoder_loss"].append(float(decoder_loss.item()))
             self.policy.encoder_optimizer.zero_grad()
             self.critic.optimizer.zero_grad()
-            (critic_loss + self.kl_lambda * kl).backward()
+            encoder_loss.backward()
             self.critic.optimizer.step()
             self.policy.encoder_optimizer.step()
 

@@ -12,6 +12,7 @@ from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, Flatten
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from stable_baselines3.sac.policies import SACPolicy
 
+from sb3_maml.pearl.decoder import RewardDecoder
 from sb3_maml.pearl.encoder import ContextEncoder
 
 
@@ -44,6 +45,9 @@ class PEARLPolicy(SACPolicy):
     :param context_obs: the observation entries (indices) that s and s' carry into a context vector;
         None: all of them (the paper's)
     :param context_lr: the encoder's Adam step size (PEARL's: 3e-4)
+    :param reward_decoder: build the module ``reward_decoder`` (PEARL sets it: ``reward_decoder_coef > 0``),
+        trained with the encoder by the encoder's Adam; else ``reward_decoder`` is None
+    :param decoder_arch: the reward decoder's hidden layers (default: ``encoder_arch``)
     """
 
     def __init__(
@@ -56,6 +60,8 @@ class PEARLPolicy(SACPolicy):
         use_next_obs_in_context: bool = True,
         context_obs: list[int] | None = None,
         context_lr: float = 3e-4,
+        reward_decoder: bool = False,
+        decoder_arch: list[int] | None = None,
         **kwargs: Any,
     ) -> None:
         if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
@@ -66,14 +72,26 @@ class PEARLPolicy(SACPolicy):
         obs_dim = int(observation_space.shape[0])
         self.context_obs = None if context_obs is None else check_context_obs(context_obs, obs_dim)
         self.context_lr = float(context_lr)
+        if decoder_arch is not None and not reward_decoder:
+            raise ValueError("decoder_arch applies with a reward decoder only (reward_decoder_coef > 0)")
+        self.reward_decoder_enabled = bool(reward_decoder)
+        self.decoder_arch = list(self.encoder_arch if decoder_arch is None else decoder_arch)
         self.conditioned_space = spaces.Box(-np.inf, np.inf, (obs_dim + self.latent_dim,), np.float32)
         super().__init__(observation_space, action_space, lr_schedule, **kwargs)
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
         self.encoder = ContextEncoder(self.context_dim, self.latent_dim, self.encoder_arch).to(self.device)
+        self.reward_decoder: RewardDecoder | None = None
+        params = list(self.encoder.parameters())
+        if self.reward_decoder_enabled:
+            obs_dim = int(self.observation_space.shape[0])  # type: ignore[index]
+            act_dim = int(np.prod(self.action_space.shape))  # type: ignore[arg-type]
+            self.reward_decoder = RewardDecoder(obs_dim, act_dim, self.latent_dim, self.decoder_arch)
+            self.reward_decoder.to(self.device)
+            params += list(self.reward_decoder.parameters())
         self.encoder_optimizer = self.optimizer_class(  # type: ignore[call-arg]
-            self.encoder.parameters(), lr=self.context_lr, **self.optimizer_kwargs
+            params, lr=self.context_lr, **self.optimizer_kwargs
         )
         self.task_z = th.zeros(self.latent_dim)  # not a weight: no state_dict entry
 
@@ -103,6 +121,8 @@ class PEARLPolicy(SACPolicy):
             use_next_obs_in_context=self.use_next_obs_in_context,
             context_obs=self.context_obs,
             context_lr=self.context_lr,
+            reward_decoder=self.reward_decoder_enabled,
+            decoder_arch=self.decoder_arch if self.reward_decoder_enabled else None,
         )
         return data
 
