@@ -2,10 +2,10 @@
 # pearl_hidden_goal_pose.yml with reward_scale 1 (the change that lifted the goal-shown row to within 10
 # points of the oracle, sampled: pearl_hidden_goal_oracle_scale1.yml) and the KL weight cut by the same
 # factor squared, 0.1 / 25. The encoder is trained by the critics' squared error plus kl_lambda times the KL
-# to the prior, and at scale 1 that error is about 1/25 of scale 5's (the dynamics runs' critic loss: 11-14
-# against 250-340), so scale 1 alone weighs the KL 25 times more: the posterior said less (KL to the prior
-# 0.05-0.19 against 4.8-7.9 at the same iterations; pearl_hidden_goal_scale1's posterior std 0.46 after one
-# episode, pearl_hidden_goal's 0.07). 0.004 keeps the scale-5 runs' balance of the two.
+# to the prior, and at scale 1 that error is about 1/25 of scale 5's, so scale 1 alone weighs the KL 25
+# times more and the posterior says less (the runs' losses: docs/reference_pearl_loss_balance.txt;
+# pearl_hidden_goal_scale1's posterior std 0.46 after one episode, pearl_hidden_goal's 0.07). 0.004 keeps
+# the scale-5 runs' balance of the two.
 # make reproduce EXP=pearl_hidden_goal_pose_scale1
 CarmlNavHiddenGoal-v0:
   n_timesteps: !!float 6e5
