@@ -37,6 +37,8 @@ TABLES = {
         "evaluation_hidden_goal_pearl_scale1",
         "evaluation_hidden_goal_pearl_oracle_scale1",
         "evaluation_hidden_goal_pearl_pose_scale1",
+        "evaluation_hidden_goal_pearl_scale1_kl",
+        "evaluation_hidden_goal_pearl_decoder",
     ),
     "CarmlNavDynamics-v0": ("evaluation_dynamics_200", "evaluation_dynamics", "evaluation_dynamics_adapted"),
 }
