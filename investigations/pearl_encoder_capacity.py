@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
 import torch as th
 from torch import nn
 
