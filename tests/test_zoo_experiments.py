@@ -351,6 +351,8 @@ PEARL_RECIPES = {
     "pearl_hidden_goal_pose_scale1": ("CarmlNavHiddenGoal-v0", "carml_envs", None),
     "pearl_hidden_goal_scale1_kl": ("CarmlNavHiddenGoal-v0", "carml_envs", None),
     "pearl_hidden_goal_decoder": ("CarmlNavHiddenGoal-v0", "carml_envs", None),
+    "pearl_hidden_goal_pose_decoder": ("CarmlNavHiddenGoal-v0", "carml_envs", None),
+    "pearl_hidden_goal_pose_decoder10": ("CarmlNavHiddenGoal-v0", "carml_envs", None),
     "pearl_dynamics": ("CarmlNavDynamics-v0", "carml_envs", None),
     "pearl_dynamics_scale1": ("CarmlNavDynamics-v0", "carml_envs", None),
     "pearl_halfcheetah_vel": ("HalfCheetahVel-v0", "meta_rl_envs", "mujoco"),
