@@ -39,6 +39,8 @@ TABLES = {
         "evaluation_hidden_goal_pearl_pose_scale1",
         "evaluation_hidden_goal_pearl_scale1_kl",
         "evaluation_hidden_goal_pearl_decoder",
+        "evaluation_hidden_goal_pearl_pose_decoder",
+        "evaluation_hidden_goal_pearl_pose_decoder10",
     ),
     "CarmlNavDynamics-v0": ("evaluation_dynamics_200", "evaluation_dynamics", "evaluation_dynamics_adapted"),
 }

@@ -1,0 +1,53 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 128
+  - - buffer_size
+    - 20000
+  - - context_obs
+    - - 129
+      - 130
+      - 131
+  - - embedding_batch_size
+    - 64
+  - - env_kwargs
+    - collision_penalty: 100.0
+      normalize_obs: true
+      relative_goal: true
+  - - gamma
+    - 0.99
+  - - gradient_steps
+    - 1000
+  - - kl_lambda
+    - 0.004
+  - - latent_dim
+    - 5
+  - - learning_rate
+    - 0.0003
+  - - meta_batch_size
+    - 8
+  - - n_envs
+    - 5
+  - - n_extra_rl_steps_posterior
+    - 400
+  - - n_initial_steps
+    - 2000
+  - - n_steps_posterior
+    - 0
+  - - n_steps_prior
+    - 400
+  - - n_tasks_sample
+    - 5
+  - - n_timesteps
+    - 600000.0
+  - - n_train_tasks
+    - 100
+  - - policy
+    - MlpPolicy
+  - - policy_kwargs
+    - dict(net_arch=[128, 128], encoder_arch=[128, 128])
+  - - reward_decoder_coef
+    - 1.0
+  - - reward_scale
+    - 1.0
+  - - tau
+    - 0.005
