@@ -26,9 +26,10 @@ from __future__ import annotations
 import argparse
 
 import torch as th
+from pearl_goal_probe import load_pearl  # investigations/, on the path of a script run from it
 from torch import nn
 
-from carml_tools.evaluate import detect_algo, held_out_tasks, load_model, make_eval_env, saved_env_kwargs
+from carml_tools.evaluate import held_out_tasks, make_eval_env
 from sb3_maml.pearl.adaptation import LatentSampler, _as_context
 from sb3_maml.pearl.encoder import ContextEncoder
 
@@ -94,10 +95,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     th.set_num_threads(1)
-    if detect_algo(args.model) != "pearl":
-        raise ValueError(f"{args.model} is not a PEARL zip")
-    model = load_model(args.model, "pearl")
-    env_kwargs = saved_env_kwargs(args.model)
+    model, env_kwargs = load_pearl(args.model)
     data = {}
     for split, n in (("train", args.n_train), ("test", args.n_test)):
         tasks = held_out_tasks(n, env_kwargs, args.seed, split=split)

@@ -17,6 +17,7 @@ torch thread.
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -39,6 +40,13 @@ def cross_validated_r2(features: np.ndarray, targets: np.ndarray, folds: int = 5
     return float(1.0 - residual / total)
 
 
+def load_pearl(path: str) -> tuple[Any, dict[str, Any]]:
+    """A PEARL zip's model and the env keyword arguments it was trained with; any other zip: ValueError."""
+    if detect_algo(path) != "pearl":
+        raise ValueError(f"{path} is not a PEARL zip")
+    return load_model(path, "pearl"), saved_env_kwargs(path)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("model")
@@ -47,10 +55,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=3, help="context episodes (k = 0..this)")
     args = parser.parse_args()
     th.set_num_threads(1)
-    if detect_algo(args.model) != "pearl":
-        raise ValueError(f"{args.model} is not a PEARL zip")
-    model = load_model(args.model, "pearl")
-    env_kwargs = saved_env_kwargs(args.model)
+    model, env_kwargs = load_pearl(args.model)
     splits = {
         "held-out": held_out_tasks(args.n_tasks, env_kwargs, args.seed),
         "training": list(model.train_tasks or [])[: args.n_tasks],
