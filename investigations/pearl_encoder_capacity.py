@@ -31,7 +31,7 @@ from torch import nn
 
 from carml_tools.evaluate import held_out_tasks, make_eval_env
 from sb3_maml.pearl.adaptation import LatentSampler, _as_context
-from sb3_maml.pearl.encoder import ContextEncoder
+from sb3_maml.pearl.encoder import ContextEncoder, product_of_gaussians
 
 HALF_ARENA = 5.0  # the fit's goal: (goal - 5) / 5, in [-1, 1] (CarmlNav's arena is [0, 10 m]^2)
 
@@ -75,10 +75,7 @@ class DeepSet(nn.Module):
 def product_goal(encoder: ContextEncoder, rows: th.Tensor, mask: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
     """PEARL's posterior over the real transitions only: padded ones get a factor of infinite variance."""
     mu, var = encoder.factors(rows)
-    var = th.where(mask[..., None] > 0, var, th.full_like(var, 1e12))
-    precision = 1.0 / var
-    var_post = 1.0 / precision.sum(1)
-    return var_post * (mu * precision).sum(1), var_post
+    return product_of_gaussians(mu, th.where(mask[..., None] > 0, var, th.full_like(var, 1e12)))
 
 
 def r2(predicted: th.Tensor, goals: th.Tensor) -> float:

@@ -7,6 +7,7 @@ future, a weak and noisy signal where each reward fixes the task only to a curve
 from __future__ import annotations
 
 import torch as th
+from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
 
@@ -21,13 +22,7 @@ class RewardDecoder(nn.Module):
 
     def __init__(self, obs_dim: int, act_dim: int, latent_dim: int, net_arch: list[int]) -> None:
         super().__init__()
-        layers: list[nn.Module] = []
-        size = 2 * obs_dim + act_dim + latent_dim
-        for hidden in net_arch:
-            layers += [nn.Linear(size, hidden), nn.ReLU()]
-            size = hidden
-        layers.append(nn.Linear(size, 1))
-        self.net = nn.Sequential(*layers)
+        self.net = nn.Sequential(*create_mlp(2 * obs_dim + act_dim + latent_dim, 1, net_arch))
 
     def forward(self, obs: th.Tensor, actions: th.Tensor, next_obs: th.Tensor, z: th.Tensor) -> th.Tensor:
         """The predicted reward [..., 1] of rows [..., ·] (z one row per transition)."""

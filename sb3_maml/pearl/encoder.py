@@ -5,6 +5,7 @@ product, q(z | c_1..N) ∝ Π_n Ψ(z | c_n) — a function of the set of transit
 from __future__ import annotations
 
 import torch as th
+from stable_baselines3.common.torch_layers import create_mlp
 from torch import nn
 
 MIN_VARIANCE = 1e-7  # the reference code's floor under softplus, so that 1 / σ² stays finite
@@ -35,13 +36,7 @@ class ContextEncoder(nn.Module):
 
     def __init__(self, context_dim: int, latent_dim: int, net_arch: list[int]) -> None:
         super().__init__()
-        layers: list[nn.Module] = []
-        size = context_dim
-        for hidden in net_arch:
-            layers += [nn.Linear(size, hidden), nn.ReLU()]
-            size = hidden
-        layers.append(nn.Linear(size, 2 * latent_dim))
-        self.net = nn.Sequential(*layers)
+        self.net = nn.Sequential(*create_mlp(context_dim, 2 * latent_dim, net_arch))
         self.latent_dim = latent_dim
 
     def factors(self, context: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
